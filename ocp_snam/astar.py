@@ -1,0 +1,195 @@
+"""Grid shortest paths: 8-connected A*, Dijkstra on the same move set, and string pulling.
+
+Moves: the 4 orthogonal neighbours at cost 1 and the 4 diagonal ones at cost sqrt(2); a diagonal move
+is allowed only when both side-adjacent cells are free (no corner cutting), as in the MovingAI
+octile benchmarks.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from .gridmap import HALF_DIAG, clearance_field, free_mask, segment_clearance
+from .scene import Scene
+
+SQRT2 = math.sqrt(2.0)
+_MOVES = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
+          (-1, -1, SQRT2), (-1, 1, SQRT2), (1, -1, SQRT2), (1, 1, SQRT2)]
+
+
+@dataclass(frozen=True)
+class GridPath:
+    """A grid path: ``cells`` (n, 2) int (row, col) from start to goal inclusive, ``length`` in cells."""
+
+    cells: np.ndarray
+    length: float
+    expanded: int
+
+
+@dataclass(frozen=True)
+class PlannedPath:
+    """A world path: ``xy`` (n, 2) waypoints (m) after shortcutting, with the exact start and goal.
+
+    ``length`` is the polyline length of ``xy`` (m); ``grid_length`` the raw A* octile length times h (m).
+    """
+
+    xy: np.ndarray
+    length: float
+    grid_length: float
+
+
+def move_graph(free: np.ndarray) -> csr_matrix:
+    """Sparse (H W, H W) graph of the allowed moves between free cells; flat index = row * W + col."""
+    free = np.asarray(free, bool)
+    H, W = free.shape
+    P = np.pad(free, 1, constant_values=False)
+
+    def shifted(dr: int, dc: int) -> np.ndarray:
+        return P[1 + dr : 1 + dr + H, 1 + dc : 1 + dc + W]
+
+    src, dst, cost = [], [], []
+    for dr, dc, c in _MOVES:
+        ok = free & shifted(dr, dc)
+        if dr and dc:
+            ok &= shifted(dr, 0) & shifted(0, dc)
+        s = np.flatnonzero(ok)
+        src.append(s)
+        dst.append(s + dr * W + dc)
+        cost.append(np.full(len(s), c))
+    return csr_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))), shape=(H * W, H * W))
+
+
+def _check_cell(free: np.ndarray, rc, name: str) -> int:
+    r, c = int(rc[0]), int(rc[1])
+    H, W = free.shape
+    if not (0 <= r < H and 0 <= c < W):
+        raise ValueError(f"{name} cell {(r, c)} lies outside the {H}x{W} grid")
+    if not free[r, c]:
+        raise ValueError(f"{name} cell {(r, c)} is not free")
+    return r * W + c
+
+
+def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> GridPath | None:
+    """A* from ``start`` to ``goal`` (row, col) on the bool (H, W) mask ``free``; None if unreachable.
+
+    The octile heuristic is the exact distance on an empty grid, hence admissible and consistent:
+    a node is final when first expanded, so closed nodes are never reopened.
+    Raises ValueError if start or goal is out of bounds or not free.
+    """
+    free = np.asarray(free, bool)
+    H, W = free.shape
+    s, t = _check_cell(free, start, "start"), _check_cell(free, goal, "goal")
+    G = move_graph(free)
+    indptr, indices, data = G.indptr.tolist(), G.indices.tolist(), G.data.tolist()
+    dr = np.abs(np.arange(H) - goal[0])[:, None]
+    dc = np.abs(np.arange(W) - goal[1])[None, :]
+    hs = (np.maximum(dr, dc) + (SQRT2 - 1.0) * np.minimum(dr, dc)).ravel().tolist()
+
+    inf = math.inf
+    g = [inf] * (H * W)
+    parent = [-1] * (H * W)
+    closed = bytearray(H * W)
+    g[s] = 0.0
+    heap = [(hs[s], s)]
+    push, pop = heapq.heappush, heapq.heappop
+    expanded = 0
+    while heap:
+        _, u = pop(heap)
+        if closed[u]:
+            continue
+        closed[u] = 1
+        expanded += 1
+        if u == t:
+            break
+        gu = g[u]
+        for k in range(indptr[u], indptr[u + 1]):
+            v = indices[k]
+            if closed[v]:
+                continue
+            nv = gu + data[k]
+            if nv < g[v]:
+                g[v] = nv
+                parent[v] = u
+                push(heap, (nv + hs[v], v))
+    if not closed[t]:
+        return None
+    path = [t]
+    while path[-1] != s:
+        path.append(parent[path[-1]])
+    flat = np.array(path[::-1])
+    return GridPath(np.stack([flat // W, flat % W], axis=1), float(g[t]), expanded)
+
+
+def grid_distances(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    """(H, W) shortest path lengths (cells) from ``start`` (row, col) to every cell; inf if unreachable.
+
+    Dijkstra (scipy) on the same move set as :func:`astar`.
+    """
+    free = np.asarray(free, bool)
+    s = _check_cell(free, start, "start")
+    return dijkstra(move_graph(free), directed=True, indices=s).reshape(free.shape)
+
+
+def shortcut(points_xy: np.ndarray, segment_ok: Callable[[np.ndarray, np.ndarray], bool]) -> np.ndarray:
+    """Greedy string pulling of a polyline ``points_xy`` (n, 2); returns the kept points (m, 2).
+
+    From the current point, jump to the farthest later point whose straight segment passes
+    ``segment_ok(a, b)``. The input polyline is taken as valid, so when no later segment passes the
+    next point is kept (this absorbs round-off on segments the caller knows to be safe).
+    """
+    pts = np.asarray(points_xy, float)
+    if len(pts) <= 2:
+        return pts.copy()
+    keep = [0]
+    i, n = 0, len(pts)
+    while i < n - 1:
+        j = n - 1
+        while j > i + 1 and not segment_ok(pts[i], pts[j]):
+            j -= 1
+        keep.append(j)
+        i = j
+    return pts[keep]
+
+
+def polyline_length(xy: np.ndarray) -> float:
+    """Length of a polyline ``xy`` (n, 2), in its units."""
+    xy = np.asarray(xy, float)
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+
+
+def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "conservative") -> PlannedPath | None:
+    """Shortest path (m) for a disc of ``radius`` (m) from ``scene.start`` to ``scene.goal``.
+
+    A* on ``free_mask(clearance_field(scene, h), radius, h, mode)`` between the cells of start and goal,
+    then the exact start/goal are attached and the polyline is shortcut. A segment is accepted when its
+    exact clearance (:func:`~ocp_snam.gridmap.segment_clearance`) is >= ``radius`` (conservative) or
+    >= ``radius - h sqrt(2)/2`` (liberal, matching the mask). Returns None if the start or goal cell is
+    not free, the goal is unreachable, or (conservative) the start/goal cannot be joined to its cell
+    centre with clearance >= ``radius``.
+    """
+    grid, clr = clearance_field(scene, h)
+    free = free_mask(clr, radius, h, mode)
+    s, t = grid.cell_of(scene.start), grid.cell_of(scene.goal)
+    if not (free[s] and free[t]):
+        return None
+    gp = astar(free, s, t)
+    if gp is None:
+        return None
+    start, goal = np.asarray(scene.start, float), np.asarray(scene.goal, float)
+    pts = np.vstack([start, grid.center_of(gp.cells), goal])
+    thr = radius if mode == "conservative" else radius - h * HALF_DIAG
+
+    def ok(a: np.ndarray, b: np.ndarray) -> bool:
+        return segment_clearance(scene, a, b) >= thr
+
+    if mode == "conservative" and not (ok(pts[0], pts[1]) and ok(pts[-2], pts[-1])):
+        return None
+    xy = shortcut(pts, ok)
+    return PlannedPath(xy, polyline_length(xy), gp.length * h)

@@ -1,0 +1,131 @@
+"""Rasterising a :class:`~ocp_snam.scene.Scene` into a clearance grid.
+
+The clearance ``c(p)`` of a point is the distance to the nearest obstacle surface or workspace wall;
+it is 1-Lipschitz, which is all the margins of :func:`free_mask` rely on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Scene
+
+HALF_DIAG = math.sqrt(2.0) / 2.0
+_CHUNK = 1 << 22  # floats per temporary (obstacles x cells) block, ~32 MB
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Regular grid; ``(x0, y0)`` is the world centre of cell (row 0, col 0), ``h`` the cell size (m).
+
+    Row index grows with y, column index with x; cell ``(r, c)`` covers the square of side ``h``
+    centred on ``(x0 + c h, y0 + r h)``.
+    """
+
+    x0: float
+    y0: float
+    h: float
+    ny: int
+    nx: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.ny, self.nx)
+
+    def cell_of(self, p) -> tuple[int, int]:
+        """(row, col) of the cell containing point ``p`` = (x, y); points off the grid clip to the border."""
+        col = int(np.clip(math.floor((p[0] - self.x0) / self.h + 0.5), 0, self.nx - 1))
+        row = int(np.clip(math.floor((p[1] - self.y0) / self.h + 0.5), 0, self.ny - 1))
+        return row, col
+
+    def center_of(self, rc) -> np.ndarray:
+        """World centre(s) of cell(s) ``rc``: (2,) int (row, col) -> (2,) (x, y); (n, 2) -> (n, 2)."""
+        rc = np.asarray(rc)
+        return np.stack([self.x0 + rc[..., 1] * self.h, self.y0 + rc[..., 0] * self.h], axis=-1).astype(float)
+
+    def centers(self) -> tuple[np.ndarray, np.ndarray]:
+        """(nx,) x-coordinates of the columns and (ny,) y-coordinates of the rows."""
+        return self.x0 + self.h * np.arange(self.nx), self.y0 + self.h * np.arange(self.ny)
+
+
+def scene_grid(scene: Scene, h: float) -> Grid:
+    """Grid of cell size ``h`` (m) centred on the workspace, with every centre inside it.
+
+    ``n = ceil(W / h)`` cells per axis, so the cells cover the whole workspace (overhang < h/2 on
+    each side) while ``(n - 1) h < W`` keeps the centres inside: every workspace point lies in a
+    cell whose centre is within ``h sqrt(2)/2`` of it, which :func:`free_mask` needs.
+    """
+    if not h > 0:
+        raise ValueError(f"cell size must be positive, got {h}")
+    ws = scene.workspace
+
+    def axis(lo: float, hi: float) -> tuple[float, int]:
+        n = max(1, math.ceil((hi - lo) / h - 1e-9))
+        return lo + 0.5 * ((hi - lo) - (n - 1) * h), n
+
+    x0, nx = axis(ws.xmin, ws.xmax)
+    y0, ny = axis(ws.ymin, ws.ymax)
+    return Grid(x0, y0, float(h), ny, nx)
+
+
+def clearance_field(scene: Scene, h: float) -> tuple[Grid, np.ndarray]:
+    """Clearance (m) at every cell centre of :func:`scene_grid`.
+
+    Returns ``(grid, clr)`` with ``clr`` of shape (ny, nx): the minimum of the distance to the nearest
+    obstacle surface ``|x - c_i| - r_i`` (negative inside an obstacle) and to the nearest workspace wall.
+    """
+    grid = scene_grid(scene, h)
+    xs, ys = grid.centers()
+    ws = scene.workspace
+    clr = np.minimum(np.minimum(xs - ws.xmin, ws.xmax - xs)[None, :], np.minimum(ys - ws.ymin, ws.ymax - ys)[:, None])
+    obs = np.asarray(scene.obstacles, float).reshape(-1, 4)
+    step = max(1, _CHUNK // max(1, grid.nx * grid.ny))
+    for k in range(0, len(obs), step):
+        o = obs[k : k + step]
+        dx, dy = xs[None, None, :] - o[:, 0, None, None], ys[None, :, None] - o[:, 1, None, None]
+        d = np.hypot(dx, dy) - o[:, 2, None, None]
+        clr = np.minimum(clr, d.min(axis=0))
+    return grid, clr
+
+
+def free_mask(clr: np.ndarray, radius: float, h: float, mode: str = "conservative") -> np.ndarray:
+    """Cells (bool, same shape as ``clr``) where a disc of ``radius`` (m) counts as free.
+
+    ``conservative``: ``clr >= radius + h sqrt(2)/2``. Any point of the segment between two
+    8-neighbouring centres lies within ``h sqrt(2)/2`` of one of its end centres (half a diagonal), and
+    clearance is 1-Lipschitz, so a path through free centres keeps clearance >= ``radius`` everywhere:
+    a path found on this mask is a genuine solution ("solvable" is sound).
+
+    ``liberal``: ``clr >= radius - h sqrt(2)/2``. A continuous collision-free path of the disc centre
+    (clearance >= ``radius`` along it) passes through a 4-connected chain of cells, each containing a
+    path point, hence each centre within ``h sqrt(2)/2`` of a point of clearance >= ``radius``; so every
+    cell of the chain is liberal-free, and orthogonal moves never cut corners. If the grid search finds
+    no path on this mask, no continuous path exists ("infeasible" is sound).
+    """
+    margin = h * HALF_DIAG
+    if mode == "conservative":
+        return clr >= radius + margin
+    if mode == "liberal":
+        return clr >= radius - margin
+    raise ValueError(f"unknown free_mask mode {mode!r}; expected 'conservative' or 'liberal'")
+
+
+def segment_clearance(scene: Scene, a, b) -> float:
+    """Exact minimum clearance (m) over the segment ``a``-``b`` (each (2,) world point).
+
+    Obstacles: point-segment distance from each centre minus its radius. Walls: the distance to the
+    box is concave along the segment, so its minimum sits at an endpoint.
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    c = float(min(scene.workspace.boundary_distance(a), scene.workspace.boundary_distance(b)))
+    if len(scene.obstacles):
+        d = b - a
+        dd = float(d @ d)
+        rel = scene.centers - a
+        t = np.clip(rel @ d / dd, 0.0, 1.0) if dd > 0 else np.zeros(len(rel))
+        dist = np.linalg.norm(rel - t[:, None] * d, axis=1) - scene.radii
+        c = min(c, float(dist.min()))
+    return c

@@ -1,0 +1,165 @@
+"""A*, Dijkstra and grid soundness: MovingAI optimal lengths, corner cutting, free-mask margins."""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ocp_snam.astar import astar, grid_distances, polyline_length, shortest_path
+from ocp_snam.gridmap import clearance_field, free_mask, segment_clearance
+from ocp_snam.movingai import read_map, read_scenarios
+from ocp_snam.scene import Scene
+
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "movingai"
+MAPS = ["arena", "den312d", "lak110d", "ost102d"]
+
+
+@lru_cache(maxsize=None)
+def load(name: str):
+    mp, sc = DATA / f"{name}.map", DATA / f"{name}.map.scen"
+    if not (mp.is_file() and sc.is_file()):
+        pytest.fail(f"MovingAI data missing: expected {mp} and {sc} (the benchmark lives in ../shared/data/movingai)")
+    free, scens = read_map(mp), read_scenarios(sc)
+    assert scens and all(s.width == free.shape[1] and s.height == free.shape[0] for s in scens)
+    return free, scens
+
+
+@pytest.mark.parametrize("name", MAPS)
+def test_astar_matches_every_movingai_optimum(name):
+    free, scens = load(name)
+    bad = []
+    for k, s in enumerate(scens):
+        p = astar(free, s.start_cell, s.goal_cell)
+        if p is None or not math.isclose(p.length, s.optimal, rel_tol=1e-5, abs_tol=1e-9):
+            bad.append((k, s.start, s.goal, s.optimal, None if p is None else p.length))
+            continue
+        steps = np.abs(np.diff(p.cells, axis=0))
+        assert tuple(p.cells[0]) == s.start_cell and tuple(p.cells[-1]) == s.goal_cell
+        assert free[p.cells[:, 0], p.cells[:, 1]].all() and steps.max(initial=0) <= 1
+        assert math.isclose(float(np.where(steps.sum(1) == 2, math.sqrt(2), 1.0).sum()), p.length, rel_tol=1e-12)
+    assert not bad, f"{len(bad)}/{len(scens)} mismatches, first: {bad[:3]}"
+
+
+@pytest.mark.parametrize("name", MAPS)
+def test_grid_distances_agree_with_astar_and_optimum(name):
+    free, scens = load(name)
+    for s in scens[:: max(1, len(scens) // 15)]:
+        d = grid_distances(free, s.start_cell)
+        assert d.shape == free.shape and np.isinf(d[~free]).all()
+        assert math.isclose(d[s.goal_cell], astar(free, s.start_cell, s.goal_cell).length, rel_tol=1e-12)
+        assert math.isclose(d[s.goal_cell], s.optimal, rel_tol=1e-5)
+
+
+def test_no_corner_cutting():
+    # . # .
+    # . . .      (0,0)->(0,2): the diagonals through (1,1) squeeze past the blocked (0,1), so 4, not 2*sqrt2
+    free = np.array([[1, 0, 1], [1, 1, 1]], bool)
+    p = astar(free, (0, 0), (0, 2))
+    assert p.length == pytest.approx(4.0)
+    assert [tuple(c) for c in p.cells] == [(0, 0), (1, 0), (1, 1), (1, 2), (0, 2)]
+    assert astar(free, (0, 0), (1, 1)).length == pytest.approx(2.0)
+    assert grid_distances(free, (0, 0))[0, 2] == pytest.approx(4.0)
+    # . #
+    # # .        diagonal squeeze between two blocked cells is the only way: unreachable
+    checker = np.array([[1, 0], [0, 1]], bool)
+    assert astar(checker, (0, 0), (1, 1)) is None
+    assert np.isinf(grid_distances(checker, (0, 0))[1, 1])
+    # an allowed diagonal on an empty grid
+    assert astar(np.ones((3, 3), bool), (0, 0), (2, 2)).length == pytest.approx(2 * math.sqrt(2))
+
+
+def test_bad_endpoints_raise():
+    free = np.array([[1, 0], [1, 1]], bool)
+    for a, b in [((0, 1), (1, 1)), ((0, 0), (2, 0)), ((-1, 0), (1, 1))]:
+        with pytest.raises(ValueError):
+            astar(free, a, b)
+    with pytest.raises(ValueError):
+        grid_distances(free, (0, 1))
+    with pytest.raises(ValueError):
+        free_mask(np.zeros((2, 2)), 0.1, 0.05, mode="optimistic")
+
+
+def test_heuristic_admissible_random_grid():
+    rng = np.random.default_rng(7)
+    free = rng.random((60, 60)) > 0.3
+    cells = np.argwhere(free)
+    for _ in range(50):
+        a, b = (tuple(int(v) for v in cells[i]) for i in rng.choice(len(cells), 2, replace=False))
+        p, d = astar(free, a, b), grid_distances(free, a)[b]
+        if p is None:
+            assert np.isinf(d)
+        else:
+            assert p.length == pytest.approx(d, rel=1e-12)
+            assert p.expanded <= free.sum()
+
+
+def _scene(obstacles, start, goal, ws=(0.0, 6.0, 0.0, 4.0), radius=0.3):
+    return Scene.from_dict({
+        "workspace": dict(zip(("xmin", "xmax", "ymin", "ymax"), ws)),
+        "obstacles": [{"x": x, "y": y, "r": r} for x, y, r in obstacles],
+        "start": list(start), "goal": list(goal), "robot": {"kind": "ring", "radius": radius},
+    })
+
+
+def _exact_clearance(scene, pts):
+    return np.minimum(scene.point_clearance(pts), scene.workspace.boundary_distance(pts))
+
+
+def test_clearance_field_and_grid():
+    sc = _scene([(3.0, 2.0, 0.8)], (0.5, 2.0), (5.5, 2.0))
+    grid, clr = clearance_field(sc, 0.07)
+    xs, ys = np.meshgrid(*grid.centers())
+    assert clr.shape == (grid.ny, grid.nx) == xs.shape
+    assert np.allclose(clr, _exact_clearance(sc, np.stack([xs, ys], -1)))
+    # cells cover the workspace, centres inside it
+    assert grid.x0 > 0 and grid.x0 + (grid.nx - 1) * grid.h < 6 and grid.nx * grid.h >= 6 - 1e-12
+    rc = np.array([[0, 0], [3, 5]])
+    assert np.allclose(grid.center_of(rc)[1], grid.center_of(rc[1]))
+    assert grid.cell_of(grid.center_of((3, 5)) + 0.03) == (3, 5)
+    g0, c0 = clearance_field(_scene([], (1, 1), (2, 2)), 0.1)
+    assert np.isclose(c0.max(), 2.0 - 0.05) and (c0 > 0).all()
+
+
+def test_conservative_path_is_collision_free_and_near_optimal():
+    R, r = 0.8, 0.3
+    sc = _scene([(3.0, 2.0, R)], (0.5, 2.0), (5.5, 2.0), radius=r)
+    path = shortest_path(sc, r, h=0.05)
+    assert path is not None
+    assert np.array_equal(path.xy[0], sc.start) and np.array_equal(path.xy[-1], sc.goal)
+    seg = np.diff(path.xy, axis=0)
+    n = np.maximum(2, np.ceil(np.linalg.norm(seg, axis=1) / 0.001).astype(int))
+    dense = np.vstack([a + np.linspace(0, 1, k)[:, None] * d for a, d, k in zip(path.xy[:-1], seg, n)])
+    assert _exact_clearance(sc, dense).min() >= r - 1e-9
+    assert all(segment_clearance(sc, a, b) >= r - 1e-12 for a, b in zip(path.xy[:-1], path.xy[1:]))
+    # exact optimum: tangents to the inflated disc plus the arc between them
+    rho, L = R + r, 2.5
+    opt = 2 * math.sqrt(L**2 - rho**2) + rho * (math.pi - 2 * math.acos(rho / L))
+    assert opt - 1e-9 <= path.length <= opt * 1.02
+    assert path.length == pytest.approx(polyline_length(path.xy))
+    assert path.grid_length >= path.length - 2 * 0.05
+
+
+def _wall_scene(radius: float):
+    """Overlapping circles (R=0.3, spacing 0.4) across x=3, wall to wall, with one gap between surfaces 1.7 and 2.1."""
+    ys = [-0.2 + 0.4 * k for k in range(5)] + [2.4 + 0.4 * k for k in range(6)]  # ..., 1.4 | 2.4, ..., 4.4
+    return _scene([(3.0, y, 0.3) for y in ys], (1.0, 2.0), (5.0, 2.0), radius=radius)
+
+
+def test_narrow_gap_is_infeasible_in_liberal_mode():
+    sc = _wall_scene(0.3)  # gap 0.4 < 2 * 0.3, the only way through
+    assert shortest_path(sc, 0.3, h=0.05, mode="liberal") is None
+    assert shortest_path(sc, 0.3, h=0.05, mode="conservative") is None
+    # not vacuous: a disc with room to spare in the gap gets through it, in both modes (conservative needs
+    # a centre with clearance >= r + h sqrt2/2 near the saddle, whose clearance is 0.2: r = 0.12 leaves slack)
+    for mode in ("conservative", "liberal"):
+        p = shortest_path(sc, 0.12, h=0.05, mode=mode)
+        assert p is not None
+        i = np.searchsorted(p.xy[:, 0], 3.0)
+        y = np.interp(3.0, p.xy[i - 1 : i + 1, 0], p.xy[i - 1 : i + 1, 1])
+        assert 1.7 < y < 2.1
+        if mode == "conservative":
+            assert min(segment_clearance(sc, a, b) for a, b in zip(p.xy[:-1], p.xy[1:])) >= 0.12
