@@ -1,0 +1,77 @@
+"""Barrier potentials on a clearance ``d`` (metres), written once for every backend (see :mod:`ocp_snam.xp`).
+
+* IPC barrier (Li et al. 2020): ``b(d; dhat) = -(d - dhat)^2 log(d / dhat)`` on ``0 < d < dhat``, 0 beyond.
+  Its slope is ``b'(d) = -2 (d - dhat) log(d / dhat) - (d - dhat)^2 / d`` (<= 0), and ``b(dhat) = b'(dhat) = b''(dhat) = 0``.
+* log barrier ``-log d`` (prop:barrier_convergence), for the OCP relaxations.
+
+The clamped IPC used by the simulator keeps the paper's limits (values in [0, V_penalty], slopes in
+[-g_max, 0]) *without* breaking "force = -gradient": below the knee ``d_c`` where ``b'(d_c) = -g_max`` the
+barrier continues as the tangent line ``b(d_c) - g_max (d - d_c)``, through ``d = 0`` and into penetration,
+until it reaches ``V_penalty``. The clamped value is thus C^1, its derivative is the clamped slope, and a
+penetrating sample is still pushed out (a constant ``V_penalty`` inside would exert no force at all).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+
+from .config import BarrierSettings
+
+
+def ipc_raw(xp, d, dhat: float):
+    """Unclamped IPC barrier for ``0 < d``; 0 for ``d >= dhat``. ``d`` any shape; returns the same shape."""
+    x = xp.minimum(d, dhat)
+    return -((x - dhat) ** 2) * xp.log(x / dhat)
+
+
+def ipc_raw_slope(d: np.ndarray, dhat: float) -> np.ndarray:
+    """Hand-written ``b'(d)`` of :func:`ipc_raw` (numpy), ``d > 0``."""
+    x = np.minimum(d, dhat)
+    return -2.0 * (x - dhat) * np.log(x / dhat) - (x - dhat) ** 2 / x
+
+
+@lru_cache(maxsize=64)
+def ipc_knee(dhat: float, g_max: float) -> tuple[float, float]:
+    """The clearance ``d_c`` (m) where ``b'(d_c) = -g_max``, and ``b(d_c)``. Bisection in log d."""
+    lo, hi = 1e-14 * dhat, dhat * (1 - 1e-12)
+    if -ipc_raw_slope(np.array(lo), dhat) < g_max:
+        return lo, float(ipc_raw(np, np.array(lo), dhat))
+    for _ in range(200):
+        mid = math.sqrt(lo * hi)
+        if -ipc_raw_slope(np.array(mid), dhat) > g_max:
+            lo = mid
+        else:
+            hi = mid
+    d_c = math.sqrt(lo * hi)
+    return d_c, float(ipc_raw(np, np.array(d_c), dhat))
+
+
+def ipc_barrier(xp, d, bs: BarrierSettings):
+    """Clamped IPC barrier (see module doc). ``d``: clearances of any shape; returns the same shape."""
+    d_c, b_c = ipc_knee(bs.dhat, bs.g_max)
+    x = xp.clip(d, d_c, bs.dhat)  # keeps log() finite on every branch, so torch's where() has finite gradients
+    inner = -((x - bs.dhat) ** 2) * xp.log(x / bs.dhat)
+    tangent = xp.minimum(b_c - bs.g_max * (d - d_c), bs.v_penalty)
+    return xp.where(d >= bs.dhat, 0.0 * d, xp.where(d >= d_c, inner, tangent))
+
+
+def ipc_barrier_slope(d: np.ndarray, bs: BarrierSettings) -> np.ndarray:
+    """Hand-written derivative of :func:`ipc_barrier` with respect to ``d`` (numpy)."""
+    d_c, b_c = ipc_knee(bs.dhat, bs.g_max)
+    x = np.clip(d, d_c, bs.dhat)
+    inner = -2.0 * (x - bs.dhat) * np.log(x / bs.dhat) - (x - bs.dhat) ** 2 / x
+    tangent = np.where(b_c - bs.g_max * (d - d_c) < bs.v_penalty, -bs.g_max, 0.0)
+    return np.where(d >= bs.dhat, 0.0, np.where(d >= d_c, inner, tangent))
+
+
+def log_barrier(xp, d):
+    """``-log d`` on ``d > 0`` (prop:barrier_convergence's phi)."""
+    return -xp.log(d)
+
+
+def log_barrier_slope(d: np.ndarray) -> np.ndarray:
+    """Derivative ``-1/d`` of :func:`log_barrier`."""
+    return -1.0 / np.asarray(d, float)

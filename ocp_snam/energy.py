@@ -1,0 +1,287 @@
+"""The surrogate potential R(q; eta) of eq. impl:surrogate_energy, written once for every backend.
+
+    R(q; eta) = E_sensor + beta E_goal + lambda E_obj + sum_i alpha_i B_i(q)
+
+* ``E_goal = |c - x_g|^2`` within ``goal_saturation`` of the goal, continued linearly (Huber) beyond it, so that
+  a far goal does not command an unbounded force (an intra-term parameter omega_g of the paper).
+* ``E_obj = k_bulk/2 (A(s) - A(s_target))^2`` with ``A(s) = s^2 A_ref`` and the clearance-dependent target
+  ``s_target = s0 + (1 - s0) tanh(delta max(d_min, 0))`` (eq. def:radius:target), ``s0 = s_min``. ``d_min`` is the
+  minimum sample-obstacle clearance at q and is differentiated through (a.e.), so that the force is exactly
+  ``-grad R`` and the flow is Hamiltonian.
+* ``B_i(q) = w_i sum_j omega_j ell_j b(d_ji)``: the arc-length quadrature of the clamped IPC barrier along the
+  ring boundary (for the point agent ``B_i = w_i b(d_i)`` with ``d_i = |c - c_i| - r_i - r_robot``).
+* ``E_sensor = y^T S y`` with ``y = c - y_anchor``: the sensor configuration is the offset of the robot from the
+  centre of its last sensing window (docs/conventions.md).
+
+The generic functions take a backend ``xp`` (:mod:`ocp_snam.xp`). :class:`RingModel` and :class:`PointModel`
+also provide a fast numpy ``value_grad`` with a hand-written gradient, checked against finite differences and
+against CasADi and torch in ``tests/unit/test_energy_backends.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .barriers import ipc_barrier, ipc_barrier_slope
+from .config import BarrierSettings, RingSettings
+from .ring import RingGeometry
+from .xp import NumpyOps
+
+_NP = NumpyOps()
+
+
+# --------------------------------------------------------------------------- generic terms (any backend)
+
+def goal_energy(xp, c0, c1, goal, saturation: float = math.inf):
+    """Goal attraction for a centre ``(c0, c1)`` and goal (2,), in m^2; Huber beyond ``saturation`` (m)."""
+    e0, e1 = c0 - float(goal[0]), c1 - float(goal[1])
+    r2 = e0 * e0 + e1 * e1
+    if not math.isfinite(saturation):
+        return r2
+    a = float(saturation)
+    n = xp.sqrt(xp.maximum(r2, a * a))  # >= a, so sqrt stays differentiable on the unused branch
+    return xp.where(r2 <= a * a, r2, 2.0 * a * n - a * a)
+
+
+def scale_target(xp, d_min, s0: float, delta: float):
+    """``s_target = s0 + (1 - s0) tanh(delta max(d_min, 0))`` (eq. def:radius:target); dimensionless."""
+    return s0 + (1.0 - s0) * xp.tanh(delta * xp.maximum(d_min, 0.0))
+
+
+def bulk_energy(xp, s, d_min, A_ref: float, k_bulk: float, s0: float, delta: float):
+    """``k_bulk/2 (A(s) - A(s_target))^2`` with ``A(s) = s^2 A_ref`` (m^2)."""
+    st = scale_target(xp, d_min, s0, delta)
+    return 0.5 * k_bulk * (A_ref * (s * s - st * st)) ** 2
+
+
+def sensor_energy(xp, y, S):
+    """Sensor configuration cost ``y^T S y`` for the (2,) offset ``y`` and a constant (2, 2) ``S``."""
+    return xp.quad(y, S)
+
+
+@dataclass(frozen=True)
+class Terms:
+    """Weighted potential terms; ``total`` is R. Module potentials (eq. module_potentials) are
+    ``R_y = sensor + barrier``, ``R_f = goal + barrier``, ``R_o = obj + barrier``."""
+
+    sensor: object
+    goal: object
+    obj: object
+    barrier: object
+
+    @property
+    def total(self):
+        return self.sensor + self.goal + self.obj + self.barrier
+
+
+def _sensor_matrix(sensor_S) -> np.ndarray:
+    S = np.asarray(sensor_S, float)
+    return S * np.eye(2) if S.ndim == 0 else S
+
+
+def _sensor_term(xp, q, anchor, sensor_S):
+    if not np.any(sensor_S):
+        return 0.0 * q[0]
+    if anchor is None:
+        raise ValueError("a nonzero sensor weight needs the sensor anchor (2,)")
+    return sensor_energy(xp, xp.vec(q[0] - float(anchor[0]), q[1] - float(anchor[1])), _sensor_matrix(sensor_S))
+
+
+def _sensor_grad(q, anchor, sensor_S):
+    """Value and (2,) gradient of the sensor term (numpy)."""
+    if not np.any(sensor_S):
+        return 0.0, np.zeros(2)
+    if anchor is None:
+        raise ValueError("a nonzero sensor weight needs the sensor anchor (2,)")
+    S = _sensor_matrix(sensor_S)
+    y = np.asarray(q[:2], float) - np.asarray(anchor, float)
+    return float(y @ S @ y), (S + S.T) @ y
+
+
+# --------------------------------------------------------------------------- ring
+
+@dataclass(frozen=True, eq=False)
+class RingModel:
+    """The hyperelastic ring's energy: ``q = (c_x, c_y, s)``; obstacles ``obs`` (C, 4) rows ``(x, y, r, w)``."""
+
+    geom: RingGeometry
+    ring: RingSettings
+    barrier: BarrierSettings
+    nq: int = 3
+
+    @classmethod
+    def make(cls, r_robot: float, ring: RingSettings | None = None, barrier: BarrierSettings | None = None) -> "RingModel":
+        ring = ring or RingSettings()
+        return cls(RingGeometry.make(r_robot, ring.n_ctrl, ring.K), ring, barrier or BarrierSettings())
+
+    @property
+    def mass(self) -> np.ndarray:
+        """Diagonal of M = diag(M_o, M_o, M_s)."""
+        return np.array([self.ring.M_o, self.ring.M_o, self.ring.M_s])
+
+    # ---- generic expression (numpy / CasADi / torch)
+    def clearances(self, xp, q, obs: np.ndarray):
+        """Sample-obstacle clearances ``d_ji = |X_j - c_i| - r_i`` (K, C) on backend ``xp``."""
+        X0 = self.geom.X0
+        Xx = q[0] + q[2] * xp.const(X0[:, 0])
+        Xy = q[1] + q[2] * xp.const(X0[:, 1])
+        dx = xp.outer_sub(Xx, xp.const(obs[:, 0]))
+        dy = xp.outer_sub(Xy, xp.const(obs[:, 1]))
+        return xp.sub_row(xp.sqrt(dx * dx + dy * dy), obs[:, 2])
+
+    def terms(self, xp, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf) -> Terms:
+        """Weighted terms of R(q; eta) on backend ``xp``; ``alpha`` (C,) may be symbolic."""
+        g = self.ring
+        goal_e = goal_energy(xp, q[0], q[1], goal, goal_saturation)
+        if len(obs):
+            d = self.clearances(xp, q, obs)
+            per_obs = xp.wsum_rows(self.geom.quad_w, ipc_barrier(xp, d, self.barrier)) * q[2]
+            bar = xp.dot(per_obs, xp.const(obs[:, 3]) * alpha)
+            d_min = xp.amin(d)
+        else:
+            bar, d_min = 0.0 * q[0], math.inf
+        obj = bulk_energy(xp, q[2], d_min, self.geom.A_ref, g.k_bulk, g.s_min, g.delta)
+        return Terms(_sensor_term(xp, q, anchor, sensor_S), beta * goal_e, lam * obj, bar)
+
+    # ---- fast numpy value and hand-written gradient
+    def value_grad(self, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf):
+        """R(q; eta), its gradient (3,) and the minimum clearance d_min (m, +inf without obstacles), with numpy.
+
+        Exact: obstacles that can neither be within ``dhat`` of a sample nor hold the minimum clearance
+        are skipped, and only sample-obstacle pairs inside ``dhat`` enter the barrier sum."""
+        q = np.asarray(q, float)
+        cx, cy, s = q
+        grad = np.zeros(3)
+        # goal
+        e = np.array([cx - goal[0], cy - goal[1]])
+        r2 = e @ e
+        a = goal_saturation
+        if r2 <= a * a:
+            val = beta * r2
+            grad[:2] = 2.0 * beta * e
+        else:
+            n = math.sqrt(r2)
+            val = beta * (2.0 * a * n - a * a)
+            grad[:2] = 2.0 * beta * a * e / n
+        sv, sg = _sensor_grad(q, anchor, sensor_S)
+        val += sv
+        grad[:2] += sg
+        # barrier and the clearance for the scale target, on the candidate obstacles only
+        d_min, n_min, x0_min = math.inf, None, None
+        if len(obs):
+            geo = self.geom
+            dc = np.hypot(obs[:, 0] - cx, obs[:, 1] - cy)
+            lower = dc - obs[:, 2] - s * geo.rho_max       # no sample is closer than this
+            upper = dc - obs[:, 2] - s * geo.rho_min       # some sample is at least this close
+            cand = np.flatnonzero((lower < self.barrier.dhat) | (lower <= upper.min()))
+            if cand.size:
+                ob = obs[cand]
+                X = q[:2] + s * geo.X0                      # (K, 2)
+                dx = X[:, 0:1] - ob[:, 0]
+                dy = X[:, 1:2] - ob[:, 1]
+                dist = np.sqrt(dx * dx + dy * dy)           # (K, m)
+                d = dist - ob[:, 2]
+                jmin = np.argmin(d)
+                jk, ik = divmod(int(jmin), d.shape[1])
+                d_min = float(d[jk, ik])
+                n_min = np.array([dx[jk, ik], dy[jk, ik]]) / dist[jk, ik]
+                x0_min = geo.X0[jk]
+                act_j, act_i = np.nonzero(d < self.barrier.dhat)
+                if act_j.size:
+                    da = d[act_j, act_i]
+                    bvals = ipc_barrier(_NP, da, self.barrier)
+                    slope = ipc_barrier_slope(da, self.barrier)
+                    wq = geo.quad_w[act_j] * (ob[act_i, 3] * np.asarray(alpha, float)[cand][act_i] if np.ndim(alpha) else ob[act_i, 3] * alpha)
+                    val += s * (wq @ bvals)
+                    coef = s * wq * slope
+                    nx = dx[act_j, act_i] / dist[act_j, act_i]
+                    ny = dy[act_j, act_i] / dist[act_j, act_i]
+                    grad[0] += coef @ nx
+                    grad[1] += coef @ ny
+                    X0a = geo.X0[act_j]
+                    grad[2] += wq @ bvals + coef @ (nx * X0a[:, 0] + ny * X0a[:, 1])
+        # bulk
+        g = self.ring
+        A = self.geom.A_ref
+        dpos = max(d_min, 0.0)
+        th = math.tanh(g.delta * dpos) if math.isfinite(dpos) else 1.0
+        st = g.s_min + (1.0 - g.s_min) * th
+        gap = A * (s * s - st * st)
+        val += lam * 0.5 * g.k_bulk * gap * gap
+        grad[2] += lam * g.k_bulk * gap * 2.0 * A * s
+        if n_min is not None and d_min > 0.0:
+            dE_dd = lam * g.k_bulk * gap * (-2.0 * A * st) * (1.0 - g.s_min) * g.delta * (1.0 - th * th)
+            grad[:2] += dE_dd * n_min
+            grad[2] += dE_dd * (n_min @ x0_min)
+        return float(val), grad, d_min
+
+    def min_clearance(self, q, obs) -> float:
+        """min over samples and obstacles of d_ji (m); +inf without obstacles."""
+        if len(obs) == 0:
+            return math.inf
+        return float(self.clearances(_NP, np.asarray(q, float), obs).min())
+
+
+# --------------------------------------------------------------------------- point agent
+
+@dataclass(frozen=True, eq=False)
+class PointModel:
+    """A disc agent of radius ``r_robot`` (0 for a point): ``q = c``; ``d_i = |c - c_i| - r_i - r_robot``."""
+
+    r_robot: float
+    barrier: BarrierSettings
+    mass_value: float = 1.5
+    nq: int = 2
+
+    @property
+    def mass(self) -> np.ndarray:
+        return np.array([self.mass_value, self.mass_value])
+
+    def clearances(self, xp, q, obs):
+        """Agent-obstacle clearances (1, C)."""
+        dx = xp.outer_sub(xp.vec(q[0]), xp.const(obs[:, 0]))
+        dy = xp.outer_sub(xp.vec(q[1]), xp.const(obs[:, 1]))
+        return xp.sub_row(xp.sqrt(dx * dx + dy * dy), obs[:, 2] + self.r_robot)
+
+    def terms(self, xp, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf) -> Terms:
+        goal_e = goal_energy(xp, q[0], q[1], goal, goal_saturation)
+        if len(obs):
+            d = self.clearances(xp, q, obs)
+            per_obs = xp.wsum_rows(np.ones(1), ipc_barrier(xp, d, self.barrier))
+            bar = xp.dot(per_obs, xp.const(obs[:, 3]) * alpha)
+        else:
+            bar = 0.0 * q[0]
+        return Terms(_sensor_term(xp, q, anchor, sensor_S), beta * goal_e, 0.0 * q[0], bar)
+
+    def value_grad(self, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf):
+        """R(q; eta), its gradient (2,) and the minimum clearance (m), with numpy."""
+        q = np.asarray(q, float)
+        e = q - np.asarray(goal, float)
+        r2 = e @ e
+        a = goal_saturation
+        if r2 <= a * a:
+            val, grad = beta * r2, 2.0 * beta * e
+        else:
+            n = math.sqrt(r2)
+            val, grad = beta * (2.0 * a * n - a * a), 2.0 * beta * a * e / n
+        sv, sg = _sensor_grad(q, anchor, sensor_S)
+        val, grad = val + sv, grad + sg
+        if len(obs):
+            diff = q - obs[:, :2]
+            dist = np.sqrt((diff * diff).sum(1))
+            d = dist - obs[:, 2] - self.r_robot
+            act = d < self.barrier.dhat
+            if act.any():
+                wa = obs[act, 3] * (np.asarray(alpha, float)[act] if np.ndim(alpha) else alpha)
+                val += wa @ ipc_barrier(_NP, d[act], self.barrier)
+                grad = grad + (wa * ipc_barrier_slope(d[act], self.barrier)) @ (diff[act] / dist[act, None])
+            return float(val), grad, float(d.min())
+        return float(val), grad, math.inf
+
+    def min_clearance(self, q, obs) -> float:
+        if len(obs) == 0:
+            return math.inf
+        return float((np.linalg.norm(np.asarray(q, float) - obs[:, :2], axis=1) - obs[:, 2] - self.r_robot).min())
