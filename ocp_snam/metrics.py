@@ -1,0 +1,117 @@
+"""Episode metrics (DESIGN.md §2, subsec:metrics_protocol).
+
+* ``spl = S L_ref / max(L, L_ref)``; ``detour = L / L_ref`` on successes (NaN otherwise).
+* ``L_ref``: shortest path on the true map for the ring at its minimum admissible scale (a disc of radius
+  ``s_min r``), from the conservative grid A* with string pulling; the rigid-disc length is recorded beside it
+  (docs/conventions.md).
+* clearances are the minimum over boundary samples and obstacles at each step (negative = penetration);
+  ``collisions`` counts entries into penetration; ``barrier_violations`` is the fraction of steps whose
+  clearance is below ``d_safe``; ``smoothness`` is the mean absolute heading change per step (rad) over steps
+  that move; ``mapping_ratio`` is the exact area of the union of sensing windows over the workspace area.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .scene import Scene, Workspace
+
+
+def path_length(xy: np.ndarray) -> float:
+    """Polyline length (m) of an (N, 2) path."""
+    xy = np.asarray(xy, float)
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+
+
+def smoothness(xy: np.ndarray, min_step: float = 1e-6) -> float:
+    """Mean absolute heading change per step (rad) over steps longer than ``min_step`` (m)."""
+    d = np.diff(np.asarray(xy, float), axis=0)
+    d = d[np.linalg.norm(d, axis=1) > min_step]
+    if len(d) < 2:
+        return 0.0
+    h = np.arctan2(d[:, 1], d[:, 0])
+    dh = np.angle(np.exp(1j * np.diff(h)))
+    return float(np.mean(np.abs(dh)))
+
+
+def mapping_ratio(centres: np.ndarray, half: float, workspace: Workspace) -> float:
+    """Exact ``area(union_t W(q_t) ∩ workspace) / area(workspace)`` for square windows of half side ``half``.
+
+    ``centres`` (N, 2). Sweep over x-slabs; in a slab the active windows' y-intervals all have length 2 half,
+    so after sorting by start their clipped ends are sorted too and the union is a running sum.
+    """
+    c = np.asarray(centres, float).reshape(-1, 2)
+    if len(c) == 0:
+        return 0.0
+    c = np.unique(c, axis=0)
+    x_lo = np.clip(c[:, 0] - half, workspace.xmin, workspace.xmax)
+    x_hi = np.clip(c[:, 0] + half, workspace.xmin, workspace.xmax)
+    y_lo = np.clip(c[:, 1] - half, workspace.ymin, workspace.ymax)
+    y_hi = np.clip(c[:, 1] + half, workspace.ymin, workspace.ymax)
+    order = np.argsort(c[:, 1], kind="stable")
+    x_lo, x_hi, y_lo, y_hi = x_lo[order], x_hi[order], y_lo[order], y_hi[order]
+    xs = np.unique(np.r_[x_lo, x_hi])
+    area = 0.0
+    for a, b in zip(xs[:-1], xs[1:]):
+        act = (x_lo <= a) & (x_hi >= b)
+        if not act.any():
+            continue
+        lo, hi = y_lo[act], y_hi[act]
+        prev = np.maximum.accumulate(np.r_[-np.inf, hi[:-1]])
+        area += (b - a) * float(np.sum(np.maximum(hi - np.maximum(lo, prev), 0.0)))
+    return area / workspace.area
+
+
+def reference_lengths(scene: Scene, s_min: float, h: float = 0.05) -> tuple[float, float]:
+    """``(L_ref, L_rigid)`` in metres: shortest paths for discs of radius ``s_min r`` and ``r`` (NaN if none).
+
+    Uses the lengths the scene generator recorded in ``scene.meta`` when present (same definition)."""
+    from .astar import shortest_path
+
+    meta = scene.meta or {}
+    r = scene.robot_radius
+    r_min = s_min * r if scene.robot_kind == "ring" else r
+    if "L_ref" in meta and meta.get("certified_radius") is not None and abs(meta["certified_radius"] - r_min) < 1e-12:
+        l_ref = meta["L_ref"]
+    else:
+        path = shortest_path(scene, r_min, h, "conservative")
+        l_ref = path.length if path is not None else math.nan
+    if "L_rigid" in meta:
+        l_rigid = meta["L_rigid"] if meta["L_rigid"] is not None else math.nan
+    else:
+        path = shortest_path(scene, r, h, "conservative")
+        l_rigid = path.length if path is not None else math.nan
+    return float(l_ref), float(l_rigid)
+
+
+def episode_metrics(episode, scene: Scene, L_ref: float, L_rigid: float = math.nan, d_safe: float = 0.02,
+                    window_half: float = 1.0) -> dict:
+    """The metrics.json dictionary of one episode (lengths in m, angles in rad, times in s)."""
+    xy = episode.q[:, :2]
+    L = path_length(xy)
+    success = bool(episode.success)
+    clr = np.asarray(episode.clearance, float)
+    finite = np.isfinite(clr)
+    pen = clr < 0.0
+    collisions = int(np.sum(pen[1:] & ~pen[:-1]) + pen[0]) if len(pen) else 0
+    spl = float(L_ref / max(L, L_ref)) if success and math.isfinite(L_ref) and L_ref > 0 else 0.0
+    return {
+        "success": success,
+        "status": episode.status,
+        "spl": spl,
+        "detour": float(L / L_ref) if success and math.isfinite(L_ref) and L_ref > 0 else math.nan,
+        "path_length": L,
+        "L_ref": L_ref,
+        "L_rigid": L_rigid,
+        "min_clearance": float(clr[finite].min()) if finite.any() else math.inf,
+        "mean_clearance": float(clr[finite].mean()) if finite.any() else math.inf,
+        "collisions": collisions,
+        "barrier_violations": float(np.mean(clr < d_safe)) if len(clr) else 0.0,
+        "mapping_ratio": mapping_ratio(xy, window_half, scene.workspace),
+        "smoothness": smoothness(xy),
+        "steps": int(episode.steps),
+        "wall_time_s": float(episode.wall_time_s),
+        "min_scale": float(episode.q[:, 2].min()) if episode.q.shape[1] > 2 else math.nan,
+    }

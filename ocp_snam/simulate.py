@@ -1,0 +1,142 @@
+"""Episode simulation: a weight policy drives the port-Hamiltonian robot towards a straight-line goal.
+
+Termination (subsec:termination): goal reached ``|c - x_g| < eps_goal``; timeout ``n >= n_max``; penetration
+(any boundary sample inside any obstacle of the *true* map); leaving the workspace; stuck (the centre moved
+less than ``eps_stuck`` over ``stuck_window`` steps). Staging and local sensing come with the stage manager;
+here the energy's barrier terms see the obstacles handed to it by ``known_obstacles`` (default: the true map;
+barriers are local, so only obstacles within ``dhat`` of the boundary exert a force).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .config import Settings
+from .dynamics import PortParams, kinetic, leapfrog, symplectic_euler
+from .energy import PointModel, RingModel
+from .policy import Context, FixedWeights, WeightPolicy
+from .scene import Scene
+
+STATUSES = ("goal", "timeout", "collision", "out_of_bounds", "stuck")
+
+
+def make_model(scene: Scene, settings: Settings):
+    """The robot model of a scene: :class:`RingModel` or :class:`PointModel`."""
+    if scene.robot_kind == "ring":
+        return RingModel.make(scene.robot_radius, settings.ring, settings.barrier)
+    return PointModel(scene.robot_radius, settings.barrier, settings.ring.M_o)
+
+
+def initial_state(scene: Scene, model) -> tuple[np.ndarray, np.ndarray]:
+    """``q0`` (the start, at rest scale s = 1 for the ring) and ``p0 = 0``."""
+    q0 = np.r_[scene.start, 1.0] if model.nq == 3 else np.array(scene.start, float)
+    return q0, np.zeros(model.nq)
+
+
+@dataclass
+class Episode:
+    """A rollout: states, energies and the parameter history, one row per step n = 0..N.
+
+    ``q, p``: (N+1, nq); ``t``: (N+1,) s; ``H``: total Hamiltonian (J); ``clearance``: true-map minimum
+    sample clearance (m); ``beta, lam, mu``: (N+1,); ``u_f``: (N+1, 2); ``alpha``: list of (C_n,) arrays.
+    The parameters in row n are those used for the step n -> n+1 (the last row repeats the previous one).
+    """
+
+    q: np.ndarray
+    p: np.ndarray
+    t: np.ndarray
+    H: np.ndarray
+    clearance: np.ndarray
+    beta: np.ndarray
+    lam: np.ndarray
+    mu: np.ndarray
+    u_f: np.ndarray
+    alpha: list
+    status: str
+    wall_time_s: float
+    goal: np.ndarray
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.t) - 1
+
+    @property
+    def success(self) -> bool:
+        return self.status == "goal"
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The history as plain arrays (for ``trajectory.npz``)."""
+        C = max((len(a) for a in self.alpha), default=0)
+        alpha = np.full((len(self.alpha), C), np.nan)
+        for n, a in enumerate(self.alpha):
+            alpha[n, : len(a)] = a
+        return dict(q=self.q, p=self.p, t=self.t, H=self.H, clearance=self.clearance, beta=self.beta,
+                    lam=self.lam, mu=self.mu, u_f=self.u_f, alpha=alpha)
+
+
+def _out_of_bounds(scene: Scene, model, q) -> bool:
+    ws = scene.workspace
+    ext = q[2] * model.geom.rho_max if model.nq == 3 else model.r_robot
+    return q[0] - ext < ws.xmin or q[0] + ext > ws.xmax or q[1] - ext < ws.ymin or q[1] + ext > ws.ymax
+
+
+def simulate(
+    scene: Scene,
+    policy: WeightPolicy | None = None,
+    settings: Settings | None = None,
+    known_obstacles: Callable[[int, np.ndarray], np.ndarray] | None = None,
+    model=None,
+) -> Episode:
+    """Run one episode of ``scene`` under ``policy`` (default :class:`FixedWeights`) and return it."""
+    settings = settings or Settings()
+    sim, ws = settings.sim, settings.weights
+    policy = policy or FixedWeights(ws)
+    model = model or make_model(scene, settings)
+    obs_true = scene.obstacles
+    m_inv = 1.0 / model.mass
+    q, p = initial_state(scene, model)
+    goal = np.asarray(scene.goal, float)
+    gamma_s = settings.ring.gamma_s
+    step_fn = {"symplectic_euler": symplectic_euler, "leapfrog": leapfrog}.get(sim.integrator)
+    if step_fn is None:
+        raise ValueError(f"unknown integrator {sim.integrator!r}")
+
+    Q, P, T, Hs, CL, BE, LA, MU, UF, AL = [], [], [], [], [], [], [], [], [], []
+    status = "timeout"
+    t0 = time.perf_counter()
+    start_c = q[:2].copy()
+    for n in range(sim.n_max + 1):
+        obs = obs_true if known_obstacles is None else known_obstacles(n, q)
+        w = policy(Context(q, p, goal, obs, n, n * sim.tau))
+        kw = dict(beta=w.beta, lam=w.lam, alpha=w.alpha, goal=goal, goal_saturation=ws.goal_saturation)
+        R, g, d_known = model.value_grad(q, obs, **kw)
+        clr = d_known if obs is obs_true else model.min_clearance(q, obs_true)
+        Q.append(q), P.append(p), T.append(n * sim.tau), Hs.append(kinetic(p, m_inv) + R), CL.append(clr)
+        BE.append(w.beta), LA.append(w.lam), MU.append(w.mu), UF.append(np.asarray(w.u_f, float)), AL.append(np.asarray(w.alpha, float))
+        if np.hypot(*(q[:2] - goal)) < sim.eps_goal:
+            status = "goal"
+            break
+        if clr < 0.0:
+            status = "collision"
+            break
+        if _out_of_bounds(scene, model, q):
+            status = "out_of_bounds"
+            break
+        if n >= sim.stuck_window and np.hypot(*(q[:2] - Q[n - sim.stuck_window][:2])) < sim.eps_stuck:
+            status = "stuck"
+            break
+        if n == sim.n_max:
+            break
+        port = PortParams.frame(model.nq, w.mu, w.u_f, gamma_s)
+        grad = lambda qq, _g=g, _q=q: _g if qq is _q else model.value_grad(qq, obs, **kw)[1]
+        out = step_fn(q, p, grad, m_inv, sim.tau, port)
+        q, p = out[0], out[1]
+    del start_c
+    return Episode(np.array(Q), np.array(P), np.array(T), np.array(Hs), np.array(CL), np.array(BE), np.array(LA),
+                   np.array(MU), np.array(UF), AL, status, time.perf_counter() - t0, goal)
