@@ -51,7 +51,7 @@ def ipc_knee(dhat: float, g_max: float) -> tuple[float, float]:
 
 def ipc_barrier(xp, d, bs: BarrierSettings):
     """Clamped IPC barrier (see module doc). ``d``: clearances of any shape; returns the same shape."""
-    d_c, b_c = ipc_knee(bs.dhat, bs.g_max)
+    d_c, b_c = bs.knee
     x = xp.clip(d, d_c, bs.dhat)  # keeps log() finite on every branch, so torch's where() has finite gradients
     inner = -((x - bs.dhat) ** 2) * xp.log(x / bs.dhat)
     tangent = xp.minimum(b_c - bs.g_max * (d - d_c), bs.v_penalty)
@@ -60,11 +60,31 @@ def ipc_barrier(xp, d, bs: BarrierSettings):
 
 def ipc_barrier_slope(d: np.ndarray, bs: BarrierSettings) -> np.ndarray:
     """Hand-written derivative of :func:`ipc_barrier` with respect to ``d`` (numpy)."""
-    d_c, b_c = ipc_knee(bs.dhat, bs.g_max)
+    d_c, b_c = bs.knee
     x = np.clip(d, d_c, bs.dhat)
     inner = -2.0 * (x - bs.dhat) * np.log(x / bs.dhat) - (x - bs.dhat) ** 2 / x
     tangent = np.where(b_c - bs.g_max * (d - d_c) < bs.v_penalty, -bs.g_max, 0.0)
     return np.where(d >= bs.dhat, 0.0, np.where(d >= d_c, inner, tangent))
+
+
+def ipc_value_slope(d: np.ndarray, bs: BarrierSettings, d_min: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`ipc_barrier` and :func:`ipc_barrier_slope` together (numpy), sharing the logarithm.
+
+    The simulator's hot path; ``d_min`` (= d.min(), if known) skips the tangent branch when no entry needs it.
+    Tested against both."""
+    d_c, b_c = bs.knee
+    x = np.minimum(np.maximum(d, d_c), bs.dhat)
+    t = x - bs.dhat
+    lg = np.log(x * (1.0 / bs.dhat))
+    tt = t * t
+    val = -tt * lg
+    slope = -2.0 * t * lg - tt / x
+    if (d.min() if d_min is None else d_min) < d_c:
+        below = d < d_c
+        tangent = b_c - bs.g_max * (d[below] - d_c)
+        val[below] = np.minimum(tangent, bs.v_penalty)
+        slope[below] = np.where(tangent < bs.v_penalty, -bs.g_max, 0.0)
+    return val, slope
 
 
 def log_barrier(xp, d):

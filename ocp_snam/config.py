@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field, fields
+from functools import cached_property
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -24,6 +25,13 @@ class BarrierSettings:
     dhat: float = 0.3          # m, barrier activation distance (paper: 0.28--1.0)
     g_max: float = 200.0       # |b'| clamp
     v_penalty: float = 200.0   # value clamp, reached only deep inside an obstacle
+
+    @cached_property
+    def knee(self) -> tuple[float, float]:
+        """``(d_c, b(d_c))``: where the IPC slope reaches ``-g_max`` (see :func:`ocp_snam.barriers.ipc_knee`)."""
+        from .barriers import ipc_knee
+
+        return ipc_knee(self.dhat, self.g_max)
 
 
 @dataclass(frozen=True)

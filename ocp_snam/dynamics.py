@@ -17,61 +17,58 @@ callable returning grad_q R on the same backend, so CasADi can differentiate the
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from .energy import RingModel, Terms
-from .xp import NumpyOps
-
-_NP = NumpyOps()
+from .energy import Terms
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PortParams:
-    """Non-conservative parts of one step: damping diagonal (nq,) and port force on the frame (2,)."""
+    """Non-conservative parts of one step: the damping diagonal ``Gamma`` (nq,) and the port force
+    ``G u_f`` (nq,) (the frame's two entries carry ``u_f``, the rest are 0)."""
 
     damping: np.ndarray
-    u_f: np.ndarray
+    force: np.ndarray
 
     @classmethod
     def frame(cls, nq: int, mu: float, u_f=(0.0, 0.0), gamma_s: float = 0.0) -> "PortParams":
-        """``Gamma(mu)`` for an ``nq``-dimensional configuration whose first two entries are the frame."""
-        damp = np.zeros(nq)
+        """``Gamma(mu) = blkdiag(mu I_2, gamma_s)`` and ``G u_f`` for a configuration whose first two entries
+        are the frame (eq. impl:block_selectors)."""
+        damp = np.full(nq, float(gamma_s))
         damp[:2] = mu
-        if nq > 2:
-            damp[2:] = gamma_s
-        return cls(damp, np.asarray(u_f, float))
-
-    def port_force(self, nq: int) -> np.ndarray:
-        """``G u_f`` (nq,)."""
-        f = np.zeros(nq)
-        f[:2] = self.u_f
-        return f
+        force = np.zeros(nq)
+        force[:2] = u_f
+        return cls(damp, force)
 
 
 def symplectic_euler(q, p, grad: Callable, m_inv, tau: float, port: PortParams | None = None):
     """One symplectic-Euler step; returns ``(q+, p+)``. ``m_inv`` is the diagonal of M^-1 (nq,)."""
     g = grad(q)
-    p_new = p - tau * g
-    if port is not None:
-        p_new = p_new - tau * (port.damping * m_inv) * p + tau * port.port_force(len(m_inv))
+    if port is None:
+        p_new = p - tau * g
+    else:
+        p_new = p - tau * (g + port.damping * m_inv * p - port.force)
     return q + tau * m_inv * p_new, p_new
 
 
 def leapfrog(q, p, grad: Callable, m_inv, tau: float, port: PortParams | None = None, g0=None):
     """One Stormer-Verlet (kick-drift-kick) step; returns ``(q+, p+, grad at q+)``.
 
-    ``g0`` is grad R(q) if the caller has it (saves one evaluation per step)."""
+    ``g0`` is grad R(q) if the caller has it (saves one evaluation per step). With a port, damping and
+    port force enter both half kicks explicitly, evaluated at the momentum the kick starts from."""
     g = grad(q) if g0 is None else g0
-    nc = (lambda pp: tau / 2 * (port.port_force(len(m_inv)) - port.damping * m_inv * pp)) if port is not None else (lambda pp: 0.0)
-    p_half = p - tau / 2 * g + nc(p)
+    if port is None:
+        p_half = p - tau / 2 * g
+        q_new = q + tau * m_inv * p_half
+        g_new = grad(q_new)
+        return q_new, p_half - tau / 2 * g_new, g_new
+    p_half = p - tau / 2 * (g + port.damping * m_inv * p - port.force)
     q_new = q + tau * m_inv * p_half
     g_new = grad(q_new)
-    p_new = p_half - tau / 2 * g_new + nc(p_half)
-    return q_new, p_new, g_new
+    return q_new, p_half - tau / 2 * (g_new + port.damping * m_inv * p_half - port.force), g_new
 
 
 def kinetic(p, m_inv) -> float:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .barriers import ipc_barrier, ipc_barrier_slope
+from .barriers import ipc_barrier, ipc_barrier_slope, ipc_value_slope
 from .config import BarrierSettings, RingSettings
 from .ring import RingGeometry
 from .xp import NumpyOps
@@ -62,6 +62,24 @@ def sensor_energy(xp, y, S):
     return xp.quad(y, S)
 
 
+@dataclass(frozen=True, eq=False)
+class PreparedObstacles:
+    """Obstacle rows (C, 4) pre-split for the fast numpy path: complex centres, radii, weights."""
+
+    raw: np.ndarray
+    z: np.ndarray
+    r: np.ndarray
+    w: np.ndarray
+
+    @classmethod
+    def of(cls, obs: np.ndarray) -> "PreparedObstacles":
+        obs = np.asarray(obs, float).reshape(-1, 4)
+        return cls(obs, obs[:, 0] + 1j * obs[:, 1], obs[:, 2].copy(), obs[:, 3].copy())
+
+    def __len__(self) -> int:
+        return len(self.raw)
+
+
 @dataclass(frozen=True)
 class Terms:
     """Weighted potential terms; ``total`` is R. Module potentials (eq. module_potentials) are
@@ -82,8 +100,23 @@ def _sensor_matrix(sensor_S) -> np.ndarray:
     return S * np.eye(2) if S.ndim == 0 else S
 
 
+def _goal_value_grad(cx: float, cy: float, goal, beta: float, a: float):
+    """beta E_goal and its gradient (numpy/python floats): ``(value, dx, dy, 0.0)``."""
+    ex, ey = cx - float(goal[0]), cy - float(goal[1])
+    r2 = ex * ex + ey * ey
+    if r2 <= a * a:
+        return beta * r2, 2.0 * beta * ex, 2.0 * beta * ey, 0.0
+    n = math.sqrt(r2)
+    return beta * (2.0 * a * n - a * a), 2.0 * beta * a * ex / n, 2.0 * beta * a * ey / n, 0.0
+
+
+def _nonzero(S) -> bool:
+    """True if the sensor weight (a float or a (2, 2) matrix) is not zero."""
+    return bool(S) if isinstance(S, (int, float)) else bool(np.any(S))
+
+
 def _sensor_term(xp, q, anchor, sensor_S):
-    if not np.any(sensor_S):
+    if not _nonzero(sensor_S):
         return 0.0 * q[0]
     if anchor is None:
         raise ValueError("a nonzero sensor weight needs the sensor anchor (2,)")
@@ -92,7 +125,7 @@ def _sensor_term(xp, q, anchor, sensor_S):
 
 def _sensor_grad(q, anchor, sensor_S):
     """Value and (2,) gradient of the sensor term (numpy)."""
-    if not np.any(sensor_S):
+    if not _nonzero(sensor_S):
         return 0.0, np.zeros(2)
     if anchor is None:
         raise ValueError("a nonzero sensor weight needs the sensor anchor (2,)")
@@ -151,72 +184,57 @@ class RingModel:
         """R(q; eta), its gradient (3,) and the minimum clearance d_min (m, +inf without obstacles), with numpy.
 
         Exact: obstacles that can neither be within ``dhat`` of a sample nor hold the minimum clearance
-        are skipped, and only sample-obstacle pairs inside ``dhat`` enter the barrier sum."""
-        q = np.asarray(q, float)
-        cx, cy, s = q
-        grad = np.zeros(3)
-        # goal
-        e = np.array([cx - goal[0], cy - goal[1]])
-        r2 = e @ e
-        a = goal_saturation
-        if r2 <= a * a:
-            val = beta * r2
-            grad[:2] = 2.0 * beta * e
-        else:
-            n = math.sqrt(r2)
-            val = beta * (2.0 * a * n - a * a)
-            grad[:2] = 2.0 * beta * a * e / n
-        sv, sg = _sensor_grad(q, anchor, sensor_S)
-        val += sv
-        grad[:2] += sg
-        # barrier and the clearance for the scale target, on the candidate obstacles only
-        d_min, n_min, x0_min = math.inf, None, None
+        are skipped (their terms are exactly zero). The simulator's hot path: its cost is numpy call overhead,
+        so it works on complex (K, m) arrays with as few calls as possible."""
+        cx, cy, s = (float(v) for v in q)
+        val, gx, gy, gs = _goal_value_grad(cx, cy, goal, beta, goal_saturation)
+        if _nonzero(sensor_S):
+            sv, sg = _sensor_grad(q, anchor, sensor_S)
+            val, gx, gy = val + sv, gx + sg[0], gy + sg[1]
+        d_min = math.inf
         if len(obs):
-            geo = self.geom
-            dc = np.hypot(obs[:, 0] - cx, obs[:, 1] - cy)
-            lower = dc - obs[:, 2] - s * geo.rho_max       # no sample is closer than this
-            upper = dc - obs[:, 2] - s * geo.rho_min       # some sample is at least this close
-            cand = np.flatnonzero((lower < self.barrier.dhat) | (lower <= upper.min()))
-            if cand.size:
-                ob = obs[cand]
-                X = q[:2] + s * geo.X0                      # (K, 2)
-                dx = X[:, 0:1] - ob[:, 0]
-                dy = X[:, 1:2] - ob[:, 1]
-                dist = np.sqrt(dx * dx + dy * dy)           # (K, m)
-                d = dist - ob[:, 2]
-                jmin = np.argmin(d)
-                jk, ik = divmod(int(jmin), d.shape[1])
-                d_min = float(d[jk, ik])
-                n_min = np.array([dx[jk, ik], dy[jk, ik]]) / dist[jk, ik]
-                x0_min = geo.X0[jk]
-                act_j, act_i = np.nonzero(d < self.barrier.dhat)
-                if act_j.size:
-                    da = d[act_j, act_i]
-                    bvals = ipc_barrier(_NP, da, self.barrier)
-                    slope = ipc_barrier_slope(da, self.barrier)
-                    wq = geo.quad_w[act_j] * (ob[act_i, 3] * np.asarray(alpha, float)[cand][act_i] if np.ndim(alpha) else ob[act_i, 3] * alpha)
-                    val += s * (wq @ bvals)
-                    coef = s * wq * slope
-                    nx = dx[act_j, act_i] / dist[act_j, act_i]
-                    ny = dy[act_j, act_i] / dist[act_j, act_i]
-                    grad[0] += coef @ nx
-                    grad[1] += coef @ ny
-                    X0a = geo.X0[act_j]
-                    grad[2] += wq @ bvals + coef @ (nx * X0a[:, 0] + ny * X0a[:, 1])
-        # bulk
-        g = self.ring
-        A = self.geom.A_ref
+            geo, bs = self.geom, self.barrier
+            ob = obs if isinstance(obs, PreparedObstacles) else PreparedObstacles.of(obs)
+            cz = complex(cx, cy)
+            gap_c = np.abs(ob.z - cz) - ob.r
+            lower = gap_c - s * geo.rho_max                 # no sample is closer than this
+            # keep obstacles in barrier range, and those that may hold the minimum clearance
+            cand = np.flatnonzero(lower < max(bs.dhat, float((gap_c - s * geo.rho_min).min())))
+            diff = (cz + s * geo.Z0)[:, None] - ob.z[cand]   # (K, m) sample minus obstacle centre
+            dist = np.abs(diff)
+            d = dist - ob.r[cand]
+            k = int(d.argmin())
+            jk, ik = divmod(k, d.shape[1])
+            d_min = float(d[jk, ik])
+            if d_min > 0.0:
+                n_min = diff[jk, ik] / dist[jk, ik]
+                z0 = geo.Z0[jk]
+            if d_min < bs.dhat:
+                b, bp = ipc_value_slope(d, bs, d_min)
+                wa = ob.w[cand] * (alpha[cand] if np.ndim(alpha) else alpha)
+                qw = geo.quad_w
+                bar0 = float(qw @ b @ wa)
+                coef = (qw[:, None] * bp) * (s * wa)          # (k, m) d(barrier)/d(d_ji)
+                nrm = diff / dist
+                gz = np.vdot(coef, nrm)                       # coef is real: sum(coef * nrm)
+                val += s * bar0
+                gx += gz.real
+                gy += gz.imag
+                gs += bar0 + float(np.vdot(coef, (nrm.conj() * geo.Z0[:, None]).real))
+        # bulk energy with the clearance-dependent target (differentiated through d_min)
+        g, A = self.ring, self.geom.A_ref
         dpos = max(d_min, 0.0)
         th = math.tanh(g.delta * dpos) if math.isfinite(dpos) else 1.0
         st = g.s_min + (1.0 - g.s_min) * th
         gap = A * (s * s - st * st)
         val += lam * 0.5 * g.k_bulk * gap * gap
-        grad[2] += lam * g.k_bulk * gap * 2.0 * A * s
-        if n_min is not None and d_min > 0.0:
+        gs += lam * g.k_bulk * gap * 2.0 * A * s
+        if 0.0 < d_min < math.inf:
             dE_dd = lam * g.k_bulk * gap * (-2.0 * A * st) * (1.0 - g.s_min) * g.delta * (1.0 - th * th)
-            grad[:2] += dE_dd * n_min
-            grad[2] += dE_dd * (n_min @ x0_min)
-        return float(val), grad, d_min
+            gx += dE_dd * n_min.real
+            gy += dE_dd * n_min.imag
+            gs += dE_dd * (n_min.conjugate() * z0).real
+        return float(val), np.array([gx, gy, gs]), d_min
 
     def min_clearance(self, q, obs) -> float:
         """min over samples and obstacles of d_ji (m); +inf without obstacles."""
@@ -258,15 +276,10 @@ class PointModel:
 
     def value_grad(self, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf):
         """R(q; eta), its gradient (2,) and the minimum clearance (m), with numpy."""
+        obs = obs.raw if isinstance(obs, PreparedObstacles) else obs
         q = np.asarray(q, float)
-        e = q - np.asarray(goal, float)
-        r2 = e @ e
-        a = goal_saturation
-        if r2 <= a * a:
-            val, grad = beta * r2, 2.0 * beta * e
-        else:
-            n = math.sqrt(r2)
-            val, grad = beta * (2.0 * a * n - a * a), 2.0 * beta * a * e / n
+        val, gx, gy, _ = _goal_value_grad(float(q[0]), float(q[1]), goal, beta, goal_saturation)
+        grad = np.array([gx, gy])
         sv, sg = _sensor_grad(q, anchor, sensor_S)
         val, grad = val + sv, grad + sg
         if len(obs):

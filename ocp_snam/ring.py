@@ -53,6 +53,7 @@ class RingGeometry:
     A_ref: float         # rest area (m^2), shoelace over the samples
     rho_max: float       # max_j |X0_j| = r_robot
     rho_min: float       # min_j |X0_j|
+    Z0: np.ndarray       # (K,) complex X0[:, 0] + i X0[:, 1], for the fast numpy path
 
     @classmethod
     def make(cls, r_robot: float, n_ctrl: int = 20, K: int = 240) -> "RingGeometry":
@@ -69,7 +70,8 @@ class RingGeometry:
         x, y = X0[:, 0], X0[:, 1]
         area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
         rad = np.linalg.norm(X0, axis=1)
-        return cls(r_robot, n_ctrl, K, float(r_base), B, D, P0, X0, ell0, ell0 / K, float(area), float(rad.max()), float(rad.min()))
+        return cls(r_robot, n_ctrl, K, float(r_base), B, D, P0, X0, ell0, ell0 / K, float(area), float(rad.max()),
+                   float(rad.min()), X0[:, 0] + 1j * X0[:, 1])
 
     def boundary(self, q: np.ndarray) -> np.ndarray:
         """World boundary samples (K, 2) for ``q = (c_x, c_y, s)``."""

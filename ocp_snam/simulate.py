@@ -18,7 +18,7 @@ import numpy as np
 
 from .config import Settings
 from .dynamics import PortParams, kinetic, leapfrog, symplectic_euler
-from .energy import PointModel, RingModel
+from .energy import PointModel, PreparedObstacles, RingModel
 from .policy import Context, FixedWeights, WeightPolicy
 from .scene import Scene
 
@@ -110,12 +110,14 @@ def simulate(
     Q, P, T, Hs, CL, BE, LA, MU, UF, AL = [], [], [], [], [], [], [], [], [], []
     status = "timeout"
     t0 = time.perf_counter()
-    start_c = q[:2].copy()
+    prepared_true = PreparedObstacles.of(obs_true)
+    port, port_key = None, None
     for n in range(sim.n_max + 1):
         obs = obs_true if known_obstacles is None else known_obstacles(n, q)
+        prep = prepared_true if obs is obs_true else PreparedObstacles.of(obs)
         w = policy(Context(q, p, goal, obs, n, n * sim.tau))
         kw = dict(beta=w.beta, lam=w.lam, alpha=w.alpha, goal=goal, goal_saturation=ws.goal_saturation)
-        R, g, d_known = model.value_grad(q, obs, **kw)
+        R, g, d_known = model.value_grad(q, prep, **kw)
         clr = d_known if obs is obs_true else model.min_clearance(q, obs_true)
         Q.append(q), P.append(p), T.append(n * sim.tau), Hs.append(kinetic(p, m_inv) + R), CL.append(clr)
         BE.append(w.beta), LA.append(w.lam), MU.append(w.mu), UF.append(np.asarray(w.u_f, float)), AL.append(np.asarray(w.alpha, float))
@@ -133,10 +135,11 @@ def simulate(
             break
         if n == sim.n_max:
             break
-        port = PortParams.frame(model.nq, w.mu, w.u_f, gamma_s)
-        grad = lambda qq, _g=g, _q=q: _g if qq is _q else model.value_grad(qq, obs, **kw)[1]
+        key = (w.mu, float(w.u_f[0]), float(w.u_f[1]))
+        if key != port_key:
+            port, port_key = PortParams.frame(model.nq, w.mu, w.u_f, gamma_s), key
+        grad = lambda qq, _g=g, _q=q: _g if qq is _q else model.value_grad(qq, prep, **kw)[1]
         out = step_fn(q, p, grad, m_inv, sim.tau, port)
         q, p = out[0], out[1]
-    del start_c
     return Episode(np.array(Q), np.array(P), np.array(T), np.array(Hs), np.array(CL), np.array(BE), np.array(LA),
                    np.array(MU), np.array(UF), AL, status, time.perf_counter() - t0, goal)

@@ -1,0 +1,121 @@
+"""Benchmark: one ring step (K = 240 samples, C = 20 obstacles): energy, gradient and the symplectic-Euler update.
+
+The fast path (``RingModel.value_grad``: obstacle culling, complex (K, m) arrays) is timed beside a
+straightforward (K, C, 2)-broadcasting transcription of the same step, in the same process, on the same
+states: 200 collision-free ring states in a seeded 8 m x 8 m scene with 20 obstacles, half of them with an
+obstacle inside the barrier range. Prints the median microseconds per step for each and their ratio, after
+checking that both compute the same step.
+
+    python bench/ring_step.py [--states N] [--repeat R]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import timeit
+
+import numpy as np
+
+from ocp_snam.barriers import ipc_barrier, ipc_barrier_slope
+from ocp_snam.config import Settings
+from ocp_snam.dynamics import PortParams, symplectic_euler
+from ocp_snam.energy import PreparedObstacles, RingModel
+from ocp_snam.xp import NumpyOps
+
+NP = NumpyOps()
+
+
+def naive_value_grad(model: RingModel, q, obs, beta, lam, alpha, goal, goal_saturation):
+    """The same R and grad R, written the obvious way on (K, C, 2) arrays over every obstacle."""
+    geo, bs, g = model.geom, model.barrier, model.ring
+    c, s = q[:2], q[2]
+    X = c + s * geo.X0                                   # (K, 2)
+    diff = X[:, None, :] - obs[None, :, :2]              # (K, C, 2)
+    dist = np.linalg.norm(diff, axis=2)                  # (K, C)
+    d = dist - obs[None, :, 2]
+    b = ipc_barrier(NP, d, bs)
+    bp = ipc_barrier_slope(d, bs)
+    wa = obs[:, 3] * alpha
+    wq = geo.quad_w[:, None] * wa[None, :]               # (K, C)
+    nrm = diff / dist[:, :, None]                        # (K, C, 2)
+    val = s * np.sum(wq * b)
+    grad = np.zeros(3)
+    grad[:2] = s * np.einsum("kc,kcd->d", wq * bp, nrm)
+    grad[2] = np.sum(wq * b) + s * np.einsum("kc,kcd,kd->", wq * bp, nrm, geo.X0)
+    e = c - goal
+    r2 = e @ e
+    if r2 <= goal_saturation**2:
+        val += beta * r2
+        grad[:2] += 2 * beta * e
+    else:
+        n = math.sqrt(r2)
+        val += beta * (2 * goal_saturation * n - goal_saturation**2)
+        grad[:2] += 2 * beta * goal_saturation * e / n
+    jk, ik = np.unravel_index(np.argmin(d), d.shape)
+    d_min = d[jk, ik]
+    th = math.tanh(g.delta * max(d_min, 0.0))
+    st = g.s_min + (1 - g.s_min) * th
+    gap = geo.A_ref * (s * s - st * st)
+    val += lam * 0.5 * g.k_bulk * gap * gap
+    grad[2] += lam * g.k_bulk * gap * 2 * geo.A_ref * s
+    if d_min > 0:
+        dE = lam * g.k_bulk * gap * (-2 * geo.A_ref * st) * (1 - g.s_min) * g.delta * (1 - th * th)
+        grad[:2] += dE * nrm[jk, ik]
+        grad[2] += dE * nrm[jk, ik] @ geo.X0[jk]
+    return val, grad, d_min
+
+
+def make_states(model, obs, n, rng):
+    """``n`` collision-free states, half with an obstacle inside the barrier range."""
+    near, far = [], []
+    while len(near) < n // 2 or len(far) < n - n // 2:
+        q = np.r_[rng.uniform(0.6, 7.4, 2), rng.uniform(0.7, 1.0)]
+        dm = model.min_clearance(q, obs)
+        if dm <= 0:
+            continue
+        (near if dm < model.barrier.dhat else far).append(q)
+    return near[: n // 2] + far[: n - n // 2]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--states", type=int, default=200)
+    ap.add_argument("--repeat", type=int, default=200, help="steps timed per state and round")
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    st = Settings()
+    model = RingModel.make(0.4, st.ring, st.barrier)
+    obs = np.c_[rng.uniform(0, 8, (20, 2)), rng.uniform(0.2, 0.6, 20), np.ones(20)]
+    prep = PreparedObstacles.of(obs)
+    states = make_states(model, obs, args.states, rng)
+    w = st.weights
+    kw = dict(beta=w.beta, lam=w.lam, alpha=np.full(20, w.alpha), goal=np.array([7.0, 7.0]), goal_saturation=w.goal_saturation)
+    m_inv = 1.0 / model.mass
+    port = PortParams.frame(3, w.mu, (0.0, 0.0), st.ring.gamma_s)
+    p = np.array([0.3, -0.2, 0.05])
+
+    def fast(q):
+        g = model.value_grad(q, prep, **kw)[1]
+        return symplectic_euler(q, p, lambda _q: g, m_inv, st.sim.tau, port)
+
+    def naive(q):
+        g = naive_value_grad(model, q, obs, **kw)[1]
+        return symplectic_euler(q, p, lambda _q: g, m_inv, st.sim.tau, port)
+
+    worst = max(float(np.max(np.abs(np.r_[fast(q)] - np.r_[naive(q)]))) for q in states)
+    assert worst < 1e-10, f"fast and naive steps differ by {worst}"
+    t_fast, t_naive = [], []
+    for q in states:
+        t_fast.append(min(timeit.repeat(lambda: fast(q), number=args.repeat, repeat=3)) / args.repeat * 1e6)
+        t_naive.append(min(timeit.repeat(lambda: naive(q), number=args.repeat, repeat=3)) / args.repeat * 1e6)
+    t_fast, t_naive = np.array(t_fast), np.array(t_naive)
+    half = len(states) // 2
+    print(f"ring step, K={model.geom.K}, C={len(obs)}, {len(states)} states (max |fast - naive| = {worst:.1e})")
+    print(f"  fast   median {np.median(t_fast):8.1f} us  (in barrier range {np.median(t_fast[:half]):.1f}, free {np.median(t_fast[half:]):.1f})")
+    print(f"  naive  median {np.median(t_naive):8.1f} us  (in barrier range {np.median(t_naive[:half]):.1f}, free {np.median(t_naive[half:]):.1f})")
+    print(f"  speed-up (median naive / median fast): {np.median(t_naive) / np.median(t_fast):.2f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,182 @@
+"""The ``ocp-snam`` command line (DESIGN.md §3).
+
+Bad input exits with status 2 and one line ``error: <field>: <what is wrong>``; nothing is written then.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+METHODS = ("fixed",)
+
+
+def _settings(args):
+    from .config import build
+
+    return build(getattr(args, "config", None), getattr(args, "set", None) or [])
+
+
+def _add_settings_args(p):
+    p.add_argument("--config", help="JSON/YAML settings file")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting, e.g. sim.tau=0.02")
+
+
+def run_episode(scene, method: str, settings, out: Path | None = None, title: str | None = None) -> dict:
+    """Simulate ``scene`` with ``method`` and return its metrics; with ``out``, write the episode files there:
+    ``metrics.json``, ``trajectory.npz`` (states, energies, parameter history) and ``rollout.png``."""
+    from .io import atomic_path, write_json
+    from .metrics import episode_metrics, reference_lengths
+    from .plotting import plot_rollout
+    from .simulate import make_model, simulate
+
+    if method not in METHODS:
+        raise InputError("--method", f"unknown method {method!r} (available: {', '.join(METHODS)})")
+    model = make_model(scene, settings)
+    episode = simulate(scene, settings=settings, model=model)
+    L_ref, L_rigid = reference_lengths(scene, settings.ring.s_min)
+    metrics = episode_metrics(episode, scene, L_ref, L_rigid, settings.sim.d_safe, settings.sim.window_half)
+    metrics["method"] = method
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "metrics.json", metrics)
+        with atomic_path(out / "trajectory.npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **episode.arrays())
+        plot_rollout(scene, episode, model, out / "rollout.png",
+                     title=title or f"{method}: {episode.status}, SPL {metrics['spl']:.2f}")
+    return metrics
+
+
+def cmd_navigate(args) -> int:
+    from .scene import Scene
+
+    if str(args.scene).lower().endswith(".png"):
+        raise InputError("scene", "dungeon maps are not supported yet; give a scene JSON file")
+    scene = Scene.load(args.scene)
+    settings = _settings(args)
+    if args.method not in METHODS:
+        raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(METHODS)})")
+    m = run_episode(scene, args.method, settings, Path(args.out))
+    print(_table([m], ["status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
+    return 0
+
+
+def cmd_scenes_generate(args) -> int:
+    from .scenegen import generate_scenes, split_settings
+
+    split_settings(args.split)  # validates the split name before anything is written
+    if args.n < 1:
+        raise InputError("--n", f"must be >= 1, got {args.n}")
+    if args.pairs < 1:
+        raise InputError("--pairs", f"must be >= 1, got {args.pairs}")
+    out = Path(args.out)
+    scenes = generate_scenes(args.split, args.n, args.seed, pairs_per_env=args.pairs)
+    out.mkdir(parents=True, exist_ok=True)
+    for sc in scenes:
+        sc.save(out / f"{args.split}_env{sc.meta['env_index']:04d}_pair{sc.meta['pair_index']:02d}.json")
+    rigid = sum(not sc.meta["rigid_feasible"] for sc in scenes)
+    print(f"wrote {len(scenes)} scenes to {out} ({rigid} rigid-infeasible)")
+    return 0
+
+
+def squeeze_scene():
+    """The embedded squeeze scene: a ring of rest radius 0.4 and a 0.6 m gap between two obstacles."""
+    from .scene import Scene
+
+    R = 0.8
+    return Scene.from_dict({
+        "workspace": {"xmin": 0.0, "xmax": 6.0, "ymin": 0.0, "ymax": 4.0},
+        "obstacles": [{"x": 3.0, "y": 2.0 + 0.3 + R, "r": R, "w": 1.0}, {"x": 3.0, "y": 2.0 - 0.3 - R, "r": R, "w": 1.0}],
+        "start": [1.0, 2.0], "goal": [5.0, 2.0], "robot": {"kind": "ring", "radius": 0.4},
+        "split": "demo", "seed": 0,
+    })
+
+
+def cmd_demo(args) -> int:
+    """Squeeze scene plus a few generated test-id scenes, with fixed weights; writes under --out."""
+    from .scenegen import generate_scenes
+
+    settings = _settings(args)
+    out = Path(args.out)
+    rows = []
+    m = run_episode(squeeze_scene(), "fixed", settings, out / "squeeze", title="squeeze through a 0.6 m gap")
+    rows.append({"scene": "squeeze", **m})
+    scenes = generate_scenes("test-id", args.n, args.seed)
+    try:
+        from tqdm import tqdm
+
+        it = tqdm(scenes, desc="demo episodes", leave=False)
+    except ImportError:  # pragma: no cover
+        it = scenes
+    for sc in it:
+        name = f"test-id_env{sc.meta['env_index']:04d}"
+        sc.save(out / name / "scene.json")
+        m = run_episode(sc, "fixed", settings, out / name)
+        rows.append({"scene": name, **m})
+    print(_table(rows, ["scene", "status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
+    print(f"outputs in {out}/<scene>/ (metrics.json, trajectory.npz, rollout.png)")
+    return 0
+
+
+def _table(rows: list[dict], cols: list[str]) -> str:
+    def fmt(v):
+        if isinstance(v, float):
+            return "nan" if math.isnan(v) else f"{v:.3f}"
+        return str(v)
+
+    cells = [[fmt(r.get(c)) for c in cols] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(cols)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(cols, widths))]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths)) for row in cells]
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="ocp-snam", description="GRL-SNAM optimal-control framework")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="the main job, small and complete, on the embedded defaults")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--n", type=int, default=3, help="generated scenes to run besides the squeeze scene")
+    p.add_argument("--seed", type=int, default=0)
+    _add_settings_args(p)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("scenes", help="scene files")
+    ssub = p.add_subparsers(dest="scenes_command", required=True)
+    g = ssub.add_parser("generate", help="procedural ring workspaces")
+    g.add_argument("--split", required=True, help="train | test-id | test-ood")
+    g.add_argument("--n", type=int, required=True, help="number of environments")
+    g.add_argument("--pairs", type=int, default=1, help="start-goal pairs per environment")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--out", required=True)
+    g.set_defaults(func=cmd_scenes_generate)
+
+    p = sub.add_parser("navigate", help="run one episode on a scene")
+    p.add_argument("scene", help="scene JSON file")
+    p.add_argument("--method", default="fixed", help=f"one of: {', '.join(METHODS)}")
+    p.add_argument("--out", required=True)
+    _add_settings_args(p)
+    p.set_defaults(func=cmd_navigate)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``ocp-snam`` console script; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        print(f"error: {exc.field}: {exc.message}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
