@@ -71,13 +71,16 @@ def cmd_navigate(args) -> int:
 def cmd_scenes_generate(args) -> int:
     from .scenegen import generate_scenes, split_settings
 
-    split_settings(args.split)  # validates the split name before anything is written
+    try:
+        split_settings(args.split)  # validates the split name before anything is written
+    except ValueError as exc:
+        raise InputError("--split", str(exc)) from None
     if args.n < 1:
         raise InputError("--n", f"must be >= 1, got {args.n}")
     if args.pairs < 1:
         raise InputError("--pairs", f"must be >= 1, got {args.pairs}")
     out = Path(args.out)
-    scenes = generate_scenes(args.split, args.n, args.seed, pairs_per_env=args.pairs)
+    scenes = generate_scenes(args.split, args.n * args.pairs, args.seed, pairs_per_env=args.pairs)
     out.mkdir(parents=True, exist_ok=True)
     for sc in scenes:
         sc.save(out / f"{args.split}_env{sc.meta['env_index']:04d}_pair{sc.meta['pair_index']:02d}.json")
@@ -86,21 +89,9 @@ def cmd_scenes_generate(args) -> int:
     return 0
 
 
-def squeeze_scene():
-    """The embedded squeeze scene: a ring of rest radius 0.4 and a 0.6 m gap between two obstacles."""
-    from .scene import Scene
-
-    R = 0.8
-    return Scene.from_dict({
-        "workspace": {"xmin": 0.0, "xmax": 6.0, "ymin": 0.0, "ymax": 4.0},
-        "obstacles": [{"x": 3.0, "y": 2.0 + 0.3 + R, "r": R, "w": 1.0}, {"x": 3.0, "y": 2.0 - 0.3 - R, "r": R, "w": 1.0}],
-        "start": [1.0, 2.0], "goal": [5.0, 2.0], "robot": {"kind": "ring", "radius": 0.4},
-        "split": "demo", "seed": 0,
-    })
-
-
 def cmd_demo(args) -> int:
     """Squeeze scene plus a few generated test-id scenes, with fixed weights; writes under --out."""
+    from .scene import squeeze_scene
     from .scenegen import generate_scenes
 
     settings = _settings(args)

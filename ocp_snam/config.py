@@ -47,7 +47,9 @@ class RingSettings:
     k_bulk: float = 1.5        # area stiffness
     s_min: float = 0.6         # minimum admissible scale: s_target's floor and the planners' radius s_min * r
     delta: float = 4.0         # 1/m, slope of the clearance-dependent scale target
-    s_max: float = 1.2         # scale is kept in [s_floor, s_max] only by the energy; used by sanity checks
+    s_floor: float = 0.3       # collapse barrier: an IPC barrier on s - s_floor ...
+    s_floor_dhat: float = 0.25  # ... active below s_floor + s_floor_dhat ...
+    k_floor: float = 5.0       # ... with this weight (inside E_obj, so also scaled by lambda); see docs
 
 
 @dataclass(frozen=True)
@@ -56,7 +58,7 @@ class WeightSettings:
 
     beta: float = 1.0          # goal attraction
     lam: float = 10.0          # bulk / deformation
-    alpha: float = 4.0         # barrier weight, the same for every obstacle
+    alpha: float = 10.0        # barrier weight, the same for every obstacle
     mu: float = 4.0            # frame damping (gamma_o)
     sensor_S: float = 0.0      # sensor-cost weight (S = sensor_S * I); see docs/conventions.md
     goal_saturation: float = 1.5  # m; beyond it the goal energy grows linearly (Huber), see docs

@@ -4,10 +4,10 @@
 
 * ``E_goal = |c - x_g|^2`` within ``goal_saturation`` of the goal, continued linearly (Huber) beyond it, so that
   a far goal does not command an unbounded force (an intra-term parameter omega_g of the paper).
-* ``E_obj = k_bulk/2 (A(s) - A(s_target))^2`` with ``A(s) = s^2 A_ref`` and the clearance-dependent target
+* ``E_obj = k_bulk/2 (A(s) - A(s_target))^2 + k_floor b(s - s_floor)`` with ``A(s) = s^2 A_ref`` and the clearance-dependent target
   ``s_target = s0 + (1 - s0) tanh(delta max(d_min, 0))`` (eq. def:radius:target), ``s0 = s_min``. ``d_min`` is the
   minimum sample-obstacle clearance at q and is differentiated through (a.e.), so that the force is exactly
-  ``-grad R`` and the flow is Hamiltonian.
+  ``-grad R`` and the flow is Hamiltonian. The second term is our collapse barrier (:func:`scale_floor_energy`).
 * ``B_i(q) = w_i sum_j omega_j ell_j b(d_ji)``: the arc-length quadrature of the clamped IPC barrier along the
   ring boundary (for the point agent ``B_i = w_i b(d_i)`` with ``d_i = |c - c_i| - r_i - r_robot``).
 * ``E_sensor = y^T S y`` with ``y = c - y_anchor``: the sensor configuration is the offset of the robot from the
@@ -55,6 +55,18 @@ def bulk_energy(xp, s, d_min, A_ref: float, k_bulk: float, s0: float, delta: flo
     """``k_bulk/2 (A(s) - A(s_target))^2`` with ``A(s) = s^2 A_ref`` (m^2)."""
     st = scale_target(xp, d_min, s0, delta)
     return 0.5 * k_bulk * (A_ref * (s * s - st * st)) ** 2
+
+
+def scale_floor_energy(xp, s, ring: RingSettings):
+    """Collapse barrier ``k_floor b_IPC(s - s_floor; s_floor_dhat)`` (dimensionless s).
+
+    The paper's bulk energy depends on s only through ``A(s) = s^2 A_ref``: its force vanishes at s = 0, and a
+    ring pressed between obstacles can shrink through s = 0. This term keeps ``s > s_floor``."""
+    return ring.k_floor * ipc_barrier(xp, s - ring.s_floor, _floor_barrier(ring))
+
+
+def _floor_barrier(ring: RingSettings) -> BarrierSettings:
+    return BarrierSettings(dhat=ring.s_floor_dhat)
 
 
 def sensor_energy(xp, y, S):
@@ -176,7 +188,7 @@ class RingModel:
             d_min = xp.amin(d)
         else:
             bar, d_min = 0.0 * q[0], math.inf
-        obj = bulk_energy(xp, q[2], d_min, self.geom.A_ref, g.k_bulk, g.s_min, g.delta)
+        obj = bulk_energy(xp, q[2], d_min, self.geom.A_ref, g.k_bulk, g.s_min, g.delta) + scale_floor_energy(xp, q[2], g)
         return Terms(_sensor_term(xp, q, anchor, sensor_S), beta * goal_e, lam * obj, bar)
 
     # ---- fast numpy value and hand-written gradient
@@ -199,7 +211,7 @@ class RingModel:
             gap_c = np.abs(ob.z - cz) - ob.r
             lower = gap_c - s * geo.rho_max                 # no sample is closer than this
             # keep obstacles in barrier range, and those that may hold the minimum clearance
-            cand = np.flatnonzero(lower < max(bs.dhat, float((gap_c - s * geo.rho_min).min())))
+            cand = np.flatnonzero(lower <= max(bs.dhat, float((gap_c - s * geo.rho_near).min())))
             diff = (cz + s * geo.Z0)[:, None] - ob.z[cand]   # (K, m) sample minus obstacle centre
             dist = np.abs(diff)
             d = dist - ob.r[cand]
@@ -229,6 +241,10 @@ class RingModel:
         gap = A * (s * s - st * st)
         val += lam * 0.5 * g.k_bulk * gap * gap
         gs += lam * g.k_bulk * gap * 2.0 * A * s
+        if s - g.s_floor < g.s_floor_dhat:
+            fb, fs = ipc_value_slope(np.array([s - g.s_floor]), _floor_barrier(g))
+            val += lam * g.k_floor * float(fb[0])
+            gs += lam * g.k_floor * float(fs[0])
         if 0.0 < d_min < math.inf:
             dE_dd = lam * g.k_bulk * gap * (-2.0 * A * st) * (1.0 - g.s_min) * g.delta * (1.0 - th * th)
             gx += dE_dd * n_min.real

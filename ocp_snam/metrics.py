@@ -68,22 +68,29 @@ def reference_lengths(scene: Scene, s_min: float, h: float = 0.05) -> tuple[floa
     """``(L_ref, L_rigid)`` in metres: shortest paths for discs of radius ``s_min r`` and ``r`` (NaN if none).
 
     Uses the lengths the scene generator recorded in ``scene.meta`` when present (same definition)."""
-    from .astar import shortest_path
-
     meta = scene.meta or {}
     r = scene.robot_radius
     r_min = s_min * r if scene.robot_kind == "ring" else r
     if "L_ref" in meta and meta.get("certified_radius") is not None and abs(meta["certified_radius"] - r_min) < 1e-12:
         l_ref = meta["L_ref"]
     else:
-        path = shortest_path(scene, r_min, h, "conservative")
-        l_ref = path.length if path is not None else math.nan
+        l_ref = _length(scene, r_min, h)
     if "L_rigid" in meta:
         l_rigid = meta["L_rigid"] if meta["L_rigid"] is not None else math.nan
     else:
-        path = shortest_path(scene, r, h, "conservative")
-        l_rigid = path.length if path is not None else math.nan
+        l_rigid = _length(scene, r, h)
     return float(l_ref), float(l_rigid)
+
+
+def _length(scene: Scene, radius: float, h: float, refinements: int = 2) -> float:
+    """Conservative shortest-path length (m); the grid is halved when a passage falls between cell centres."""
+    from .astar import shortest_path
+
+    for k in range(refinements + 1):
+        path = shortest_path(scene, radius, h / 2**k, "conservative")
+        if path is not None:
+            return path.length
+    return math.nan
 
 
 def episode_metrics(episode, scene: Scene, L_ref: float, L_rigid: float = math.nan, d_safe: float = 0.02,

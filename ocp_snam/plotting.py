@@ -21,7 +21,7 @@ def _plt():
 def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: str | None = None,
                  n_outlines: int = 12, reference_xy: np.ndarray | None = None) -> None:
     """Save ``rollout.png``: obstacles, the centre path coloured by time, the ring's spline boundary at
-    ``n_outlines`` evenly spaced times, start/goal, and (ring) the scale s(t) in an inset."""
+    ``n_outlines`` evenly spaced times, start/goal, and (ring) the scale s(t) in a panel beneath."""
     plt = _plt()
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Circle, Rectangle
@@ -29,7 +29,11 @@ def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: s
     from .io import atomic_path
 
     ws = scene.workspace
-    fig, ax = plt.subplots(figsize=(7.5, 7.5 * (ws.ymax - ws.ymin) / (ws.xmax - ws.xmin) + 0.6))
+    ring = episode.q.shape[1] == 3
+    aspect = (ws.ymax - ws.ymin) / (ws.xmax - ws.xmin)
+    fig = plt.figure(figsize=(7.5, 7.0 * aspect + (2.0 if ring else 0.6)))
+    gs = fig.add_gridspec(2 if ring else 1, 1, height_ratios=[7.0 * aspect, 1.4] if ring else [1])
+    ax = fig.add_subplot(gs[0])
     ax.add_patch(Rectangle((ws.xmin, ws.ymin), ws.xmax - ws.xmin, ws.ymax - ws.ymin, fill=False, lw=1.5, ec="k"))
     for x, y, r, _w in scene.obstacles:
         ax.add_patch(Circle((x, y), r, fc="0.55", ec="0.3", lw=0.6))
@@ -43,7 +47,7 @@ def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: s
     ax.add_collection(lc)
     cb = fig.colorbar(lc, ax=ax, fraction=0.035, pad=0.02)
     cb.set_label("time t [s]")
-    if episode.q.shape[1] == 3:
+    if ring:
         idx = np.unique(np.linspace(0, len(t) - 1, n_outlines).round().astype(int))
         cmap = plt.get_cmap("viridis")
         for k in idx:
@@ -62,13 +66,13 @@ def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: s
     ax.set_ylabel("y [m]")
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title(title or f"{episode.status}, {episode.steps} steps")
-    if episode.q.shape[1] == 3:
-        ins = ax.inset_axes([0.62, 0.04, 0.35, 0.2])
+    if ring:  # the scale panel sits under the map so that it hides no obstacle
+        ins = fig.add_subplot(gs[1])
         ins.plot(t, episode.q[:, 2], c="tab:purple", lw=1.2)
-        ins.set_xlabel("t [s]", fontsize=7)
-        ins.set_ylabel("scale s", fontsize=7)
-        ins.tick_params(labelsize=6)
-        ins.patch.set_alpha(0.85)
+        ins.axhline(1.0, c="0.6", lw=0.6, ls=":")
+        ins.set_xlabel("t [s]", fontsize=8)
+        ins.set_ylabel("scale s", fontsize=8)
+        ins.tick_params(labelsize=7)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

@@ -54,11 +54,12 @@ class RingGeometry:
     rho_max: float       # max_j |X0_j| = r_robot
     rho_min: float       # min_j |X0_j|
     Z0: np.ndarray       # (K,) complex X0[:, 0] + i X0[:, 1], for the fast numpy path
+    rho_near: float      # every direction has a sample within rho_min - rho_near of radius rho_min (see make)
 
     @classmethod
     def make(cls, r_robot: float, n_ctrl: int = 20, K: int = 240) -> "RingGeometry":
         """Build the geometry; ``r_robot`` > 0 (m), ``n_ctrl`` >= 4, ``K`` >= n_ctrl."""
-        if r_robot <= 0:
+        if not (0 < r_robot < float("inf")):
             raise ValueError(f"r_robot must be positive, got {r_robot}")
         B, D = bspline_matrices(n_ctrl, K)
         ang = 2 * np.pi * np.arange(n_ctrl) / n_ctrl
@@ -70,8 +71,14 @@ class RingGeometry:
         x, y = X0[:, 0], X0[:, 1]
         area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
         rad = np.linalg.norm(X0, axis=1)
+        # For any direction u, the point P = rho_min u and the nearest sample X_j (angle gap <= dth/2) satisfy
+        # |X_j - P| <= (rho_max - rho_min) + 2 rho_max sin(dth/4): so some sample is within that of P, and an
+        # obstacle at gap g from P has a sample within g + that. rho_near = rho_min - that bound.
+        ang = np.sort(np.mod(np.arctan2(X0[:, 1], X0[:, 0]), 2 * np.pi))
+        dth = float(np.max(np.diff(np.r_[ang, ang[0] + 2 * np.pi])))
+        slack = (rad.max() - rad.min()) + 2 * rad.max() * np.sin(dth / 4)
         return cls(r_robot, n_ctrl, K, float(r_base), B, D, P0, X0, ell0, ell0 / K, float(area), float(rad.max()),
-                   float(rad.min()), X0[:, 0] + 1j * X0[:, 1])
+                   float(rad.min()), X0[:, 0] + 1j * X0[:, 1], float(rad.min() - slack))
 
     def boundary(self, q: np.ndarray) -> np.ndarray:
         """World boundary samples (K, 2) for ``q = (c_x, c_y, s)``."""

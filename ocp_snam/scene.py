@@ -218,3 +218,16 @@ def _parse_scene(d: Any) -> Scene:
     if not isinstance(meta, dict):
         raise InputError("meta", "must be an object")
     return Scene(ws, obstacles, start, goal, kind, radius, split, seed, meta)
+
+
+def squeeze_scene(gap: float = 0.6, r_robot: float = 0.4, R: float = 0.8) -> Scene:
+    """Two obstacles of radius ``R`` leaving a ``gap`` (m, surface to surface) on the line y = 2 of a
+    6 m x 4 m workspace; a ring of rest radius ``r_robot`` goes from (1, 2) to (5, 2) and must pass the gap
+    (the obstacles reach to within 0.1 m of the walls)."""
+    return Scene.from_dict({
+        "workspace": {"xmin": 0.0, "xmax": 6.0, "ymin": 0.0, "ymax": 4.0},
+        "obstacles": [{"x": 3.0, "y": 2.0 + gap / 2 + R, "r": R, "w": 1.0},
+                      {"x": 3.0, "y": 2.0 - gap / 2 - R, "r": R, "w": 1.0}],
+        "start": [1.0, 2.0], "goal": [5.0, 2.0], "robot": {"kind": "ring", "radius": r_robot},
+        "split": "demo", "seed": 0,
+    })

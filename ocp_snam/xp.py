@@ -119,10 +119,10 @@ class TorchOps:
         return t.where(cond, a, b)
 
     def minimum(self, a, b):
-        return self.torch.minimum(a, self.const(b) if not isinstance(b, self.torch.Tensor) else b)
+        return self.torch.minimum(self.const(a), self.const(b))
 
     def maximum(self, a, b):
-        return self.torch.maximum(a, self.const(b) if not isinstance(b, self.torch.Tensor) else b)
+        return self.torch.maximum(self.const(a), self.const(b))
 
     def clip(self, a, lo, hi):
         return self.torch.clamp(a, lo, hi)
