@@ -1,0 +1,73 @@
+"""Episode termination rules (subsec:termination) and determinism."""
+
+import numpy as np
+import pytest
+
+from ocp_snam.config import build
+from ocp_snam.policy import Context, Weights
+from ocp_snam.simulate import make_model, simulate
+from ocp_snam.xp import NumpyOps
+from tests.problems import open_scene
+
+
+def test_reaches_the_goal_in_free_space():
+    scene = open_scene()
+    ep = simulate(scene)
+    assert ep.status == "goal"
+    assert np.hypot(*(ep.q[-1, :2] - scene.goal)) < build().sim.eps_goal
+    assert np.hypot(*(ep.q[-2, :2] - scene.goal)) >= build().sim.eps_goal
+
+
+def test_timeout():
+    ep = simulate(open_scene(), settings=build(overrides=["sim.n_max=20"]))
+    assert ep.status == "timeout" and ep.steps == 20
+
+
+def test_stuck_behind_an_obstacle_on_the_straight_line():
+    """A large obstacle across the straight line: the fixed policy stops in front of it."""
+    scene = open_scene([(3.0, 2.0, 1.2)], start=(1.0, 2.0), goal=(5.2, 2.0))
+    ep = simulate(scene)
+    assert ep.status == "stuck"
+    assert ep.clearance.min() > 0
+
+
+class NoBarrier:
+    """A policy with zero barrier weights: the ring drives into the obstacle."""
+
+    def __call__(self, ctx: Context) -> Weights:
+        return Weights(1.0, 10.0, np.zeros(len(ctx.obstacles)), 4.0)
+
+
+def test_penetration_is_detected_on_the_boundary_samples():
+    scene = open_scene([(3.0, 2.3, 0.3)])   # off-centre: the centre's path misses it, the boundary does not
+    model = make_model(scene, build())
+    ep = simulate(scene, policy=NoBarrier(), model=model)
+    assert ep.status == "collision"
+    d_last = model.clearances(NumpyOps(), ep.q[-1], scene.obstacles)
+    d_prev = model.clearances(NumpyOps(), ep.q[-2], scene.obstacles)
+    assert d_last.min() < 0 <= d_prev.min()
+    assert np.linalg.norm(ep.q[-1, :2] - scene.obstacles[0, :2]) > scene.obstacles[0, 2]  # the centre is outside
+
+
+def test_same_scene_same_trajectory():
+    scene = open_scene([(3.0, 2.6, 0.4), (3.2, 1.2, 0.3)])
+    a, b = simulate(scene), simulate(scene)
+    assert a.status == b.status
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.H, b.H)
+
+
+def test_point_agent_episode():
+    scene = open_scene([(3.0, 2.4, 0.3)], kind="point", radius=0.1)
+    ep = simulate(scene)
+    assert ep.q.shape[1] == 2 and ep.status == "goal" and ep.clearance.min() > 0
+
+
+def test_unknown_integrator_is_rejected():
+    with pytest.raises(ValueError):
+        simulate(open_scene(), settings=build(overrides=["sim.integrator=rk4"]))
+
+
+def test_leapfrog_integrator_reaches_the_goal():
+    ep = simulate(open_scene([(3.0, 2.6, 0.4)]), settings=build(overrides=["sim.integrator=leapfrog"]))
+    assert ep.status == "goal"
