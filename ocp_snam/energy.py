@@ -252,6 +252,11 @@ class RingModel:
             gs += dE_dd * (n_min.conjugate() * z0).real
         return float(val), np.array([gx, gy, gs]), d_min
 
+    def obstacle_clearances(self, q, obs) -> np.ndarray:
+        """Per-obstacle clearance ``d_i(q) = min_j d_ji`` (C,) in metres (numpy)."""
+        obs = obs.raw if isinstance(obs, PreparedObstacles) else obs
+        return self.clearances(_NP, np.asarray(q, float), obs).min(axis=0) if len(obs) else np.zeros(0)
+
     def min_clearance(self, q, obs) -> float:
         """min over samples and obstacles of d_ji (m); +inf without obstacles."""
         if len(obs) == 0:
@@ -310,7 +315,13 @@ class PointModel:
             return float(val), grad, float(d.min())
         return float(val), grad, math.inf
 
+    def obstacle_clearances(self, q, obs) -> np.ndarray:
+        """Per-obstacle clearance ``d_i(q) = |c - c_i| - r_i - r_robot`` (C,) in metres."""
+        obs = obs.raw if isinstance(obs, PreparedObstacles) else obs
+        return np.linalg.norm(np.asarray(q, float) - obs[:, :2], axis=1) - obs[:, 2] - self.r_robot
+
     def min_clearance(self, q, obs) -> float:
+        """Smallest clearance (m); +inf without obstacles."""
         if len(obs) == 0:
             return math.inf
         return float((np.linalg.norm(np.asarray(q, float) - obs[:, :2], axis=1) - obs[:, 2] - self.r_robot).min())

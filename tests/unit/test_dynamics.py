@@ -72,37 +72,34 @@ def test_damping_breaks_symplecticity_and_contracts_volume():
     assert np.linalg.det(J) == pytest.approx(expected, rel=1e-10)
 
 
-def test_leapfrog_is_time_reversible():
-    """iota o Phi^N o iota o Phi^N = id for leapfrog (iota flips p), to round-off, over 300 steps."""
+def _round_trip(step, n=300):
+    """Run ``n`` steps, flip p, run ``n`` more, flip p: returns (distance moved, |q - q0|, |p - p0|)."""
     rng = np.random.default_rng(RNG_SEED + 2)
     model, obs, eta, q0 = _ring_setup(rng)
     grad = lambda qq: model.value_grad(qq, obs, **eta)[1]
     m_inv = 1.0 / model.mass
     p0 = rng.normal(0, 0.3, 3)
     q, p = q0.copy(), p0.copy()
-    for _ in range(300):
-        q, p, _ = leapfrog(q, p, grad, m_inv, 0.03)
+    for _ in range(n):
+        q, p = step(q, p, grad, m_inv, 0.03)[:2]
     moved = np.abs(q - q0).max()
     p = -p
-    for _ in range(300):
-        q, p, _ = leapfrog(q, p, grad, m_inv, 0.03)
+    for _ in range(n):
+        q, p = step(q, p, grad, m_inv, 0.03)[:2]
+    return moved, np.abs(q - q0).max(), np.abs(-p - p0).max()
+
+
+def test_leapfrog_is_time_reversible():
+    """iota o Phi^N o iota o Phi^N = id for leapfrog (iota flips p), to round-off, over 300 steps."""
+    moved, dq, dp = _round_trip(leapfrog)
     assert moved > 0.05
-    assert np.abs(q - q0).max() < 1e-9 and np.abs(-p - p0).max() < 1e-9
+    assert dq < 1e-9 and dp < 1e-9
 
 
 def test_symplectic_euler_is_not_time_reversible():
     """The same round trip with symplectic Euler misses by O(tau): the test above can fail."""
-    rng = np.random.default_rng(RNG_SEED + 2)
-    model, obs, eta, q0 = _ring_setup(rng)
-    grad = lambda qq: model.value_grad(qq, obs, **eta)[1]
-    m_inv = 1.0 / model.mass
-    q, p = q0.copy(), rng.normal(0, 0.3, 3)
-    for _ in range(300):
-        q, p = symplectic_euler(q, p, grad, m_inv, 0.03)
-    p = -p
-    for _ in range(300):
-        q, p = symplectic_euler(q, p, grad, m_inv, 0.03)
-    assert np.abs(q - q0).max() > 1e-4
+    moved, dq, _ = _round_trip(symplectic_euler)
+    assert moved > 0.05 and dq > 1e-4
 
 
 def test_damped_rollout_never_increases_the_hamiltonian():

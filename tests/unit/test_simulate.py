@@ -71,3 +71,15 @@ def test_unknown_integrator_is_rejected():
 def test_leapfrog_integrator_reaches_the_goal():
     ep = simulate(open_scene([(3.0, 2.6, 0.4)]), settings=build(overrides=["sim.integrator=leapfrog"]))
     assert ep.status == "goal"
+
+
+def test_obstacle_clearances_are_the_per_obstacle_minimum_over_samples():
+    """d_i(q) = min_j d_ji: for a ring at rest the closest sample to a far obstacle is about r_robot closer."""
+    scene = open_scene([(3.0, 2.0, 0.3), (1.0, 3.5, 0.2)])
+    model = make_model(scene, build())
+    q = np.array([1.5, 2.0, 1.0])
+    d = model.obstacle_clearances(q, scene.obstacles)
+    full = model.clearances(NumpyOps(), q, scene.obstacles)
+    np.testing.assert_array_equal(d, full.min(axis=0))
+    assert d[0] == pytest.approx(1.5 - 0.3 - 0.4, abs=1e-12)  # a sample lies exactly on the x-axis
+    assert model.min_clearance(q, scene.obstacles) == d.min()
