@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .barriers import ipc_barrier, ipc_barrier_slope, ipc_value_slope
+from .barriers import ipc_barrier, ipc_value_slope
 from .config import BarrierSettings, RingSettings
 from .ring import RingGeometry
 from .xp import NumpyOps
@@ -310,8 +310,9 @@ class PointModel:
             act = d < self.barrier.dhat
             if act.any():
                 wa = obs[act, 3] * (np.asarray(alpha, float)[act] if np.ndim(alpha) else alpha)
-                val += wa @ ipc_barrier(_NP, d[act], self.barrier)
-                grad = grad + (wa * ipc_barrier_slope(d[act], self.barrier)) @ (diff[act] / dist[act, None])
+                b, bp = ipc_value_slope(d[act], self.barrier)
+                val += wa @ b
+                grad = grad + (wa * bp) @ (diff[act] / dist[act, None])
             return float(val), grad, float(d.min())
         return float(val), grad, math.inf
 

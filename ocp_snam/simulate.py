@@ -9,7 +9,6 @@ barriers are local, so only obstacles within ``dhat`` of the boundary exert a fo
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -202,3 +201,17 @@ def test_backends_agree_on_clamped_barrier_and_derivative(dhat):
         np.testing.assert_allclose(v, v_np, rtol=1e-12, atol=1e-12, err_msg=f"{name} value")
         np.testing.assert_allclose(g, g_np, rtol=1e-12, atol=1e-12, err_msg=f"{name} slope")
     assert np.any(g_np == -bs.g_max) and np.any(g_np == 0.0) and np.any((g_np > -bs.g_max) & (g_np < 0))
+
+
+@pytest.mark.parametrize("dhat", DHATS)
+def test_fused_value_slope_equals_the_separate_functions(dhat):
+    """ipc_value_slope (the simulator's hot path) returns exactly ipc_barrier and ipc_barrier_slope, on every branch."""
+    from ocp_snam.barriers import ipc_barrier, ipc_barrier_slope, ipc_value_slope
+    from ocp_snam.xp import NumpyOps
+
+    bs = BarrierSettings(dhat=dhat)
+    d = np.r_[np.linspace(-2.0, 2.0, 4001), np.geomspace(1e-9, dhat, 500)]
+    b, bp = ipc_value_slope(d, bs)
+    assert np.any(d < bs.knee[0]) and np.any(d > dhat)
+    np.testing.assert_allclose(b, ipc_barrier(NumpyOps(), d, bs), rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(bp, ipc_barrier_slope(d, bs), rtol=1e-15, atol=1e-15)
