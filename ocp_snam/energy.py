@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -65,7 +66,9 @@ def scale_floor_energy(xp, s, ring: RingSettings):
     return ring.k_floor * ipc_barrier(xp, s - ring.s_floor, _floor_barrier(ring))
 
 
+@lru_cache(maxsize=16)
 def _floor_barrier(ring: RingSettings) -> BarrierSettings:
+    # cached: a fresh BarrierSettings would recompute its knee (a bisection) on every hot-path call
     return BarrierSettings(dhat=ring.s_floor_dhat)
 
 
@@ -259,9 +262,7 @@ class RingModel:
 
     def min_clearance(self, q, obs) -> float:
         """min over samples and obstacles of d_ji (m); +inf without obstacles."""
-        if len(obs) == 0:
-            return math.inf
-        return float(self.clearances(_NP, np.asarray(q, float), obs).min())
+        return float(self.obstacle_clearances(q, obs).min()) if len(obs) else math.inf
 
 
 # --------------------------------------------------------------------------- point agent
@@ -323,6 +324,4 @@ class PointModel:
 
     def min_clearance(self, q, obs) -> float:
         """Smallest clearance (m); +inf without obstacles."""
-        if len(obs) == 0:
-            return math.inf
-        return float((np.linalg.norm(np.asarray(q, float) - obs[:, :2], axis=1) - obs[:, 2] - self.r_robot).min())
+        return float(self.obstacle_clearances(q, obs).min()) if len(obs) else math.inf
