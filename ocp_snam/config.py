@@ -79,6 +79,43 @@ class SimSettings:
 
 
 @dataclass(frozen=True)
+class StageSettings:
+    """Stage tiling and exit planning (tab:hyperparams, "Stage planning")."""
+
+    width: float = 2.6         # m
+    height: float = 2.0        # m
+    overlap: float = 0.3       # overlap ratio of neighbouring tiles
+    r_inflate: float = 0.1     # m, obstacle inflation defining the tube (paper: 0.05--0.4)
+    h: float = 0.1             # m, planning grid cell
+    bisections: int = 12       # widest-path threshold search steps
+
+
+@dataclass(frozen=True)
+class OnlineSettings:
+    """The online GRL-SNAM loop (Algorithm online_grl_snam, eqs. impl:*); see docs/online.md for each choice."""
+
+    T_y: int = 10              # sensor refresh (and stage update) period, steps
+    T_f: int = 5               # frame-module rollout period and horizon, steps
+    T_o: int = 1               # shape-module rollout horizon, steps (queried every step)
+    adapt: bool = True         # False: the proposal is used as is (``--no-adapt``)
+    k_alpha: int = 2           # nearest active obstacles whose alpha is adapted
+    kappa_beta: float = 0.25   # per-head rates (kappa_beta, kappa_gamma, kappa_alpha) of tab:hyperparams ...
+    kappa_mu: float = 0.05
+    kappa_alpha: float = 0.4
+    kappa_lam: float = 0.05    # ... and ours for lambda (the table has no lambda head): as slow as damping
+    rho: float = 0.9           # EMA factor of the secant Jacobians J, P
+    eps: float = 1e-4          # secant denominator regulariser
+    min_step: float = 1e-6     # no secant update from a parameter change smaller than this (norm)
+    J0: float = 1e-2           # magnitude of the sign-structured initial Jacobian
+    lam_zeta: float = 1e-3     # Tikhonov weight of the weight update
+    lam_u: float = 1e-5        # Tikhonov weight of the port update
+    u_max: float = 1.0         # N, port box U = [-u_max, u_max]^2
+    m_safe: float = 0.05       # m, clearance setpoint clr*
+    eps_prog: float = 0.015    # m per step (0.5 m/s), progress setpoint towards the stage exit (two-sided)
+    v_min: float = 0.2         # m/s, speed floor when clear of obstacles
+
+
+@dataclass(frozen=True)
 class Settings:
     """Everything a ring/point episode needs."""
 
@@ -86,6 +123,8 @@ class Settings:
     ring: RingSettings = field(default_factory=RingSettings)
     weights: WeightSettings = field(default_factory=WeightSettings)
     sim: SimSettings = field(default_factory=SimSettings)
+    stages: StageSettings = field(default_factory=StageSettings)
+    online: OnlineSettings = field(default_factory=OnlineSettings)
 
 
 def _coerce(value: Any, target: type, name: str) -> Any:

@@ -210,14 +210,7 @@ class RingModel:
         if len(obs):
             geo, bs = self.geom, self.barrier
             ob = obs if isinstance(obs, PreparedObstacles) else PreparedObstacles.of(obs)
-            cz = complex(cx, cy)
-            gap_c = np.abs(ob.z - cz) - ob.r
-            lower = gap_c - s * geo.rho_max                 # no sample is closer than this
-            # keep obstacles in barrier range, and those that may hold the minimum clearance
-            cand = np.flatnonzero(lower <= max(bs.dhat, float((gap_c - s * geo.rho_near).min())))
-            diff = (cz + s * geo.Z0)[:, None] - ob.z[cand]   # (K, m) sample minus obstacle centre
-            dist = np.abs(diff)
-            d = dist - ob.r[cand]
+            cand, diff, dist, d = self._near(cx, cy, s, ob, bs.dhat)
             k = int(d.argmin())
             jk, ik = divmod(k, d.shape[1])
             d_min = float(d[jk, ik])
@@ -255,14 +248,31 @@ class RingModel:
             gs += dE_dd * (n_min.conjugate() * z0).real
         return float(val), np.array([gx, gy, gs]), d_min
 
+    def _near(self, cx: float, cy: float, s: float, ob: PreparedObstacles, reach: float):
+        """Obstacles that may be within ``reach`` of a sample or hold the minimum clearance, as
+        ``(cand (m,), diff (K, m) sample minus centre, |diff|, d = |diff| - r)``."""
+        geo = self.geom
+        cz = complex(cx, cy)
+        gap_c = np.abs(ob.z - cz) - ob.r
+        lower = gap_c - s * geo.rho_max                 # no sample is closer than this
+        cand = np.flatnonzero(lower <= max(reach, float((gap_c - s * geo.rho_near).min())))
+        diff = (cz + s * geo.Z0)[:, None] - ob.z[cand]
+        dist = np.abs(diff)
+        return cand, diff, dist, dist - ob.r[cand]
+
     def obstacle_clearances(self, q, obs) -> np.ndarray:
         """Per-obstacle clearance ``d_i(q) = min_j d_ji`` (C,) in metres (numpy)."""
         obs = obs.raw if isinstance(obs, PreparedObstacles) else obs
         return self.clearances(_NP, np.asarray(q, float), obs).min(axis=0) if len(obs) else np.zeros(0)
 
     def min_clearance(self, q, obs) -> float:
-        """min over samples and obstacles of d_ji (m); +inf without obstacles."""
-        return float(self.obstacle_clearances(q, obs).min()) if len(obs) else math.inf
+        """min over samples and obstacles of d_ji (m); +inf without obstacles. Culls far obstacles
+        (exact) when ``obs`` is a :class:`PreparedObstacles`."""
+        if not len(obs):
+            return math.inf
+        if isinstance(obs, PreparedObstacles):
+            return float(self._near(float(q[0]), float(q[1]), float(q[2]), obs, -math.inf)[3].min())
+        return float(self.obstacle_clearances(q, obs).min())
 
 
 # --------------------------------------------------------------------------- point agent

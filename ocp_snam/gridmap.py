@@ -58,9 +58,13 @@ def scene_grid(scene: Scene, h: float) -> Grid:
     each side) while ``(n - 1) h < W`` keeps the centres inside: every workspace point lies in a
     cell whose centre is within ``h sqrt(2)/2`` of it, which :func:`free_mask` needs.
     """
+    return workspace_grid(scene.workspace, h)
+
+
+def workspace_grid(ws, h: float) -> Grid:
+    """:func:`scene_grid` of a bare :class:`~ocp_snam.scene.Workspace`."""
     if not h > 0:
         raise ValueError(f"cell size must be positive, got {h}")
-    ws = scene.workspace
 
     def axis(lo: float, hi: float) -> tuple[float, int]:
         n = max(1, math.ceil((hi - lo) / h - 1e-9))
@@ -78,17 +82,23 @@ def clearance_field(scene: Scene, h: float) -> tuple[Grid, np.ndarray]:
     obstacle surface ``|x - c_i| - r_i`` (negative inside an obstacle) and to the nearest workspace wall.
     """
     grid = scene_grid(scene, h)
+    return grid, clearance_on(grid, scene.workspace, scene.obstacles)
+
+
+def clearance_on(grid: Grid, workspace, obstacles: np.ndarray, inflate: float = 0.0) -> np.ndarray:
+    """(ny, nx) clearance (m) of ``grid``'s cell centres to ``obstacles`` (C, 4) inflated by ``inflate`` and to
+    the walls of ``workspace`` (moved inwards by ``inflate``)."""
     xs, ys = grid.centers()
-    ws = scene.workspace
+    ws = workspace
     clr = np.minimum(np.minimum(xs - ws.xmin, ws.xmax - xs)[None, :], np.minimum(ys - ws.ymin, ws.ymax - ys)[:, None])
-    obs = np.asarray(scene.obstacles, float).reshape(-1, 4)
+    obs = np.asarray(obstacles, float).reshape(-1, 4)
     step = max(1, _CHUNK // max(1, grid.nx * grid.ny))
     for k in range(0, len(obs), step):
         o = obs[k : k + step]
         dx, dy = xs[None, None, :] - o[:, 0, None, None], ys[None, :, None] - o[:, 1, None, None]
         d = np.hypot(dx, dy) - o[:, 2, None, None]
         clr = np.minimum(clr, d.min(axis=0))
-    return grid, clr
+    return clr - inflate
 
 
 def free_mask(clr: np.ndarray, radius: float, h: float, mode: str = "conservative") -> np.ndarray:

@@ -18,7 +18,11 @@ from .config import WeightSettings
 class Context:
     """What a weight policy may read: the robot's phase state, its current goal, and the obstacles it knows.
 
-    ``obstacles`` is (C, 4) rows ``(x, y, r, w)``; ``step`` is the integer step n; ``t = n tau`` in seconds.
+    ``obstacles`` is (C, 4) rows ``(x, y, r, w)`` (the sensed map E_n in the online loop, which also fills the
+    rest); ``goal`` is the current stage exit g_t there; ``step`` is the integer step n; ``t = n tau`` in s.
+    ``active`` holds the indices of the active set C_n = {i : d_i <= dhat}; ``tokens`` the policy's input
+    (:func:`build_tokens`); ``stage`` the stage signal; ``responses`` the module QoIs
+    (``"y"``: Delta E (k, 4), ``"f"``: frame velocities (T_f+1, 2), ``"o"``: shape-rollout clearances (T_o+1,)).
     """
 
     q: np.ndarray
@@ -27,6 +31,32 @@ class Context:
     obstacles: np.ndarray
     step: int = 0
     t: float = 0.0
+    active: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    tokens: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
+    stage: int = -1
+    responses: dict = field(default_factory=dict)
+
+
+TOKEN_FEATURES = 6
+
+
+def build_tokens(q, v, goal, obstacles, clearances, active, frame_v, shape_clr) -> np.ndarray:
+    """Tokens T_n (1 + |C_n|, 6) for the weight policy, all relative to the robot centre ``c = q[:2]``.
+
+    Row 0 (the robot): ``(g_x - c_x, g_y - c_y, v_x, v_y, s, min shape-rollout clearance)`` with ``v`` the
+    frame velocity (m/s) averaged over the frame rollout ``frame_v`` (T_f+1, 2) and ``s`` the scale (1 for a
+    point agent). Rows 1.. (one per active obstacle i): ``(x_i - c_x, y_i - c_y, r_i, d_i, w_i, 0)``.
+    """
+    c = np.asarray(q[:2], float)
+    s = float(q[2]) if len(q) > 2 else 1.0
+    vm = np.mean(frame_v, axis=0) if len(frame_v) else np.asarray(v[:2], float)
+    out = np.zeros((1 + len(active), TOKEN_FEATURES))
+    out[0] = (goal[0] - c[0], goal[1] - c[1], vm[0], vm[1], s, float(np.min(shape_clr)) if len(shape_clr) else np.inf)
+    if len(active):
+        o = obstacles[active]
+        out[1:, 0], out[1:, 1] = o[:, 0] - c[0], o[:, 1] - c[1]
+        out[1:, 2], out[1:, 3], out[1:, 4] = o[:, 2], clearances[active], o[:, 3]
+    return out
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 Termination (subsec:termination): goal reached ``|c - x_g| < eps_goal``; timeout ``n >= n_max``; penetration
 (any boundary sample inside any obstacle of the *true* map); leaving the workspace; stuck (the centre moved
-less than ``eps_stuck`` over ``stuck_window`` steps). Staging and local sensing come with the stage manager;
+less than ``eps_stuck`` from where it is over the last ``stuck_window`` steps). Staging and local sensing come with the stage manager;
 here the energy's barrier terms see the obstacles handed to it by ``known_obstacles`` (default: the true map;
 barriers are local, so only obstacles within ``dhat`` of the boundary exert a force).
 """
@@ -85,6 +85,33 @@ def _out_of_bounds(scene: Scene, model, q) -> bool:
     return q[0] - ext < ws.xmin or q[0] + ext > ws.xmax or q[1] - ext < ws.ymin or q[1] + ext > ws.ymax
 
 
+def _stayed(Q: list, start: int, q, eps: float) -> bool:
+    """True if every centre since ``Q[start]`` lies within ``eps`` of the newest one (passing back through an
+    old position is not being stuck)."""
+    if np.hypot(*(q[:2] - Q[start][:2])) >= eps:
+        return False
+    c = np.asarray([qq[:2] for qq in Q[start:]])
+    return bool(np.max(np.hypot(c[:, 0] - q[0], c[:, 1] - q[1])) < eps)
+
+
+def terminal_status(scene: Scene, model, sim, Q: list, clr: float) -> str | None:
+    """The episode's end at the newest state ``Q[-1]`` (history ``Q`` of q's, true-map clearance ``clr``), or None.
+
+    Checked in this order: goal, collision, out of bounds, stuck, timeout (subsec:termination)."""
+    q, n = Q[-1], len(Q) - 1
+    if np.hypot(q[0] - scene.goal[0], q[1] - scene.goal[1]) < sim.eps_goal:
+        return "goal"
+    if clr < 0.0:
+        return "collision"
+    if _out_of_bounds(scene, model, q):
+        return "out_of_bounds"
+    if n >= sim.stuck_window and _stayed(Q, n - sim.stuck_window, q, sim.eps_stuck):
+        return "stuck"
+    if n >= sim.n_max:
+        return "timeout"
+    return None
+
+
 def simulate(
     scene: Scene,
     policy: WeightPolicy | None = None,
@@ -120,19 +147,9 @@ def simulate(
         clr = d_known if obs is obs_true else model.min_clearance(q, obs_true)
         Q.append(q), P.append(p), T.append(n * sim.tau), Hs.append(kinetic(p, m_inv) + R), CL.append(clr)
         BE.append(w.beta), LA.append(w.lam), MU.append(w.mu), UF.append(np.asarray(w.u_f, float)), AL.append(np.asarray(w.alpha, float))
-        if np.hypot(*(q[:2] - goal)) < sim.eps_goal:
-            status = "goal"
-            break
-        if clr < 0.0:
-            status = "collision"
-            break
-        if _out_of_bounds(scene, model, q):
-            status = "out_of_bounds"
-            break
-        if n >= sim.stuck_window and np.hypot(*(q[:2] - Q[n - sim.stuck_window][:2])) < sim.eps_stuck:
-            status = "stuck"
-            break
-        if n == sim.n_max:
+        end = terminal_status(scene, model, sim, Q, clr)
+        if end is not None:
+            status = end
             break
         key = (w.mu, float(w.u_f[0]), float(w.u_f[1]))
         if key != port_key:

@@ -1,0 +1,127 @@
+"""Online adaptation from observables: secant Jacobians, the projected Tikhonov update and the port correction.
+
+Eqs. impl:observables .. impl:port_update of the paper, with the choices of docs/online.md:
+
+* ``y = [-clr, dist, -speed]``. The desired increment ``dy = y* - y`` is one-sided in every component.
+  The clearance part is ``min(0, clr - m_safe)`` and the progress part ``min(0, progress - eps_prog)``, where
+  progress is the step's decrease of the distance to the stage exit. The speed part is the paper's
+  ``speed - max(speed, 1{clr >= m_safe} v_min)``, one-sided already. With ``dy = 0`` nothing changes: the
+  navigator's proposal stands until an observable misses its setpoint.
+* ``zeta = [beta, lambda, alpha_{I_n}, mu]`` with ``I_n`` the ``k_alpha`` nearest active obstacles. The J
+  columns of alpha are slots (nearest, second nearest). A secant difference compares the *same* obstacles'
+  alphas at n-1 and n.
+* The EMA secant is skipped when the parameters did not move (a secant needs a step; without the skip J decays
+  to zero whenever nothing is corrected and adaptation could never restart). J is kept inside the sign
+  pattern that the physics fixes (a larger alpha_i never lowers clearance, say), starting from that pattern
+  times ``J0``.
+* P (port -> y, 3 x 2) is an EMA of the secant when u_f moved, and otherwise of the linearised response
+  ``P_bar`` of a frame force held for T_f steps. The rows of ``P_bar`` follow the nearest obstacle's normal,
+  the exit direction and the velocity; a fixed P cannot describe a world-frame force.
+* The projection is onto the box ``[0, zeta_max]`` with ``zeta_max = ratio * zeta_0``: the paper's R_+ plus a
+  cap that keeps a stuck robot from raising beta without bound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import OnlineSettings
+
+# rows (-clr, dist, -speed), columns (beta, lambda, alpha..., mu): +1 / -1 where the sign is physical, 0 free
+_SIGN_FIXED = np.array([[+1.0, +1.0, -1.0], [-1.0, 0.0, +1.0], [-1.0, 0.0, +1.0]])   # beta, lambda, mu
+_SIGN_ALPHA = np.array([-1.0, 0.0, 0.0])
+
+
+def sign_pattern(k_alpha: int) -> np.ndarray:
+    """(3, 3 + k_alpha) sign pattern of dy/dzeta, columns ``[beta, lambda, alpha_1..k, mu]``."""
+    return np.column_stack([_SIGN_FIXED[:, :2], np.tile(_SIGN_ALPHA[:, None], (1, k_alpha)), _SIGN_FIXED[:, 2]])
+
+
+def desired_increment(clr: float, progress: float, speed: float, s: OnlineSettings) -> np.ndarray:
+    """``dy_des = y* - y`` (3,) for clearance ``clr`` (m), progress (m per step) and frame speed (m/s)."""
+    return np.array([
+        min(0.0, clr - s.m_safe),
+        (progress - s.eps_prog) if np.isfinite(progress) else 0.0,
+        min(0.0, speed - s.v_min) if clr >= s.m_safe else 0.0,
+    ])
+
+
+def tikhonov(A: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
+    """``argmin |A x - b|^2 + lam |x|^2 = (A^T A + lam I)^-1 A^T b``."""
+    return np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ b)
+
+
+@dataclass
+class AdaptStep:
+    """One adaptation result: the updated zeta, the port force (2,) and the residual r (3,)."""
+
+    zeta: np.ndarray
+    u_f: np.ndarray
+    residual: np.ndarray
+    dzeta: np.ndarray
+
+
+class SecantAdapter:
+    """State of the online correction: J (3 x (3+k)), P (3 x 2), and the previous y, zeta and u."""
+
+    def __init__(self, s: OnlineSettings, zeta0: np.ndarray, ratio: float = 4.0):
+        self.s = s
+        k = s.k_alpha
+        self.sign = sign_pattern(k)
+        self.J = s.J0 * self.sign
+        self.P: np.ndarray | None = None
+        self.kappa = np.r_[s.kappa_beta, s.kappa_lam, np.full(k, s.kappa_alpha), s.kappa_mu]
+        self.zeta_max = ratio * np.asarray(zeta0, float)
+        self.y_prev: np.ndarray | None = None
+        self.u_prev: np.ndarray | None = None
+
+    def _secant(self, M: np.ndarray, dy: np.ndarray, dx: np.ndarray, fallback: np.ndarray | None) -> np.ndarray:
+        s = self.s
+        nrm2 = float(dx @ dx)
+        if nrm2 > s.min_step ** 2:
+            tilde = np.outer(dy, dx) / (nrm2 + s.eps)
+        elif fallback is not None:
+            tilde = fallback
+        else:
+            return M
+        return s.rho * M + (1.0 - s.rho) * tilde
+
+    def step(self, y: np.ndarray, dy_des: np.ndarray, zeta: np.ndarray, zeta_prev: np.ndarray | None,
+             cols: np.ndarray, u: np.ndarray, P_bar: np.ndarray) -> AdaptStep:
+        """Update J and P from the step just taken and solve for the next ``zeta`` and ``u_f``.
+
+        ``zeta`` (3+k,) holds the parameters used at this step, ``zeta_prev`` the same obstacles' parameters one
+        step earlier (None at the first step); ``cols`` (bool (3+k,)) marks the slots in use (fewer than k active
+        obstacles leave alpha slots empty); ``u`` (2,) is the port force used; ``P_bar`` (3, 2) its linearised
+        effect on y."""
+        s = self.s
+        if self.y_prev is not None and zeta_prev is not None:
+            dy = y - self.y_prev
+            self.J = self._secant(self.J, dy, np.where(cols, zeta - zeta_prev, 0.0), None)
+            self.J = np.where(self.sign > 0, np.maximum(self.J, 0.0), np.where(self.sign < 0, np.minimum(self.J, 0.0), self.J))
+            self.P = self._secant(self.P if self.P is not None else P_bar, dy, u - self.u_prev, P_bar)
+        elif self.P is None:
+            self.P = P_bar
+        self.y_prev, self.u_prev = y.copy(), np.asarray(u, float).copy()
+        Jc = self.J[:, cols]
+        dz = np.zeros(len(zeta))
+        if np.any(dy_des):
+            dz[cols] = tikhonov(Jc, dy_des, s.lam_zeta)
+        upd = np.clip(zeta + self.kappa * dz, 0.0, self.zeta_max)
+        resid = dy_des - Jc @ dz[cols]
+        u_new = np.zeros(2)
+        if np.any(resid):
+            u_new = np.clip(tikhonov(self.P, resid, s.lam_u), -s.u_max, s.u_max)
+        return AdaptStep(upd, u_new, resid, dz)
+
+
+def port_sensitivity(normal, exit_dir, v_dir, tau: float, T_f: int, m_frame: float) -> np.ndarray:
+    """``P_bar`` (3, 2): d[-clr, dist, -speed]/du of a frame force u (N) held for T_f steps of tau (s).
+
+    ``normal``: unit vector from the nearest obstacle towards the robot (clearance grows along it);
+    ``exit_dir``: unit vector from the exit to the robot (distance grows along it); ``v_dir``: unit velocity."""
+    T = T_f * tau
+    kp, kv = T * T / (2.0 * m_frame), T / m_frame
+    return np.vstack([-kp * np.asarray(normal), kp * np.asarray(exit_dir), -kv * np.asarray(v_dir)])

@@ -1,0 +1,298 @@
+"""The online GRL-SNAM loop (Algorithm online_grl_snam of the paper's appendix, eqs. impl:*), on an unknown map.
+
+Per step n, with the phases that ``bench/online_step.py`` times:
+
+* ``sense``: every T_y steps, the sensor module returns Delta E (the obstacles newly meeting the window
+  W(c_n)), E_n grows, and the stage manager updates the stage signal and the exit g_t;
+* ``modules``: the frame module (every T_f steps) rolls H_f = K_c + beta E_goal + B out for T_f steps and
+  returns its velocities; the shape module (every step) rolls H_o = K_s + lambda E_obj + B out for T_o steps
+  and returns the clearances along it;
+* ``policy``: tokens, then the weight policy's proposal (eta, mu, u_f);
+* ``step``: the potential R(q; eta, E_n) is assembled and one port-Hamiltonian step is taken (symplectic Euler
+  by default);
+* ``adapt``: the observables y_n, the secant Jacobians, the projected Tikhonov update of
+  zeta = [beta, lambda, alpha_I, mu] and the port correction from the residual (:mod:`ocp_snam.adaptation`);
+  commit.
+
+The navigator sees the world only through the :class:`~ocp_snam.sensing.WindowSensor`. The true map is used by
+the environment side of :func:`navigate` alone, to end the episode on penetration and to record the true
+clearance for the metrics.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from .adaptation import SecantAdapter, desired_increment, port_sensitivity
+from .config import Settings
+from .dynamics import PortParams, kinetic, leapfrog, symplectic_euler
+from .energy import PreparedObstacles
+from .policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
+from .scene import Scene, Workspace
+from .sensing import SensedMap, WindowSensor
+from .simulate import Episode, initial_state, make_model, terminal_status
+from .stages import StageManager
+
+PHASES = ("sense", "modules", "policy", "step", "adapt")
+
+
+class OnlineNavigator:
+    """The navigator side of the loop: a robot model, the goal, a weight policy and a sensor; no map.
+
+    :meth:`step` advances ``(q, p)`` by one step and returns the next state with a record of the step.
+    ``timings`` accumulates seconds per phase when ``timed`` is set.
+    """
+
+    def __init__(self, model, workspace: Workspace, goal, policy: WeightPolicy, settings: Settings,
+                 sensor: WindowSensor, timed: bool = False):
+        self.model, self.settings, self.policy, self.sensor = model, settings, policy, sensor
+        self.s = settings.online
+        self.goal = np.asarray(goal, float)
+        self.known = SensedMap()
+        r = model.r_robot if model.nq == 2 else model.geom.rho_max
+        r_pass = r if model.nq == 2 else settings.ring.s_min * r
+        self.stages = StageManager(workspace, self.goal, r_pass, r, settings.stages)
+        self.m_inv = 1.0 / model.mass
+        self.step_fn = {"symplectic_euler": symplectic_euler, "leapfrog": leapfrog}.get(settings.sim.integrator)
+        if self.step_fn is None:
+            raise ValueError(f"unknown integrator {settings.sim.integrator!r}")
+        self.timed = timed
+        self.timings: dict[str, float] = defaultdict(float)
+        self.exit = self.goal.copy()
+        self.stage = -1
+        self.committed: Weights | None = None    # eta_n, mu_n, u_f,n (the adapted state)
+        self.offset: dict | None = None          # committed minus the proposal it was adapted from
+        self.adapter: SecantAdapter | None = None
+        self.d: np.ndarray | None = None          # d_i(q_n) per sensed obstacle
+        self.frame_v = np.zeros((0, 2))
+        self.prev = None                          # (zeta by obstacle identity, dist to exit, exit) at n-1
+        self._port, self._port_key = None, None
+        self._u_corr = np.zeros(2)                # port correction committed by the last adaptation
+
+    # ---------------------------------------------------------------- helpers
+    def _tick(self, phase: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        if self.timed:
+            self.timings[phase] += t1 - t0
+        return t1
+
+    def _value_grad(self, q, w: Weights, beta=None, lam=None):
+        ws = self.settings.weights
+        return self.model.value_grad(q, self.known.prepared, beta=w.beta if beta is None else beta,
+                                     lam=w.lam if lam is None else lam, alpha=w.alpha, goal=self.exit,
+                                     goal_saturation=ws.goal_saturation)
+
+    def _port_params(self, mu: float, u_f) -> PortParams:
+        key = (mu, float(u_f[0]), float(u_f[1]))
+        if key != self._port_key:
+            self._port = PortParams.frame(self.model.nq, mu, u_f, self.settings.ring.gamma_s)
+            self._port_key = key
+        return self._port
+
+    def _rollout(self, q, p, w: Weights, T: int, block: slice, beta, lam, g0=None):
+        """Roll the module Hamiltonian (weights ``beta, lam`` and the barrier) out for T steps, moving only
+        ``block`` of q and p; returns the (T+1, nq) configurations and momenta."""
+        port = self._port_params(w.mu, w.u_f) if block.start == 0 else None
+        mask = np.zeros(self.model.nq)
+        mask[block] = 1.0
+        Q, P = [q], [p * mask]
+        qq, pp = q, p * mask
+        for ell in range(T):
+            g = g0 if (ell == 0 and g0 is not None) else self._value_grad(qq, w, beta, lam)[1]
+            qq, pp = symplectic_euler(qq, pp, lambda _q, _g=g * mask: _g, self.m_inv * mask, self.settings.sim.tau, port)
+            pp = pp * mask
+            Q.append(qq), P.append(pp)
+        return np.array(Q), np.array(P)
+
+    def _zeta(self, w: Weights, ids: np.ndarray, alpha_of=None) -> np.ndarray:
+        a = w.alpha if alpha_of is None else alpha_of
+        k = self.s.k_alpha
+        al = np.zeros(k)
+        al[: len(ids)] = a[ids]
+        return np.r_[w.beta, w.lam, al, w.mu]
+
+    # ---------------------------------------------------------------- the step
+    def step(self, n: int, q: np.ndarray, p: np.ndarray):
+        """One pass of the algorithm's loop body at step n; returns ``(q_{n+1}, p_{n+1}, record)``."""
+        s, sim, model = self.s, self.settings.sim, self.model
+        t0 = time.perf_counter()
+        rec: dict = {}
+        # (A) sensor refresh, active-set discovery, stage signal
+        delta = np.zeros((0, 4))
+        if n % s.T_y == 0 or np.hypot(*(q[:2] - self.exit)) < sim.eps_goal:
+            delta = self.sensor.sense(q[:2])
+            self.known.update(delta)
+            sig = self.stages.update(q[:2], self.known.obstacles, self.known.version)
+            self.exit, self.stage = sig.exit, sig.index
+            rec["replanned"] = sig.replanned
+        if self.d is None or len(self.d) != len(self.known):
+            self.d = model.obstacle_clearances(q, self.known.obstacles)
+        active = np.flatnonzero(self.d <= self.settings.barrier.dhat)
+        t0 = self._tick("sense", t0)
+
+        # (B) module queries with the committed parameters eta_n
+        if self.committed is None:   # Init: meta state from the policy
+            self.committed = self.policy(Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, active,
+                                                 stage=self.stage))
+            self.offset = dict(beta=0.0, lam=0.0, mu=0.0, alpha=np.zeros(len(self.known)))
+        w_n = self._pad_alpha(self.committed)
+        R, g, d_min = self._value_grad(q, w_n)
+        if n % s.T_f == 0 or len(self.frame_v) == 0:
+            Qf, Pf = self._rollout(q, p, w_n, s.T_f, slice(0, 2), w_n.beta, 0.0)
+            self.frame_v = Pf[:, :2] * self.m_inv[:2]
+        if model.nq == 3:
+            Qo, _ = self._rollout(q, p, w_n, s.T_o, slice(2, 3), 0.0, w_n.lam, g0=g)
+            shape_clr = np.r_[d_min, [model.min_clearance(qq, self.known.prepared) for qq in Qo[1:]]]
+        else:
+            shape_clr = np.array([d_min])
+        t0 = self._tick("modules", t0)
+
+        # (C) tokens and the policy's proposal; the adapted offsets ride on top of it
+        tokens = build_tokens(q, p * self.m_inv, self.exit, self.known.obstacles, self.d, active, self.frame_v, shape_clr)
+        ctx = Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, active, tokens, self.stage,
+                      {"y": delta, "f": self.frame_v, "o": shape_clr})
+        prop = self._pad_alpha(self.policy(ctx))
+        off = self.offset
+        if len(off["alpha"]) < len(self.known):
+            off["alpha"] = np.r_[off["alpha"], np.zeros(len(self.known) - len(off["alpha"]))]
+        w = Weights(max(prop.beta + off["beta"], 0.0), max(prop.lam + off["lam"], 0.0),
+                    np.maximum(prop.alpha + off["alpha"], 0.0), max(prop.mu + off["mu"], 0.0),
+                    np.asarray(prop.u_f, float) + self.committed_port())
+        t0 = self._tick("policy", t0)
+
+        # (D, E) assemble R(q; eta, E_n) and take one port-Hamiltonian step
+        same = (w.beta == w_n.beta and w.lam == w_n.lam and np.array_equal(w.alpha, w_n.alpha))
+        if not same:
+            R, g, d_min = self._value_grad(q, w)
+        port = self._port_params(w.mu, w.u_f)
+        grad = lambda qq, _g=g, _q=q: _g if qq is _q else self._value_grad(qq, w)[1]
+        out = self.step_fn(q, p, grad, self.m_inv, sim.tau, port)
+        q1, p1 = out[0], out[1]
+        rec.update(H=kinetic(p, self.m_inv) + R, weights=w, exit=self.exit.copy(), stage=self.stage,
+                   n_known=len(self.known), n_active=len(active))
+        t0 = self._tick("step", t0)
+
+        # (F) observables at z_{n+1};  (G, H) adaptation and port correction;  (I) commit
+        self.d = model.obstacle_clearances(q1, self.known.obstacles)
+        clr = min(float(self.d.min()) if len(self.d) else math.inf, float(shape_clr[1:].min()) if len(shape_clr) > 1 else math.inf)
+        v1 = p1[:2] * self.m_inv[:2]
+        dist = float(np.hypot(*(q1[:2] - self.exit)))
+        speed = float(np.hypot(*v1))
+        y = np.array([-min(clr, 10.0), dist, -speed])
+        prev_dist = self.prev[1] if (self.prev is not None and np.array_equal(self.prev[2], self.exit)) else math.nan
+        dy_des = desired_increment(clr, prev_dist - dist, speed, s)
+        rec.update(y=y, dy_des=dy_des)
+        near = np.argsort(self.d)[: s.k_alpha] if len(self.d) else np.zeros(0, int)
+        ids = near[self.d[near] <= self.settings.barrier.dhat]
+        zeta = self._zeta(w, ids)
+        if s.adapt:
+            if self.adapter is None:
+                self.adapter = SecantAdapter(s, np.r_[prop.beta, prop.lam, np.full(s.k_alpha, self.settings.weights.alpha), prop.mu])
+            zeta_prev = None
+            if self.prev is not None:
+                pa = self.prev[0]
+                alpha_prev = np.r_[pa["alpha"], w.alpha[len(pa["alpha"]):]]
+                zeta_prev = np.r_[pa["beta"], pa["lam"], self._zeta(w, ids, alpha_prev)[2:-1], pa["mu"]]
+            cols = np.r_[True, True, np.arange(s.k_alpha) < len(ids), True]
+            P_bar = port_sensitivity(*self._directions(q1, v1), sim.tau, s.T_f, float(model.mass[0]))
+            res = self.adapter.step(y, dy_des, zeta, zeta_prev, cols, w.u_f - prop.u_f, P_bar)
+            new_alpha = w.alpha.copy()
+            new_alpha[ids] = res.zeta[2 : 2 + len(ids)]
+            self.committed = Weights(float(res.zeta[0]), float(res.zeta[1]), new_alpha, float(res.zeta[-1]),
+                                     np.asarray(prop.u_f, float) + res.u_f)
+            off.update(beta=self.committed.beta - prop.beta, lam=self.committed.lam - prop.lam,
+                       mu=self.committed.mu - prop.mu, alpha=new_alpha - prop.alpha)
+            self._u_corr = res.u_f
+            rec.update(event=bool(np.any(dy_des) and (np.any(res.dzeta) or np.any(res.u_f))), residual=res.residual)
+        else:
+            self.committed = w
+            rec.update(event=False, residual=dy_des)
+        self.prev = (dict(beta=w.beta, lam=w.lam, mu=w.mu, alpha=w.alpha.copy()), dist, self.exit.copy())
+        self._tick("adapt", t0)
+        return q1, p1, rec
+
+    def committed_port(self) -> np.ndarray:
+        """The port correction u_f committed by the last adaptation step (2,), N."""
+        return self._u_corr
+
+    def _pad_alpha(self, w: Weights) -> Weights:
+        """Weights whose alpha covers every sensed obstacle (new ones get the last proposal's default)."""
+        n = len(self.known)
+        a = np.asarray(w.alpha, float)
+        if len(a) == n:
+            return w
+        fill = self.settings.weights.alpha if len(a) == 0 else float(a[-1])
+        a = np.r_[a[:n], np.full(max(0, n - len(a)), fill)]
+        return Weights(w.beta, w.lam, a, w.mu, w.u_f)
+
+    def _directions(self, q1, v1):
+        c = q1[:2]
+        if len(self.known):
+            i = int(np.argmin(self.d))
+            nv = c - self.known.obstacles[i, :2]
+            normal = nv / max(np.hypot(*nv), 1e-12)
+        else:
+            normal = np.zeros(2)
+        e = c - self.exit
+        exit_dir = e / max(np.hypot(*e), 1e-12)
+        sp = np.hypot(*v1)
+        v_dir = v1 / sp if sp > 1e-9 else -exit_dir
+        return normal, exit_dir, v_dir
+
+
+def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Settings | None = None, model=None,
+             adapt: bool | None = None, timed: bool = False) -> Episode:
+    """Run the online GRL-SNAM loop on ``scene`` (unknown to the navigator) and return the episode.
+
+    ``adapt`` overrides ``settings.online.adapt`` (False: the proposal is used as is). The episode's extras
+    hold the observables ``y`` (N+1, 3), the desired increments ``dy_des``, the correction ``events`` (bool),
+    the stage signal ``stage``, the exits ``exit`` (N+1, 2), the sensed and active counts, the number of
+    re-plans, the sensed obstacles and, with ``timed``, seconds per phase.
+    """
+    from .config import replace
+
+    settings = settings or Settings()
+    if adapt is not None:
+        settings = replace(settings, {"online.adapt": bool(adapt)})
+    sim = settings.sim
+    policy = policy or FixedWeights(settings.weights)
+    model = model or make_model(scene, settings)
+    q, p = initial_state(scene, model)
+    nav = OnlineNavigator(model, scene.workspace, scene.goal, policy, settings,
+                          WindowSensor(scene.obstacles, sim.window_half), timed)
+    truth = PreparedObstacles.of(scene.obstacles)   # environment side only
+    Q, P, T, Hs, CL, recs = [], [], [], [], [], []
+    status = "timeout"
+    t_start = time.perf_counter()
+    for n in range(sim.n_max + 1):
+        clr = model.min_clearance(q, truth)
+        Q.append(q), P.append(p), T.append(n * sim.tau), CL.append(clr)
+        end = terminal_status(scene, model, sim, Q, clr)
+        if end is not None:
+            status = end
+            break
+        q, p, rec = nav.step(n, q, p)
+        recs.append(rec)
+    wall = time.perf_counter() - t_start
+    if not recs:   # ended at n = 0: record the initial weights
+        recs.append(dict(H=math.nan, weights=policy(Context(Q[0], P[0], np.asarray(scene.goal, float), np.zeros((0, 4)))),
+                         exit=np.asarray(scene.goal, float), stage=-1, n_known=0, n_active=0, y=np.full(3, np.nan),
+                         dy_des=np.zeros(3), event=False, residual=np.zeros(3)))
+    recs.append(recs[-1])    # the last row repeats the previous parameters (Episode's convention)
+    ws = [r["weights"] for r in recs][: len(Q)]
+    H = [r["H"] for r in recs][: len(Q)]
+    extras = dict(
+        y=np.array([r["y"] for r in recs][: len(Q)]), dy_des=np.array([r["dy_des"] for r in recs][: len(Q)]),
+        events=np.array([r["event"] for r in recs][: len(Q)]), stage=np.array([r["stage"] for r in recs][: len(Q)]),
+        exit=np.array([r["exit"] for r in recs][: len(Q)]), n_known=np.array([r["n_known"] for r in recs][: len(Q)]),
+        n_active=np.array([r["n_active"] for r in recs][: len(Q)]), replans=nav.stages.replans,
+        sensed=nav.known.obstacles.copy(), path=nav.stages.path.copy(), timings=dict(nav.timings),
+    )
+    return Episode(np.array(Q), np.array(P), np.array(T), np.array(H), np.array(CL),
+                   np.array([w.beta for w in ws]), np.array([w.lam for w in ws]), np.array([w.mu for w in ws]),
+                   np.array([np.asarray(w.u_f, float) for w in ws]), [np.asarray(w.alpha, float) for w in ws],
+                   status, wall, np.asarray(scene.goal, float), extras)

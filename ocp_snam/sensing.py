@@ -1,0 +1,66 @@
+"""Stagewise local sensing: the window W(q), the sensor that reveals the map through it, and the sensed map.
+
+The true obstacle set lives only inside :class:`WindowSensor`. A query with the robot's centre ``c`` returns
+``Delta E``: the obstacles that intersect the window ``W(c) = [c_x - h, c_x + h] x [c_y - h, c_y + h]`` and were
+not revealed before (the window's half side ``h`` is ``SimSettings.window_half``; docs/conventions.md).
+The navigator and the stage manager only ever see a :class:`SensedMap`, the union of those answers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .energy import PreparedObstacles
+
+
+def window_hits(obstacles: np.ndarray, centre, half: float) -> np.ndarray:
+    """Bool (C,): which discs ``(x, y, r, .)`` intersect the closed square of half side ``half`` (m) at ``centre``.
+
+    A disc meets the box iff the distance from its centre to the box is at most its radius.
+    """
+    obs = np.asarray(obstacles, float).reshape(-1, 4)
+    dx = np.maximum(np.abs(obs[:, 0] - centre[0]) - half, 0.0)
+    dy = np.maximum(np.abs(obs[:, 1] - centre[1]) - half, 0.0)
+    return dx * dx + dy * dy <= obs[:, 2] * obs[:, 2]
+
+
+class WindowSensor:
+    """The sensor module's access to the world: it holds the true map and reveals it window by window.
+
+    ``sense(c)`` returns the rows (k, 4) of obstacles newly intersecting ``W(c)``, in the true map's order;
+    it never returns an obstacle twice, and the caller cannot learn how many obstacles remain unseen.
+    """
+
+    def __init__(self, obstacles: np.ndarray, half: float):
+        if not half > 0:
+            raise ValueError(f"window half side must be positive, got {half}")
+        self._obs = np.asarray(obstacles, float).reshape(-1, 4).copy()
+        self._seen = np.zeros(len(self._obs), bool)
+        self.half = float(half)
+
+    def sense(self, centre) -> np.ndarray:
+        """Delta E: obstacles (k, 4) that intersect ``W(centre)`` and were not revealed before."""
+        new = window_hits(self._obs, centre, self.half) & ~self._seen
+        self._seen |= new
+        return self._obs[new].copy()
+
+
+class SensedMap:
+    """E_n: the obstacles revealed so far, in order of discovery, with a cached :class:`PreparedObstacles`."""
+
+    def __init__(self):
+        self.obstacles = np.zeros((0, 4))
+        self.prepared = PreparedObstacles.of(self.obstacles)
+        self.version = 0   # bumped by every non-empty update
+
+    def __len__(self) -> int:
+        return len(self.obstacles)
+
+    def update(self, delta: np.ndarray) -> int:
+        """E_n <- E_n ∪ Delta E; returns the number of obstacles added."""
+        delta = np.asarray(delta, float).reshape(-1, 4)
+        if len(delta):
+            self.obstacles = np.vstack([self.obstacles, delta])
+            self.prepared = PreparedObstacles.of(self.obstacles)
+            self.version += 1
+        return len(delta)

@@ -1,0 +1,198 @@
+"""The stage manager: a tiling of the workspace into overlapping stages, and exits chosen on the sensed map.
+
+Stages are ``W x H = 2.6 x 2.0`` m rectangles laid with overlap ratio 0.3 (stride ``W (1 - 0.3)``; the last
+tile of a row or column is shifted back to end at the wall). The **stage signal** is the index of the tile
+the robot is deepest inside, so the signal switches half way through an overlap band, before the robot
+reaches the exit it was heading for.
+
+Exits come from the sensed map only (unknown space is free). On a grid of the workspace, obstacles are
+inflated by ``r_inflate`` and the clearance of every cell centre is taken. The planner looks for the widest
+path from the robot to the goal: the largest threshold ``t`` such that cells of clearance ``>= t`` connect
+them, capped at the robot's rest radius, since a passage wider than the rest ring gains nothing. It then
+takes the shortest path through the cells of clearance ``>= t``. The exit ``g_t`` is the last point of that
+path inside the current stage, or the goal itself when the goal lies in the stage. The path is re-planned
+when a newly sensed obstacle cuts it, or when the robot has strayed more than a stage height from it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from .astar import grid_distances
+from .config import StageSettings
+from .gridmap import HALF_DIAG, clearance_on, workspace_grid
+from .scene import Workspace
+
+
+def stage_tiling(ws: Workspace, width: float, height: float, overlap: float) -> np.ndarray:
+    """(n, 4) tiles ``(xmin, xmax, ymin, ymax)`` covering ``ws``, row-major from the lower left."""
+    if not (width > 0 and height > 0 and 0 <= overlap < 1):
+        raise ValueError(f"bad stage tiling: width={width}, height={height}, overlap={overlap}")
+
+    def starts(lo: float, hi: float, size: float) -> list[float]:
+        if hi - lo <= size:
+            return [lo]
+        stride, out = size * (1.0 - overlap), [lo]
+        while out[-1] + size < hi - 1e-9:
+            out.append(min(out[-1] + stride, hi - size))
+        return out
+
+    xs, ys = starts(ws.xmin, ws.xmax, width), starts(ws.ymin, ws.ymax, height)
+    return np.array([(x, min(x + width, ws.xmax), y, min(y + height, ws.ymax)) for y in ys for x in xs])
+
+
+def tile_depth(tiles: np.ndarray, p) -> np.ndarray:
+    """(n,) signed distance (m) of point ``p`` to each tile's border, positive inside."""
+    return np.minimum.reduce([p[0] - tiles[:, 0], tiles[:, 1] - p[0], p[1] - tiles[:, 2], tiles[:, 3] - p[1]])
+
+
+@dataclass(frozen=True)
+class StageSignal:
+    """What the stage manager tells the navigator: the stage index, its exit ``g_t`` (2,) and whether it re-planned."""
+
+    index: int
+    exit: np.ndarray
+    replanned: bool
+
+
+class StageManager:
+    """Plans exits for a robot of minimum passing radius ``r_pass`` and rest radius ``r_rest`` (m) towards ``goal``.
+
+    It reads nothing but the workspace box, the goal and the sensed obstacles handed to :meth:`update`.
+    """
+
+    def __init__(self, workspace: Workspace, goal, r_pass: float, r_rest: float, settings: StageSettings | None = None):
+        self.settings = s = settings or StageSettings()
+        self.workspace = workspace
+        self.goal = np.asarray(goal, float)
+        self.r_pass, self.r_rest = float(r_pass), float(r_rest)
+        self.tiles = stage_tiling(workspace, s.width, s.height, s.overlap)
+        self.grid = workspace_grid(workspace, s.h)
+        self.path = np.zeros((0, 2))   # current plan, world points from the robot to the goal
+        self.width = math.nan           # its widest-path threshold t (m)
+        self._k = 0                     # index of the path point the robot has progressed to
+        self._version = -1
+        self._obs = np.zeros((0, 4))
+        self.replans = 0
+
+    def stage_of(self, c) -> int:
+        """The stage signal: the tile the point ``c`` is deepest inside."""
+        return int(np.argmax(tile_depth(self.tiles, c)))
+
+    def update(self, c, sensed_obstacles: np.ndarray, version: int) -> StageSignal:
+        """The stage signal at robot centre ``c`` (2,), given the sensed map (rows (x, y, r, w)) at ``version``."""
+        c = np.asarray(c, float)
+        self._obs = np.asarray(sensed_obstacles, float).reshape(-1, 4)
+        replan = len(self.path) == 0
+        if version != self._version:
+            replan |= self._blocked(sensed_obstacles)
+            self._version = version
+        if not replan:
+            self._advance(c)
+            replan = float(np.hypot(*(self.path[self._k] - c))) > self.settings.height
+        if replan:
+            self._plan(c, sensed_obstacles)
+        idx = self.stage_of(c)
+        return StageSignal(idx, self._exit(idx), replan)
+
+    # ------------------------------------------------------------------ internals
+    def _advance(self, c) -> None:
+        seg = self.path[self._k : self._k + 40]
+        self._k += int(np.argmin(np.hypot(seg[:, 0] - c[0], seg[:, 1] - c[1])))
+
+    def _blocked(self, obs: np.ndarray) -> bool:
+        if len(self.path) == 0 or len(obs) == 0:
+            return False
+        pts = self.path[self._k :]
+        d = np.hypot(pts[:, None, 0] - obs[None, :, 0], pts[:, None, 1] - obs[None, :, 1]) - obs[None, :, 2]
+        return bool((d - self.settings.r_inflate).min() < self.width - self.settings.h * HALF_DIAG)
+
+    def _exit(self, idx: int) -> np.ndarray:
+        x0, x1, y0, y1 = self.tiles[idx]
+        g = self.goal
+        if x0 <= g[0] <= x1 and y0 <= g[1] <= y1:
+            return g.copy()
+        pts = self.path[self._k :]
+        inside = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
+        out = np.flatnonzero(~inside)
+        last = max((out[0] - 1) if len(out) else len(pts) - 1, 0)
+        return pts[self._visible(pts[: last + 1])].copy()
+
+    def _visible(self, pts: np.ndarray) -> int:
+        """Index of the farthest of ``pts`` (the path from the robot on) that the robot at ``pts[0]`` reaches in a
+        straight line keeping the tube's clearance (or its own, if it is squeezed tighter than that now)."""
+        obs = self._obs
+        if len(obs) == 0 or len(pts) < 2:
+            return len(pts) - 1
+        a = pts[0]
+        d_a = float((np.hypot(obs[:, 0] - a[0], obs[:, 1] - a[1]) - obs[:, 2]).min()) - self.settings.r_inflate
+        thr = min(self.width - self.settings.h * HALF_DIAG, d_a) - 1e-9
+        seg = pts[1:] - a                                            # (m, 2) candidate segments a -> b
+        rel = obs[:, :2] - a                                         # (C, 2)
+        L2 = np.maximum((seg * seg).sum(1), 1e-12)
+        t = np.clip((rel @ seg.T) / L2, 0.0, 1.0)                    # (C, m)
+        dx = rel[:, 0, None] - t * seg[None, :, 0]
+        dy = rel[:, 1, None] - t * seg[None, :, 1]
+        clr = (np.hypot(dx, dy) - obs[:, 2, None]).min(0) - self.settings.r_inflate
+        ok = np.flatnonzero(clr >= thr)
+        # the farthest visible point before the first hidden one (a path point behind a wall may be "visible"
+        # again past its end)
+        hidden = np.flatnonzero(clr < thr)
+        if len(hidden):
+            ok = ok[ok < hidden[0]]
+        return int(ok[-1]) + 1 if len(ok) else 1
+
+    def _plan(self, c, obs: np.ndarray) -> None:
+        s, grid = self.settings, self.grid
+        clr = clearance_on(grid, self.workspace, obs, s.r_inflate)
+        start, goal = grid.cell_of(c), grid.cell_of(self.goal)
+        clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
+        t = self._widest(clr, start, goal)
+        self.width = t
+        free = clr >= t
+        dist = grid_distances(free, goal)
+        self.path = self._descend(dist, start, c)
+        self._k = 0
+        self.replans += 1
+
+    def _widest(self, clr: np.ndarray, start, goal) -> float:
+        """Largest threshold in [.., r_rest] at which start and goal are 4-connected in ``clr >= t``."""
+
+        def connected(t: float) -> bool:
+            lab, _ = ndimage.label(clr >= t)
+            return lab[start] != 0 and lab[start] == lab[goal]
+
+        hi = self.r_rest
+        if connected(hi):
+            return hi
+        if not connected(0.0):   # the sensed map encloses the goal: plan through the obstacles anyway
+            return -np.inf
+        lo = 0.0
+        for _ in range(self.settings.bisections):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if connected(mid) else (lo, mid)
+        return lo
+
+    def _descend(self, dist: np.ndarray, start, c) -> np.ndarray:
+        """World path from ``c`` down the distance field to the goal (8-neighbour steepest descent)."""
+        H, W = dist.shape
+        r, col = start
+        cells = [(r, col)]
+        if not math.isfinite(dist[r, col]):   # the goal is unreachable on the sensed map: head straight for it
+            return np.vstack([c, self.goal])
+        while dist[r, col] > 0:
+            best, nxt = dist[r, col], None
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    rr, cc = r + dr, col + dc
+                    if (dr or dc) and 0 <= rr < H and 0 <= cc < W and dist[rr, cc] < best:
+                        best, nxt = dist[rr, cc], (rr, cc)
+            if nxt is None:
+                break
+            r, col = nxt
+            cells.append(nxt)
+        return np.vstack([c, self.grid.center_of(np.array(cells))[1:], self.goal])
