@@ -49,8 +49,14 @@ def desired_increment(clr: float, progress: float, speed: float, s: OnlineSettin
 
 
 def tikhonov(A: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
-    """``argmin |A x - b|^2 + lam |x|^2 = (A^T A + lam I)^-1 A^T b``."""
-    return np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ b)
+    """``argmin |A x - b|^2 + lam |x|^2 = (A^T A + lam I)^-1 A^T b``, for ``lam > 0``.
+
+    Solved through the smaller Gram matrix: with m rows and n columns, ``A^T (A A^T + lam I_m)^-1 b`` when
+    m < n (the push-through identity); the online systems have m = 3 and n <= 5."""
+    m, n = A.shape
+    if m < n:
+        return A.T @ np.linalg.solve(A @ A.T + lam * np.eye(m), b)
+    return np.linalg.solve(A.T @ A + lam * np.eye(n), A.T @ b)
 
 
 @dataclass
@@ -71,8 +77,10 @@ class SecantAdapter:
         k = s.k_alpha
         self.sign = sign_pattern(k)
         self.J = s.J0 * self.sign
+        self._lo = np.where(self.sign > 0, 0.0, -np.inf)   # J stays inside the sign pattern
+        self._hi = np.where(self.sign < 0, 0.0, np.inf)
         self.P: np.ndarray | None = None
-        self.kappa = np.r_[s.kappa_beta, s.kappa_lam, np.full(k, s.kappa_alpha), s.kappa_mu]
+        self.kappa = np.array([s.kappa_beta, s.kappa_lam] + [s.kappa_alpha] * k + [s.kappa_mu])
         self.zeta_max = ratio * np.asarray(zeta0, float)
         self.y_prev: np.ndarray | None = None
         self.u_prev: np.ndarray | None = None
@@ -100,19 +108,19 @@ class SecantAdapter:
         if self.y_prev is not None and zeta_prev is not None:
             dy = y - self.y_prev
             self.J = self._secant(self.J, dy, np.where(cols, zeta - zeta_prev, 0.0), None)
-            self.J = np.where(self.sign > 0, np.maximum(self.J, 0.0), np.where(self.sign < 0, np.minimum(self.J, 0.0), self.J))
+            self.J = np.minimum(np.maximum(self.J, self._lo), self._hi)
             self.P = self._secant(self.P if self.P is not None else P_bar, dy, u - self.u_prev, P_bar)
         elif self.P is None:
             self.P = P_bar
         self.y_prev, self.u_prev = y.copy(), np.asarray(u, float).copy()
         Jc = self.J[:, cols]
         dz = np.zeros(len(zeta))
-        if np.any(dy_des):
+        if dy_des.any():
             dz[cols] = tikhonov(Jc, dy_des, s.lam_zeta)
         upd = np.clip(zeta + self.kappa * dz, 0.0, self.zeta_max)
         resid = dy_des - Jc @ dz[cols]
         u_new = np.zeros(2)
-        if np.any(resid):
+        if resid.any():
             u_new = np.clip(tikhonov(self.P, resid, s.lam_u), -s.u_max, s.u_max)
         return AdaptStep(upd, u_new, resid, dz)
 
@@ -124,4 +132,5 @@ def port_sensitivity(normal, exit_dir, v_dir, tau: float, T_f: int, m_frame: flo
     ``exit_dir``: unit vector from the exit to the robot (distance grows along it); ``v_dir``: unit velocity."""
     T = T_f * tau
     kp, kv = T * T / (2.0 * m_frame), T / m_frame
-    return np.vstack([-kp * np.asarray(normal), kp * np.asarray(exit_dir), -kv * np.asarray(v_dir)])
+    return np.array([[-kp * normal[0], -kp * normal[1]], [kp * exit_dir[0], kp * exit_dir[1]],
+                     [-kv * v_dir[0], -kv * v_dir[1]]])

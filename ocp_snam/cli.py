@@ -14,7 +14,7 @@ import numpy as np
 
 from .errors import InputError
 
-METHODS = ("fixed",)
+METHODS = ("fixed", "grl-snam")
 
 
 def _settings(args):
@@ -28,9 +28,12 @@ def _add_settings_args(p):
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting, e.g. sim.tau=0.02")
 
 
-def run_episode(scene, method: str, settings, out: Path | None = None, title: str | None = None) -> dict:
+def run_episode(scene, method: str, settings, out: Path | None = None, title: str | None = None,
+                adapt: bool | None = None) -> dict:
     """Simulate ``scene`` with ``method`` and return its metrics; with ``out``, write the episode files there:
-    ``metrics.json``, ``trajectory.npz`` (states, energies, parameter history) and ``rollout.png``."""
+    ``metrics.json``, ``trajectory.npz`` (states, energies, parameter history; for ``grl-snam`` also the
+    observables, correction events, stage signal and exits) and ``rollout.png``. ``adapt`` (``grl-snam``
+    only) overrides ``online.adapt``."""
     from .io import atomic_path, write_json
     from .metrics import episode_metrics, reference_lengths
     from .plotting import plot_rollout
@@ -39,16 +42,26 @@ def run_episode(scene, method: str, settings, out: Path | None = None, title: st
     if method not in METHODS:
         raise InputError("--method", f"unknown method {method!r} (available: {', '.join(METHODS)})")
     model = make_model(scene, settings)
-    episode = simulate(scene, settings=settings, model=model)
+    if method == "grl-snam":
+        from .online import navigate
+
+        episode = navigate(scene, settings=settings, model=model, adapt=adapt)
+    else:
+        episode = simulate(scene, settings=settings, model=model)
     L_ref, L_rigid = reference_lengths(scene, settings.ring.s_min)
     metrics = episode_metrics(episode, scene, L_ref, L_rigid, settings.sim.d_safe, settings.sim.window_half)
     metrics["method"] = method
+    if method == "grl-snam":
+        metrics.update(adapt=bool(settings.online.adapt if adapt is None else adapt),
+                       correction_events=int(np.sum(episode.extras["events"])), replans=int(episode.extras["replans"]),
+                       sensed_obstacles=int(len(episode.extras["sensed"])))
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "metrics.json", metrics)
         with atomic_path(out / "trajectory.npz") as tmp:
             with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **episode.arrays())
+                extra = {k: v for k, v in episode.extras.items() if isinstance(v, np.ndarray)}
+                np.savez_compressed(fh, **episode.arrays(), **extra)
         plot_rollout(scene, episode, model, out / "rollout.png",
                      title=title or f"{method}: {episode.status}, SPL {metrics['spl']:.2f}")
     return metrics
@@ -63,7 +76,9 @@ def cmd_navigate(args) -> int:
     settings = _settings(args)
     if args.method not in METHODS:
         raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(METHODS)})")
-    m = run_episode(scene, args.method, settings, Path(args.out))
+    if args.no_adapt and args.method != "grl-snam":
+        raise InputError("--no-adapt", "applies to --method grl-snam only")
+    m = run_episode(scene, args.method, settings, Path(args.out), adapt=False if args.no_adapt else None)
     print(_table([m], ["status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
     return 0
 
@@ -90,14 +105,15 @@ def cmd_scenes_generate(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """Squeeze scene plus a few generated test-id scenes, with fixed weights; writes under --out."""
+    """Squeeze scene plus a few generated test-id scenes with the online GRL-SNAM loop (fixed initial weights,
+    online adaptation); writes under --out."""
     from .scene import squeeze_scene
     from .scenegen import generate_scenes
 
     settings = _settings(args)
     out = Path(args.out)
     rows = []
-    m = run_episode(squeeze_scene(), "fixed", settings, out / "squeeze", title="squeeze through a 0.6 m gap")
+    m = run_episode(squeeze_scene(), "grl-snam", settings, out / "squeeze", title="grl-snam: squeeze through a 0.6 m gap")
     rows.append({"scene": "squeeze", **m})
     scenes = generate_scenes("test-id", args.n, args.seed)
     try:
@@ -109,7 +125,7 @@ def cmd_demo(args) -> int:
     for sc in it:
         name = f"test-id_env{sc.meta['env_index']:04d}"
         sc.save(out / name / "scene.json")
-        m = run_episode(sc, "fixed", settings, out / name)
+        m = run_episode(sc, "grl-snam", settings, out / name)
         rows.append({"scene": name, **m})
     print(_table(rows, ["scene", "status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
     print(f"outputs in {out}/<scene>/ (metrics.json, trajectory.npz, rollout.png)")
@@ -153,6 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("navigate", help="run one episode on a scene")
     p.add_argument("scene", help="scene JSON file")
     p.add_argument("--method", default="fixed", help=f"one of: {', '.join(METHODS)}")
+    p.add_argument("--no-adapt", action="store_true", help="grl-snam: keep the initial weights (no online adaptation)")
     p.add_argument("--out", required=True)
     _add_settings_args(p)
     p.set_defaults(func=cmd_navigate)

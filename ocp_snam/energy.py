@@ -265,6 +265,17 @@ class RingModel:
         obs = obs.raw if isinstance(obs, PreparedObstacles) else obs
         return self.clearances(_NP, np.asarray(q, float), obs).min(axis=0) if len(obs) else np.zeros(0)
 
+    def near_clearances(self, q, ob: PreparedObstacles, reach: float) -> np.ndarray:
+        """(C,) per-obstacle clearances (m): exact ``d_i(q)`` for every obstacle that may come within ``reach``
+        of a sample or hold the minimum, and a lower bound greater than ``reach`` for the others."""
+        if not len(ob):
+            return np.zeros(0)
+        cx, cy, s = float(q[0]), float(q[1]), float(q[2])
+        cand, _, _, d = self._near(cx, cy, s, ob, reach)
+        out = np.abs(ob.z - complex(cx, cy)) - ob.r - s * self.geom.rho_max
+        out[cand] = d.min(axis=0)
+        return out
+
     def min_clearance(self, q, obs) -> float:
         """min over samples and obstacles of d_ji (m); +inf without obstacles. Culls far obstacles
         (exact) when ``obs`` is a :class:`PreparedObstacles`."""
@@ -331,6 +342,10 @@ class PointModel:
         """Per-obstacle clearance ``d_i(q) = |c - c_i| - r_i - r_robot`` (C,) in metres."""
         obs = obs.raw if isinstance(obs, PreparedObstacles) else obs
         return np.linalg.norm(np.asarray(q, float) - obs[:, :2], axis=1) - obs[:, 2] - self.r_robot
+
+    def near_clearances(self, q, ob: PreparedObstacles, reach: float) -> np.ndarray:
+        """(C,) exact per-obstacle clearances (the point agent's are cheap; ``reach`` is not needed)."""
+        return self.obstacle_clearances(q, ob)
 
     def min_clearance(self, q, obs) -> float:
         """Smallest clearance (m); +inf without obstacles."""

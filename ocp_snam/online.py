@@ -110,10 +110,10 @@ class OnlineNavigator:
 
     def _zeta(self, w: Weights, ids: np.ndarray, alpha_of=None) -> np.ndarray:
         a = w.alpha if alpha_of is None else alpha_of
-        k = self.s.k_alpha
-        al = np.zeros(k)
-        al[: len(ids)] = a[ids]
-        return np.r_[w.beta, w.lam, al, w.mu]
+        z = np.zeros(3 + self.s.k_alpha)
+        z[0], z[1], z[-1] = w.beta, w.lam, w.mu
+        z[2 : 2 + len(ids)] = a[ids]
+        return z
 
     # ---------------------------------------------------------------- the step
     def step(self, n: int, q: np.ndarray, p: np.ndarray):
@@ -130,7 +130,7 @@ class OnlineNavigator:
             self.exit, self.stage = sig.exit, sig.index
             rec["replanned"] = sig.replanned
         if self.d is None or len(self.d) != len(self.known):
-            self.d = model.obstacle_clearances(q, self.known.obstacles)
+            self.d = model.near_clearances(q, self.known.prepared, self.settings.barrier.dhat)
         active = np.flatnonzero(self.d <= self.settings.barrier.dhat)
         t0 = self._tick("sense", t0)
 
@@ -146,7 +146,7 @@ class OnlineNavigator:
             self.frame_v = Pf[:, :2] * self.m_inv[:2]
         if model.nq == 3:
             Qo, _ = self._rollout(q, p, w_n, s.T_o, slice(2, 3), 0.0, w_n.lam, g0=g)
-            shape_clr = np.r_[d_min, [model.min_clearance(qq, self.known.prepared) for qq in Qo[1:]]]
+            shape_clr = np.array([d_min] + [model.min_clearance(qq, self.known.prepared) for qq in Qo[1:]])
         else:
             shape_clr = np.array([d_min])
         t0 = self._tick("modules", t0)
@@ -158,7 +158,7 @@ class OnlineNavigator:
         prop = self._pad_alpha(self.policy(ctx))
         off = self.offset
         if len(off["alpha"]) < len(self.known):
-            off["alpha"] = np.r_[off["alpha"], np.zeros(len(self.known) - len(off["alpha"]))]
+            off["alpha"] = np.concatenate([off["alpha"], np.zeros(len(self.known) - len(off["alpha"]))])
         w = Weights(max(prop.beta + off["beta"], 0.0), max(prop.lam + off["lam"], 0.0),
                     np.maximum(prop.alpha + off["alpha"], 0.0), max(prop.mu + off["mu"], 0.0),
                     np.asarray(prop.u_f, float) + self.committed_port())
@@ -177,7 +177,7 @@ class OnlineNavigator:
         t0 = self._tick("step", t0)
 
         # (F) observables at z_{n+1};  (G, H) adaptation and port correction;  (I) commit
-        self.d = model.obstacle_clearances(q1, self.known.obstacles)
+        self.d = model.near_clearances(q1, self.known.prepared, self.settings.barrier.dhat)
         clr = min(float(self.d.min()) if len(self.d) else math.inf, float(shape_clr[1:].min()) if len(shape_clr) > 1 else math.inf)
         v1 = p1[:2] * self.m_inv[:2]
         dist = float(np.hypot(*(q1[:2] - self.exit)))
@@ -191,13 +191,16 @@ class OnlineNavigator:
         zeta = self._zeta(w, ids)
         if s.adapt:
             if self.adapter is None:
-                self.adapter = SecantAdapter(s, np.r_[prop.beta, prop.lam, np.full(s.k_alpha, self.settings.weights.alpha), prop.mu])
+                z0 = np.concatenate([[prop.beta, prop.lam], np.full(s.k_alpha, self.settings.weights.alpha), [prop.mu]])
+                self.adapter = SecantAdapter(s, z0)
             zeta_prev = None
             if self.prev is not None:
                 pa = self.prev[0]
-                alpha_prev = np.r_[pa["alpha"], w.alpha[len(pa["alpha"]):]]
-                zeta_prev = np.r_[pa["beta"], pa["lam"], self._zeta(w, ids, alpha_prev)[2:-1], pa["mu"]]
-            cols = np.r_[True, True, np.arange(s.k_alpha) < len(ids), True]
+                zeta_prev = zeta.copy()   # obstacles sensed since n-1 count as unchanged
+                zeta_prev[0], zeta_prev[1], zeta_prev[-1] = pa["beta"], pa["lam"], pa["mu"]
+                old = ids[ids < len(pa["alpha"])]
+                zeta_prev[2 : 2 + len(ids)][ids < len(pa["alpha"])] = pa["alpha"][old]
+            cols = self._cols(len(ids))
             P_bar = port_sensitivity(*self._directions(q1, v1), sim.tau, s.T_f, float(model.mass[0]))
             res = self.adapter.step(y, dy_des, zeta, zeta_prev, cols, w.u_f - prop.u_f, P_bar)
             new_alpha = w.alpha.copy()
@@ -219,6 +222,11 @@ class OnlineNavigator:
         """The port correction u_f committed by the last adaptation step (2,), N."""
         return self._u_corr
 
+    def _cols(self, n_ids: int) -> np.ndarray:
+        """Bool mask of the zeta slots in use with ``n_ids`` adapted obstacles."""
+        k = self.s.k_alpha
+        return np.array([True, True] + [i < n_ids for i in range(k)] + [True])
+
     def _pad_alpha(self, w: Weights) -> Weights:
         """Weights whose alpha covers every sensed obstacle (new ones get the last proposal's default)."""
         n = len(self.known)
@@ -226,21 +234,24 @@ class OnlineNavigator:
         if len(a) == n:
             return w
         fill = self.settings.weights.alpha if len(a) == 0 else float(a[-1])
-        a = np.r_[a[:n], np.full(max(0, n - len(a)), fill)]
+        a = np.concatenate([a[:n], np.full(max(0, n - len(a)), fill)])
         return Weights(w.beta, w.lam, a, w.mu, w.u_f)
 
     def _directions(self, q1, v1):
-        c = q1[:2]
+        """Unit vectors (as (x, y) tuples): nearest obstacle -> robot, exit -> robot, and the velocity."""
+        cx, cy = float(q1[0]), float(q1[1])
+        normal = (0.0, 0.0)
         if len(self.known):
-            i = int(np.argmin(self.d))
-            nv = c - self.known.obstacles[i, :2]
-            normal = nv / max(np.hypot(*nv), 1e-12)
-        else:
-            normal = np.zeros(2)
-        e = c - self.exit
-        exit_dir = e / max(np.hypot(*e), 1e-12)
-        sp = np.hypot(*v1)
-        v_dir = v1 / sp if sp > 1e-9 else -exit_dir
+            o = self.known.obstacles[int(self.d.argmin())]
+            nx, ny = cx - o[0], cy - o[1]
+            r = max(math.hypot(nx, ny), 1e-12)
+            normal = (nx / r, ny / r)
+        ex, ey = cx - self.exit[0], cy - self.exit[1]
+        r = max(math.hypot(ex, ey), 1e-12)
+        exit_dir = (ex / r, ey / r)
+        vx, vy = float(v1[0]), float(v1[1])
+        sp = math.hypot(vx, vy)
+        v_dir = (vx / sp, vy / sp) if sp > 1e-9 else (-exit_dir[0], -exit_dir[1])
         return normal, exit_dir, v_dir
 
 

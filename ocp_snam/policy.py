@@ -47,15 +47,17 @@ def build_tokens(q, v, goal, obstacles, clearances, active, frame_v, shape_clr) 
     frame velocity (m/s) averaged over the frame rollout ``frame_v`` (T_f+1, 2) and ``s`` the scale (1 for a
     point agent). Rows 1.. (one per active obstacle i): ``(x_i - c_x, y_i - c_y, r_i, d_i, w_i, 0)``.
     """
-    c = np.asarray(q[:2], float)
+    cx, cy = float(q[0]), float(q[1])
     s = float(q[2]) if len(q) > 2 else 1.0
-    vm = np.mean(frame_v, axis=0) if len(frame_v) else np.asarray(v[:2], float)
+    vm = frame_v.sum(axis=0) / len(frame_v) if len(frame_v) else np.asarray(v[:2], float)
     out = np.zeros((1 + len(active), TOKEN_FEATURES))
-    out[0] = (goal[0] - c[0], goal[1] - c[1], vm[0], vm[1], s, float(np.min(shape_clr)) if len(shape_clr) else np.inf)
+    out[0] = (goal[0] - cx, goal[1] - cy, vm[0], vm[1], s, shape_clr.min() if len(shape_clr) else np.inf)
     if len(active):
         o = obstacles[active]
-        out[1:, 0], out[1:, 1] = o[:, 0] - c[0], o[:, 1] - c[1]
-        out[1:, 2], out[1:, 3], out[1:, 4] = o[:, 2], clearances[active], o[:, 3]
+        out[1:, :5] = o[:, (0, 1, 2, 2, 3)]
+        out[1:, 0] -= cx
+        out[1:, 1] -= cy
+        out[1:, 3] = clearances[active]
     return out
 
 
@@ -70,7 +72,8 @@ class Weights:
     u_f: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def __post_init__(self):
-        if self.beta < 0 or self.lam < 0 or self.mu < 0 or np.any(np.asarray(self.alpha) < 0):
+        a = self.alpha
+        if self.beta < 0 or self.lam < 0 or self.mu < 0 or (len(a) and min(a) < 0):
             raise ValueError("weights must be nonnegative (eta lies in R_+)")
 
 
