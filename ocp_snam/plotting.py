@@ -1,7 +1,14 @@
-"""Figures of an episode. matplotlib is imported lazily with the Agg backend (no display needed)."""
+"""Figures of an episode. matplotlib is imported lazily with the Agg backend (no display needed).
+
+* :func:`plot_rollout`: one episode on its map (``rollout.png`` of ``ocp-snam navigate``);
+* :func:`plot_online_correction`: the paper's fig:online-correction-mechanism, a frozen and an adapting run of
+  the online loop on the same map, the observables ``y_t`` and the parameter updates, with the correction
+  events shaded (bands from :func:`event_bands`).
+"""
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -18,13 +25,55 @@ def _plt():
     return plt
 
 
+# --------------------------------------------------------------------------- shared drawing helpers
+
+def _draw_workspace(ax, ws, pad: float = 0.1) -> None:
+    """The workspace's frame, limits and equal aspect, axes labelled in metres."""
+    from matplotlib.patches import Rectangle
+
+    ax.add_patch(Rectangle((ws.xmin, ws.ymin), ws.xmax - ws.xmin, ws.ymax - ws.ymin, fill=False, lw=1.5, ec="k"))
+    ax.set_xlim(ws.xmin - pad, ws.xmax + pad)
+    ax.set_ylim(ws.ymin - pad, ws.ymax + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def _draw_obstacles(ax, obstacles, fc="0.55", ec="0.3", lw=0.6, label=None, zorder=1) -> None:
+    """Discs ``(x, y, r, w)`` as filled circles; ``label`` goes on the first one only."""
+    from matplotlib.patches import Circle
+
+    for k, (x, y, r, _w) in enumerate(np.asarray(obstacles, float).reshape(-1, 4)):
+        ax.add_patch(Circle((x, y), r, fc=fc, ec=ec, lw=lw, zorder=zorder, label=label if k == 0 else None))
+
+
+def _outline(model, q) -> np.ndarray:
+    """The robot's closed outline (M, 2) at ``q``: the ring's spline samples, or the point agent's disc."""
+    q = np.asarray(q, float)
+    if q.shape[0] == 3:
+        X = model.geom.boundary(q)
+    else:
+        a = np.linspace(0.0, 2 * np.pi, 48, endpoint=False)
+        X = q[:2] + max(model.r_robot, 1e-3) * np.c_[np.cos(a), np.sin(a)]
+    return np.vstack([X, X[:1]])
+
+
+def _outline_steps(n_rows: int, n_outlines: int) -> np.ndarray:
+    """``n_outlines`` evenly spaced row indices of an episode with ``n_rows`` rows (unique, sorted)."""
+    return np.unique(np.linspace(0, n_rows - 1, max(n_outlines, 1)).round().astype(int))
+
+
+def _start_goal(ax, scene: Scene, ms: float = 9) -> None:
+    ax.plot(*scene.start, "s", c="gold", mec="k", ms=ms, label="start", zorder=6)
+    ax.plot(*scene.goal, "X", c="red", mec="k", ms=ms + 1, label="goal", zorder=6)
+
+
 def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: str | None = None,
                  n_outlines: int = 12, reference_xy: np.ndarray | None = None) -> None:
     """Save ``rollout.png``: obstacles, the centre path coloured by time, the ring's spline boundary at
     ``n_outlines`` evenly spaced times, start/goal, and (ring) the scale s(t) in a panel beneath."""
     plt = _plt()
     from matplotlib.collections import LineCollection
-    from matplotlib.patches import Circle, Rectangle
 
     from .io import atomic_path
 
@@ -34,9 +83,8 @@ def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: s
     fig = plt.figure(figsize=(7.5, 7.0 * aspect + (2.0 if ring else 0.6)))
     gs = fig.add_gridspec(2 if ring else 1, 1, height_ratios=[7.0 * aspect, 1.4] if ring else [1])
     ax = fig.add_subplot(gs[0])
-    ax.add_patch(Rectangle((ws.xmin, ws.ymin), ws.xmax - ws.xmin, ws.ymax - ws.ymin, fill=False, lw=1.5, ec="k"))
-    for x, y, r, _w in scene.obstacles:
-        ax.add_patch(Circle((x, y), r, fc="0.55", ec="0.3", lw=0.6))
+    _draw_workspace(ax, ws)
+    _draw_obstacles(ax, scene.obstacles)
     xy = episode.q[:, :2]
     t = episode.t
     if reference_xy is not None:
@@ -47,23 +95,12 @@ def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: s
     ax.add_collection(lc)
     cb = fig.colorbar(lc, ax=ax, fraction=0.035, pad=0.02)
     cb.set_label("time t [s]")
-    if ring:
-        idx = np.unique(np.linspace(0, len(t) - 1, n_outlines).round().astype(int))
-        cmap = plt.get_cmap("viridis")
-        for k in idx:
-            X = model.geom.boundary(episode.q[k])
-            X = np.vstack([X, X[:1]])
-            ax.plot(X[:, 0], X[:, 1], c=cmap(t[k] / max(t[-1], 1e-9)), lw=1.0, alpha=0.9)
-    else:
-        for k in np.unique(np.linspace(0, len(t) - 1, n_outlines).round().astype(int)):
-            ax.add_patch(Circle(xy[k], max(model.r_robot, 1e-3), fill=False, ec="tab:blue", lw=0.8))
-    ax.plot(*scene.start, "s", c="gold", mec="k", ms=9, label="start")
-    ax.plot(*scene.goal, "X", c="red", mec="k", ms=10, label="goal")
-    ax.set_xlim(ws.xmin - 0.1, ws.xmax + 0.1)
-    ax.set_ylim(ws.ymin - 0.1, ws.ymax + 0.1)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    cmap = plt.get_cmap("viridis")
+    for k in _outline_steps(len(t), n_outlines):
+        X = _outline(model, episode.q[k])
+        ax.plot(X[:, 0], X[:, 1], c=cmap(t[k] / max(t[-1], 1e-9)) if ring else "tab:blue",
+                lw=1.0 if ring else 0.8, alpha=0.9 if ring else 1.0)
+    _start_goal(ax, scene)
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title(title or f"{episode.status}, {episode.steps} steps")
     if ring:  # the scale panel sits under the map so that it hides no obstacle
@@ -77,3 +114,306 @@ def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: s
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
+
+
+# --------------------------------------------------------------------------- fig:online-correction-mechanism
+
+def event_bands(t, events) -> list[tuple[float, float]]:
+    """Merge runs of consecutive true ``events`` into time bands ``[(t0, t1), ...]`` (s).
+
+    Step ``n`` covers ``[t_n, t_{n+1})`` (its correction acts on the step n -> n+1); the last step covers one
+    more interval of the previous length (zero length for a single-sample series). A run of steps ``i..j``
+    therefore gives ``(t_i, t_{j+1})``. ``t`` (N,) increasing, ``events`` (N,) bool.
+    """
+    t = np.asarray(t, float).reshape(-1)
+    ev = np.asarray(events, bool).reshape(-1)
+    if t.shape != ev.shape:
+        raise ValueError(f"t and events differ in length: {t.shape[0]} vs {ev.shape[0]}")
+    if not ev.any():
+        return []
+    ends = np.r_[t[1:], t[-1] + (t[-1] - t[-2] if len(t) > 1 else 0.0)]
+    edge = np.diff(np.r_[0, ev.astype(np.int8), 0])
+    starts, stops = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
+    return [(float(t[i]), float(ends[j])) for i, j in zip(starts, stops)]
+
+
+def active_alphas(episode, model, dhat: float, k: int = 2, obstacles=None) -> tuple[np.ndarray, np.ndarray]:
+    """Barrier weights of the *active* sensed obstacles (``d_i(q_n) <= dhat``) per step: ``(amax, near)`` with
+    ``amax`` (N+1,) the largest alpha over the active set and ``near`` (N+1, k) the alphas of the ``k`` nearest
+    active obstacles (the slots the adaptation updates, ``OnlineSettings.k_alpha``); NaN where fewer are active.
+    Row n's alpha covers the first ``len(alpha[n])`` sensed obstacles in discovery order
+    (``episode.extras['sensed']`` unless ``obstacles`` is given)."""
+    obs = np.asarray(episode.extras["sensed"] if obstacles is None else obstacles, float).reshape(-1, 4)
+    amax = np.full(len(episode.t), np.nan)
+    near = np.full((len(episode.t), k), np.nan)
+    for n, a in enumerate(episode.alpha[: len(amax)]):
+        m = min(len(a), len(obs))
+        if m == 0:
+            continue
+        d = model.obstacle_clearances(episode.q[n], obs[:m])
+        act = np.flatnonzero(d <= dhat)
+        if len(act):
+            a = np.asarray(a, float)[:m]
+            amax[n] = float(np.max(a[act]))
+            order = act[np.argsort(d[act], kind="stable")][:k]
+            near[n, : len(order)] = a[order]
+    return amax, near
+
+
+def _field(model, q, obs, beta, lam, alpha, goal, u_f, goal_saturation, xs, ys) -> tuple[np.ndarray, np.ndarray]:
+    """The frame force ``-grad_c R(c, s; eta) + u_f`` (N) on the grid ``xs x ys`` at the scale of ``q``, as unit
+    directions (U, V); NaN where the robot would penetrate an obstacle there."""
+    from .energy import PreparedObstacles
+
+    prep = PreparedObstacles.of(obs)
+    U = np.full((len(ys), len(xs)), np.nan)
+    V = np.full_like(U, np.nan)
+    for i, yy in enumerate(ys):
+        for j, xx in enumerate(xs):
+            qq = np.r_[xx, yy, q[2:]]
+            _R, g, d = model.value_grad(qq, prep, beta=beta, lam=lam, alpha=alpha, goal=goal,
+                                        goal_saturation=goal_saturation)
+            if not d > 0:
+                continue
+            f = -np.asarray(g, float)[:2] + np.asarray(u_f, float)
+            nf = math.hypot(*f)
+            if nf > 1e-12:
+                U[i, j], V[i, j] = f / nf
+    return U, V
+
+
+def _shade(ax, bands, color, alpha, label=None):
+    for k, (a, b) in enumerate(bands):
+        ax.axvspan(a, b, color=color, alpha=alpha, lw=0, label=label if k == 0 else None, zorder=0)
+
+
+def plot_online_correction(scene: Scene, ep_adapt, ep_frozen, model, path: str | os.PathLike,
+                           title: str | None = None, settings=None, n_outlines: int = 6) -> dict:
+    """Save fig:online-correction-mechanism for one scene; return a summary of what it shows (a dict).
+
+    Left: the map (true obstacles light, sensed ones dark), the frozen run (no adaptation, dashed red) and the
+    GRL-SNAM run (adaptation, solid blue), ring outlines, start/goal, stage exits (dots), the first correction
+    event and the first clearance correction (an event with ``clr < m_safe``). Middle: a zoom on that
+    clearance correction (the first event if there is none) with the direction of the frame force
+    ``-grad_c R + u_f`` on a grid, for the frozen weights and for the adapted weights at the end of the band
+    holding it; beneath it the legend. Right: ``y = [-clr, dist, -speed]`` over time (both runs), then the
+    adaptive run's ``beta, lambda/10``, the alphas of the two nearest active obstacles ``/10``, ``mu`` and
+    ``|u_f|``; correction events shaded (merged into bands), clearance corrections darker.
+    ``settings`` (default :class:`~ocp_snam.config.Settings`) supplies dhat, m_safe, v_min, k_alpha and the
+    goal saturation.
+    """
+    plt = _plt()
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    from .config import Settings
+    from .io import atomic_path
+
+    settings = settings or Settings()
+    on, bar = settings.online, settings.barrier
+    ws = scene.workspace
+    C_AD, C_FR = "tab:blue", "tab:red"
+    ex_a = ep_adapt.extras
+    t_a, t_f = np.asarray(ep_adapt.t, float), np.asarray(ep_frozen.t, float)
+    events = np.asarray(ex_a.get("events", np.zeros(len(t_a), bool)), bool)
+    dy_des = np.asarray(ex_a.get("dy_des", np.zeros((len(t_a), 3))), float).reshape(-1, 3)
+    safety = events & (dy_des[:, 0] < 0)
+    bands, sbands = event_bands(t_a, events), event_bands(t_a, safety)
+    k_first = int(np.argmax(events)) if events.any() else None
+    k_safe = int(np.argmax(safety)) if safety.any() else None
+    sensed = np.asarray(ex_a.get("sensed", np.zeros((0, 4))), float).reshape(-1, 4)
+    sensed_f = np.asarray(ep_frozen.extras.get("sensed", np.zeros((0, 4))), float).reshape(-1, 4)
+    union = np.unique(np.vstack([sensed, sensed_f]), axis=0)
+
+    aspect = (ws.ymax - ws.ymin) / (ws.xmax - ws.xmin)
+    H = 9.4
+    map_w = min(max(8.3 / aspect, 5.0), 10.0)
+    fig = plt.figure(figsize=(map_w + 11.2, H))
+    outer = fig.add_gridspec(1, 3, width_ratios=[map_w, 3.4, 6.6], left=0.035, right=0.915, bottom=0.065,
+                             top=0.91, wspace=0.14)
+    ax = fig.add_subplot(outer[0])
+    mid = outer[1].subgridspec(2, 1, height_ratios=[1.0, 1.25], hspace=0.12)
+    az, al = fig.add_subplot(mid[0]), fig.add_subplot(mid[1])
+    right = outer[2].subgridspec(2, 1, height_ratios=[3.0, 2.0], hspace=0.2)
+    top, bot = right[0].subgridspec(3, 1, hspace=0.07), right[1].subgridspec(2, 1, hspace=0.07)
+    ay = [fig.add_subplot(top[0])]
+    ay += [fig.add_subplot(top[i], sharex=ay[0]) for i in (1, 2)]
+    ap = [fig.add_subplot(bot[i], sharex=ay[0]) for i in (0, 1)]
+
+    # ---- left: the map
+    _draw_workspace(ax, ws)
+    _draw_obstacles(ax, scene.obstacles, fc="0.9", ec="0.72", lw=0.5, label="obstacle, never sensed")
+    _draw_obstacles(ax, union, fc="0.5", ec="0.25", lw=0.6, label="obstacle, sensed (either run)", zorder=2)
+    for ep, c, ls, name in ((ep_frozen, C_FR, "--", "frozen (no adaptation)"),
+                            (ep_adapt, C_AD, "-", "GRL-SNAM (adaptation)")):
+        xy = ep.q[:, :2]
+        ax.plot(xy[:, 0], xy[:, 1], ls, c=c, lw=2.0, label=f"{name}: {ep.status}", zorder=4)
+        for k in _outline_steps(len(ep.t), n_outlines):
+            X = _outline(model, ep.q[k])
+            ax.plot(X[:, 0], X[:, 1], ls, c=c, lw=0.8, alpha=0.6, zorder=3)
+        ex = np.asarray(ep.extras.get("exit", np.zeros((0, 2))), float).reshape(-1, 2)
+        if len(ex):
+            ex = np.unique(ex, axis=0)
+            ax.plot(ex[:, 0], ex[:, 1], "o", c=c, ms=3.2, mec="none", alpha=0.9, zorder=5)
+        if not ep.success:
+            ax.plot(*xy[-1], "X", c=c, mec="k", ms=9, zorder=6, label=f"{name.split(' ')[0]} end ({ep.status})")
+    _start_goal(ax, scene)
+    ax.plot([], [], "o", c="0.3", ms=3.2, mec="none", label="stage exits (colour of the run)")
+    ax.plot([], [], "-", c="0.3", lw=0.8, label=f"ring outline ({n_outlines} times per run)")
+    if k_first is not None:
+        ax.plot(*ep_adapt.q[k_first, :2], "o", ms=12, mfc="none", mec="darkorange", mew=2.0, zorder=7,
+                label=f"first correction event (t = {t_a[k_first]:.2f} s)")
+    if k_safe is not None:
+        ax.plot(*ep_adapt.q[k_safe, :2], "*", ms=16, c="crimson", mec="k", zorder=7,
+                label=f"first clearance correction (t = {t_a[k_safe]:.2f} s)")
+        onsets = [min(int(np.searchsorted(t_a, a)), len(t_a) - 1) for a, _b in sbands[1:]]
+        if onsets:
+            ax.plot(ep_adapt.q[onsets, 0], ep_adapt.q[onsets, 1], "v", ms=6, c="crimson", mec="k", mew=0.4,
+                    zorder=6, label="later clearance-correction onsets")
+    ax.set_title("rollouts on the same map", fontsize=11)
+
+    # ---- middle: the zoom on the first (clearance) correction, then the legend
+    k_in = k_safe if k_safe is not None else k_first
+    zoom = None
+    if k_in is not None and len(sensed):
+        zoom = _draw_field_zoom(ax, az, scene, ep_adapt, ep_frozen, model, settings, k_in, bands, union, C_AD, C_FR)
+    else:
+        az.set_axis_off()
+        az.text(0.5, 0.5, "no correction event", ha="center", va="center", transform=az.transAxes)
+    h, l = ax.get_legend_handles_labels()
+    h += [Line2D([], [], c="0.35", marker=r"$\rightarrow$", ls="none", ms=12),
+          Line2D([], [], c=C_AD, marker=r"$\rightarrow$", ls="none", ms=12),
+          Patch(fc="orange", alpha=0.25), Patch(fc="crimson", alpha=0.4),
+          Line2D([], [], c="crimson", lw=0.9, ls="-.")]
+    l += ["zoom: force direction, frozen weights", "zoom: force direction, adapted weights",
+          "right: correction event (merged steps)", r"right: clearance correction (clr < $m_\mathrm{safe}$)",
+          "right: first clearance correction"]
+    al.set_axis_off()
+    al.legend(h, l, loc="upper left", fontsize=8.5, frameon=False, borderaxespad=0.0, handlelength=2.2)
+
+    # ---- right: observables
+    def y_of(ep):
+        y = np.asarray(ep.extras.get("y", np.full((len(ep.t), 3), np.nan)), float).reshape(-1, 3).copy()
+        y[np.abs(y[:, 0]) >= 10.0, 0] = np.nan   # clr is capped at 10 m: nothing sensed nearby
+        return y
+
+    ya, yf = y_of(ep_adapt), y_of(ep_frozen)
+    names = [r"$-\mathrm{clr}_t$ [m]", "$\\mathrm{dist}_t$ [m]\n(to stage exit)", r"$-\mathrm{speed}_t$ [m/s]"]
+    refs = [(-on.m_safe, r"$-m_\mathrm{safe}$"), None, (-on.v_min, r"$-v_\mathrm{min}$")]
+    for i, a in enumerate(ay):
+        _shade(a, bands, "orange", 0.16)
+        _shade(a, sbands, "crimson", 0.32)
+        a.plot(t_f, yf[:, i], "--", c=C_FR, lw=0.9, alpha=0.8, label="frozen")
+        a.plot(t_a, ya[:, i], "-", c=C_AD, lw=1.0, label="GRL-SNAM")
+        if refs[i] is not None:
+            a.axhline(refs[i][0], c="k", lw=0.8, ls=":", label=f"{refs[i][1]} = {refs[i][0]:g}")
+        a.set_ylabel(names[i], fontsize=9)
+        a.tick_params(labelsize=8, labelbottom=False)
+        a.grid(alpha=0.25, lw=0.5)
+        a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False, borderaxespad=0.0)
+    ay[0].set_title(r"observables $y_t = [-\mathrm{clr}_t,\ \mathrm{dist}_t,\ -\mathrm{speed}_t]$ (both runs)",
+                    fontsize=11)
+
+    # ---- right-bottom: parameters of the adaptive run
+    _amax, near = active_alphas(ep_adapt, model, bar.dhat, max(on.k_alpha, 1), sensed)
+    uf = np.linalg.norm(np.asarray(ep_adapt.u_f, float).reshape(-1, 2), axis=1)
+    for a in ap:
+        _shade(a, bands, "orange", 0.16)
+        _shade(a, sbands, "crimson", 0.32)
+        a.grid(alpha=0.25, lw=0.5)
+        a.tick_params(labelsize=8)
+    ap[0].plot(t_a, ep_adapt.beta, c="tab:green", lw=1.3, label=r"$\beta_t$")
+    ap[0].plot(t_a, np.asarray(ep_adapt.lam) / 10.0, c="tab:purple", lw=1.3, label=r"$\lambda_t\,/\,10$")
+    for j, (c, nm) in enumerate(zip(("tab:brown", "tab:pink", "tab:gray"), ("nearest", "2nd", "3rd"))):
+        if j < near.shape[1]:
+            ap[0].plot(t_a, near[:, j] / 10.0, c=c, lw=1.0, label=rf"$\alpha\,/\,10$ ({nm})")
+    ap[0].set_ylabel("dual weights\n($\\alpha$: active obstacles)", fontsize=9)
+    ap[1].plot(t_a, ep_adapt.mu, c="tab:cyan", lw=1.3, label=r"$\mu_t$ [1/s]")
+    ap[1].plot(t_a, uf, c="tab:olive", lw=1.0, label=r"$|u_{f,t}|$ [N]")
+    ap[1].set_ylabel("dissipation / port", fontsize=9)
+    ap[1].set_xlabel("t [s]")
+    ap[0].tick_params(labelbottom=False)
+    ap[0].set_title(rf"GRL-SNAM parameter updates (frozen: constant $\beta$ = {ep_frozen.beta[0]:.3g}, "
+                    rf"$\lambda$ = {ep_frozen.lam[0]:.3g}, $\mu$ = {ep_frozen.mu[0]:.3g}, $u_f$ = 0)", fontsize=10)
+    for a in ap:
+        a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False, borderaxespad=0.0)
+    for a in ay + ap:
+        if k_safe is not None:
+            a.axvline(t_a[k_safe], c="crimson", lw=0.9, ls="-.")
+    ay[0].set_xlim(0.0, max(t_a[-1], t_f[-1]))
+
+    head = title or "Online correction mechanism"
+    fig.suptitle(f"{head}: frozen {ep_frozen.status} ({ep_frozen.steps} steps), "
+                 f"GRL-SNAM {ep_adapt.status} ({ep_adapt.steps} steps)", fontsize=12.5)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return dict(n_bands=len(bands), n_clearance_bands=len(sbands),
+                event_fraction=float(events.mean()) if len(events) else 0.0,
+                first_event_t=None if k_first is None else float(t_a[k_first]),
+                first_clearance_correction_t=None if k_safe is None else float(t_a[k_safe]), zoom=zoom)
+
+
+def _draw_field_zoom(ax, az, scene, ep_adapt, ep_frozen, model, settings, k, bands, obstacles, c_ad, c_fr):
+    """Zoom ``az`` on step ``k`` of the adaptive run (marked on the map ``ax``): obstacles, both paths, the
+    robot, and the unit frame-force field before (the frozen run's weights at the same time) and after (the
+    adaptive weights at the end of the band holding k). Returns a short description."""
+    t = ep_adapt.t
+    j = k
+    for a, b in bands:
+        if a <= t[k] < b:
+            j = max(k, min(int(np.searchsorted(t, b)) - 1, len(t) - 1))
+            break
+    sensed = np.asarray(ep_adapt.extras["sensed"], float).reshape(-1, 4)
+    m = min(len(ep_adapt.alpha[j]), len(sensed))
+    obs = sensed[:m]
+    q = np.asarray(ep_adapt.q[k], float)
+    goal = np.asarray(ep_adapt.extras["exit"][k], float)
+    r = model.geom.rho_max * q[2] if model.nq == 3 else model.r_robot
+    half = 3.2 * r + 0.2
+    ws = scene.workspace
+    half = min(half, 0.5 * (ws.xmax - ws.xmin), 0.5 * (ws.ymax - ws.ymin))
+    cx = float(np.clip(q[0], ws.xmin + half, ws.xmax - half))   # keep the zoom window inside the map
+    cy = float(np.clip(q[1], ws.ymin + half, ws.ymax - half))
+    xs = np.linspace(cx - half, cx + half, 11)
+    ys = np.linspace(cy - half, cy + half, 11)
+    gsat = settings.weights.goal_saturation
+    kf = min(k, len(ep_frozen.t) - 1)
+    af = np.asarray(ep_frozen.alpha[kf], float)
+    a_fr = np.full(m, float(np.median(af)) if len(af) else settings.weights.alpha)
+    Ub, Vb = _field(model, q, obs, float(ep_frozen.beta[kf]), float(ep_frozen.lam[kf]), a_fr, goal,
+                    ep_frozen.u_f[kf], gsat, xs, ys)
+    Ua, Va = _field(model, q, obs, float(ep_adapt.beta[j]), float(ep_adapt.lam[j]),
+                    np.asarray(ep_adapt.alpha[j], float)[:m], goal, ep_adapt.u_f[j], gsat, xs, ys)
+    _draw_obstacles(az, scene.obstacles, fc="0.9", ec="0.72", lw=0.5)
+    _draw_obstacles(az, obstacles, fc="0.5", ec="0.25", lw=0.6, zorder=2)
+    az.plot(ep_frozen.q[:, 0], ep_frozen.q[:, 1], "--", c=c_fr, lw=1.3, zorder=4)
+    az.plot(ep_adapt.q[:, 0], ep_adapt.q[:, 1], "-", c=c_ad, lw=1.3, zorder=4)
+    X = _outline(model, q)
+    az.plot(X[:, 0], X[:, 1], c=c_ad, lw=1.1, zorder=4)
+    GX, GY = np.meshgrid(xs, ys)
+    sc = 0.6 * (xs[1] - xs[0])
+    az.quiver(GX, GY, Ub * sc, Vb * sc, color="0.35", angles="xy", scale_units="xy", scale=1.0, width=0.011,
+              zorder=5)
+    az.quiver(GX, GY, Ua * sc, Va * sc, color=c_ad, angles="xy", scale_units="xy", scale=1.0, width=0.006,
+              zorder=6)
+    az.plot(*q[:2], "*", ms=13, c="crimson", mec="k", zorder=7)
+    if abs(goal[0] - q[0]) <= half and abs(goal[1] - q[1]) <= half:
+        az.plot(*goal, "o", c=c_ad, mec="k", ms=6, zorder=7)
+    az.set_xlim(xs[0] - 0.08, xs[-1] + 0.08)
+    az.set_ylim(ys[0] - 0.08, ys[-1] + 0.08)
+    az.set_aspect("equal")
+    az.tick_params(labelsize=7)
+    az.set_xlabel("x [m]", fontsize=8)
+    az.set_ylabel("y [m]", fontsize=8)
+    az.set_title(f"zoom at t = {t[k]:.2f} s: direction of $-\\nabla_c R + u_f$\n"
+                 f"grey: frozen weights; blue: adapted (t = {t[j]:.2f} s)", fontsize=8.5)
+    from matplotlib.patches import ConnectionPatch, Rectangle
+
+    x0, x1, y0, y1 = xs[0] - 0.08, xs[-1] + 0.08, ys[0] - 0.08, ys[-1] + 0.08
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="0.3", lw=0.9, zorder=8))
+    for ya, yz in ((y1, 1.0), (y0, 0.0)):   # map box's right corners -> zoom's left corners
+        fig = az.figure
+        fig.add_artist(ConnectionPatch((x1, ya), (0.0, yz), coordsA=ax.transData, coordsB=az.transAxes,
+                                       color="0.45", lw=0.7))
+    return dict(step=int(k), after_step=int(j), half_width_m=float(half))

@@ -62,7 +62,10 @@ class StageSignal:
 class StageManager:
     """Plans exits for a robot of minimum passing radius ``r_pass`` and rest radius ``r_rest`` (m) towards ``goal``.
 
-    It reads nothing but the workspace box, the goal and the sensed obstacles handed to :meth:`update`.
+    It reads nothing but the workspace box, the goal and the sensed obstacles handed to :meth:`update`
+    (rows in order of discovery: rows past those seen at the previous update are the new ones). When no
+    passage of inflated clearance ``r_pass`` connects the robot to the goal on the sensed map, the widest one
+    is still taken (``feasible`` is then False): the map is partial and the inflation conservative.
     """
 
     def __init__(self, workspace: Workspace, goal, r_pass: float, r_rest: float, settings: StageSettings | None = None):
@@ -77,7 +80,9 @@ class StageManager:
         self._k = 0                     # index of the path point the robot has progressed to
         self._version = -1
         self._obs = np.zeros((0, 4))
+        self._n_seen = 0                # sensed rows already checked against the plan
         self.replans = 0
+        self.feasible = True
 
     def stage_of(self, c) -> int:
         """The stage signal: the tile the point ``c`` is deepest inside."""
@@ -89,8 +94,8 @@ class StageManager:
         self._obs = np.asarray(sensed_obstacles, float).reshape(-1, 4)
         replan = len(self.path) == 0
         if version != self._version:
-            replan |= self._blocked(sensed_obstacles)
-            self._version = version
+            replan |= self._blocked(self._obs[self._n_seen :])
+            self._version, self._n_seen = version, len(self._obs)
         if not replan:
             self._advance(c)
             replan = float(np.hypot(*(self.path[self._k] - c))) > self.settings.height
@@ -107,7 +112,9 @@ class StageManager:
     def _blocked(self, obs: np.ndarray) -> bool:
         if len(self.path) == 0 or len(obs) == 0:
             return False
-        pts = self.path[self._k :]
+        pts = self.path[self._k + 1 : -1]   # neither the robot's nor the goal's point: both are where they are
+        if len(pts) == 0:
+            return False
         d = np.hypot(pts[:, None, 0] - obs[None, :, 0], pts[:, None, 1] - obs[None, :, 1]) - obs[None, :, 2]
         return bool((d - self.settings.r_inflate).min() < self.width - self.settings.h * HALF_DIAG)
 
@@ -153,6 +160,7 @@ class StageManager:
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         t = self._widest(clr, start, goal)
         self.width = t
+        self.feasible = bool(t >= self.r_pass)
         free = clr >= t
         dist = grid_distances(free, goal)
         self.path = self._descend(dist, start, c)

@@ -49,3 +49,26 @@ def random_obstacles_near(rng: np.random.Generator, centre, reach: float, n: int
     gap = rng.uniform(-0.02, dhat, n)
     dist = reach + r + gap
     return np.c_[centre[0] + dist * np.cos(ang), centre[1] + dist * np.sin(ang), r, rng.uniform(0.5, 2.0, n)]
+
+
+def disc_wall(x: float, gaps, R: float = 0.25, spacing: float = 0.3, lo: float = 0.0, hi: float = 8.0) -> np.ndarray:
+    """Obstacles (C, 4) forming a sealed vertical wall of discs of radius ``R`` at ``x`` from ``lo - R`` to
+    ``hi + R``, centre spacing at most ``spacing`` (< 2 R), with openings ``gaps`` = [(y_centre, g), ...] of
+    surface-to-surface width ``g`` between the two discs at ``y_centre -/+ (g/2 + R)``."""
+    edges = [lo - R]
+    for yc, g in sorted(gaps):
+        edges += [yc - g / 2 - R, yc + g / 2 + R]
+    edges.append(hi + R)
+    ys: list[float] = []
+    for a, b in zip(edges[0::2], edges[1::2]):
+        n = max(1, int(np.ceil((b - a) / spacing - 1e-12)))
+        ys += list(np.linspace(a, b, n + 1))
+    return np.array([(x, y, R, 1.0) for y in ys])
+
+
+def with_obstacles(scene: Scene, rows) -> Scene:
+    """``scene`` with obstacle rows ``(x, y, r, w)`` appended (validated through ``Scene.from_dict``)."""
+    d = scene.to_dict()
+    d["obstacles"] = d["obstacles"] + [{"x": float(x), "y": float(y), "r": float(r), "w": float(w)}
+                                       for x, y, r, w in np.asarray(rows, float).reshape(-1, 4)]
+    return Scene.from_dict(d)

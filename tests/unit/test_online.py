@@ -1,0 +1,184 @@
+"""The online GRL-SNAM loop on an unknown map (ocp_snam.online): it reads the world through the sensing window
+only, keeps its books per step, is deterministic and reaches the goal."""
+
+import numpy as np
+import pytest
+
+from ocp_snam.config import Settings
+from ocp_snam.online import navigate
+from ocp_snam.scene import Scene
+from ocp_snam.scenegen import generate_scenes
+from ocp_snam.sensing import WindowSensor, window_hits
+from tests.problems import open_scene, squeeze_scene, with_obstacles
+
+SET = Settings()
+HALF = SET.sim.window_half
+
+
+@pytest.fixture(scope="module")
+def scene() -> Scene:
+    """A generated test-id bottleneck scene (8 m square, ~20 obstacles, ~500 steps)."""
+    sc = generate_scenes("test-id", 3, 0)[2]
+    assert sc.meta["layout"] == "bottleneck"
+    return sc
+
+
+@pytest.fixture(scope="module")
+def episode(scene):
+    return navigate(scene)
+
+
+def assert_same_episode(a, b):
+    """Bitwise equality of two episodes' trajectories, parameter histories, observables and status."""
+    assert a.status == b.status
+    for name in ("q", "p", "t", "beta", "lam", "mu", "u_f"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert len(a.alpha) == len(b.alpha)
+    for n, (x, y) in enumerate(zip(a.alpha, b.alpha)):
+        np.testing.assert_array_equal(x, y, err_msg=f"alpha[{n}]")
+    for key in ("y", "dy_des", "events", "stage", "exit", "n_known", "n_active", "sensed", "path"):
+        np.testing.assert_array_equal(a.extras[key], b.extras[key], err_msg=key)
+    assert a.extras["replans"] == b.extras["replans"]
+
+
+def box_distance(points: np.ndarray, centres: np.ndarray, half: float) -> np.ndarray:
+    """(n,) distance of each point to the union of the closed squares of half side ``half`` at ``centres``."""
+    out = np.full(len(points), np.inf)
+    for c in centres:
+        dx = np.maximum(np.abs(points[:, 0] - c[0]) - half, 0.0)
+        dy = np.maximum(np.abs(points[:, 1] - c[1]) - half, 0.0)
+        out = np.minimum(out, np.hypot(dx, dy))
+    return out
+
+
+def sensing_steps(ep, settings: Settings) -> list[int]:
+    """The steps at which the navigator queried the sensor: every T_y steps, and whenever the robot was within
+    eps_goal of the exit it was heading for (the exit of the previous step; the goal at n = 0)."""
+    s, sim = settings.online, settings.sim
+    out = []
+    for n in range(ep.steps):                     # no navigator step at the final row
+        prev_exit = ep.goal if n == 0 else ep.extras["exit"][n - 1]
+        if n % s.T_y == 0 or np.hypot(*(ep.q[n, :2] - prev_exit)) < sim.eps_goal:
+            out.append(n)
+    return out
+
+
+# ------------------------------------------------------------------------------------ the world is unknown
+def test_the_navigator_never_reads_the_true_map_beyond_its_windows(scene, episode):
+    """An obstacle that no sensing window ever reaches changes nothing, bit for bit."""
+    centres = episode.q[:, :2]                    # every state's window: a superset of the ones sensed
+    ws = scene.workspace
+    r = 0.3
+    g = np.arange(ws.xmin + r, ws.xmax - r + 1e-9, 0.05)
+    X, Y = np.meshgrid(g, g)
+    cand = np.c_[X.ravel(), Y.ravel()]
+    dist = box_distance(cand, centres, HALF)
+    k = int(np.argmax(dist))
+    assert dist[k] > r + 0.5                      # far outside every window
+    extra = np.array([cand[k, 0], cand[k, 1], r, 1.0])
+    assert not window_hits(extra[None], centres[0], HALF)[0]
+    assert not np.any([window_hits(extra[None], c, HALF)[0] for c in centres])
+    plus = with_obstacles(scene, [extra])
+    assert len(plus.obstacles) == len(scene.obstacles) + 1
+    ep2 = navigate(plus)
+    assert_same_episode(episode, ep2)
+    assert not np.any(np.all(ep2.extras["sensed"] == extra, axis=1))
+
+
+def test_an_obstacle_inside_a_seen_window_changes_the_run(scene, episode):
+    """The converse, so the test above can fail: a small disc 0.75 m beside the robot at a mid-episode sensing
+    step is sensed (by then at the latest) and the trajectory changes."""
+    n0 = (episode.steps // 2) // SET.online.T_y * SET.online.T_y
+    c0, v0 = episode.q[n0, :2], episode.p[n0, :2]
+    side = np.array([-v0[1], v0[0]]) / np.hypot(*v0)
+    extra = np.r_[c0 + 0.75 * side, 0.15, 1.0]
+    if np.min(np.hypot(*(scene.obstacles[:, :2] - extra[:2]).T) - scene.obstacles[:, 2]) < 0.15:
+        extra[:2] = c0 - 0.75 * side              # the other side, if that one is inside an obstacle
+    assert window_hits(extra[None], c0, HALF)[0]
+    ep2 = navigate(with_obstacles(scene, [extra]))
+    assert np.any(np.all(ep2.extras["sensed"] == extra, axis=1))
+    m = min(len(episode.q), len(ep2.q))
+    assert len(episode.q) != len(ep2.q) or not np.array_equal(episode.q, ep2.q)
+    np.testing.assert_array_equal(episode.q[:30], ep2.q[:30])         # identical until it is seen
+    assert np.abs(episode.q[:m, :2] - ep2.q[:m, :2]).max() > 1e-3
+
+
+# ------------------------------------------------------------------------------------ bookkeeping
+def test_episode_rows_and_what_was_sensed(scene, episode):
+    ep, N = episode, episode.steps
+    assert ep.status == "goal"
+    assert ep.q.shape == (N + 1, 3) and ep.p.shape == (N + 1, 3)
+    for name in ("t", "H", "clearance", "beta", "lam", "mu"):
+        assert getattr(ep, name).shape == (N + 1,), name
+    assert ep.u_f.shape == (N + 1, 2) and len(ep.alpha) == N + 1
+    np.testing.assert_array_equal(ep.t, np.arange(N + 1) * SET.sim.tau)
+    for key, shape in (("y", (N + 1, 3)), ("dy_des", (N + 1, 3)), ("exit", (N + 1, 2)), ("events", (N + 1,)),
+                       ("stage", (N + 1,)), ("n_known", (N + 1,)), ("n_active", (N + 1,))):
+        assert ep.extras[key].shape == shape, key
+    # the last row repeats the parameters of the last step
+    assert ep.beta[N] == ep.beta[N - 1] and ep.mu[N] == ep.mu[N - 1]
+    np.testing.assert_array_equal(ep.alpha[N], ep.alpha[N - 1])
+    assert np.hypot(*(ep.q[N, :2] - scene.goal)) < SET.sim.eps_goal <= np.hypot(*(ep.q[N - 1, :2] - scene.goal))
+
+    sensed = ep.extras["sensed"]
+    assert 0 < len(sensed) < len(scene.obstacles)
+    true_rows = {tuple(r) for r in scene.obstacles}
+    assert all(tuple(r) in true_rows for r in sensed)                      # a subset of the true map
+    assert len({tuple(r) for r in sensed}) == len(sensed)                  # each once
+    steps = sensing_steps(ep, SET)
+    assert steps[:3] == [0, 10, 20]
+    hit_any = np.any([window_hits(sensed, ep.q[n, :2], HALF) for n in steps], axis=0)
+    assert hit_any.all()                                                   # each met a window when sensed
+    # replaying the sensor over those windows reproduces the sensed map, in order of discovery, and the counts
+    sensor, got, counts = WindowSensor(scene.obstacles, HALF), [], {}
+    for n in steps:
+        got.append(sensor.sense(ep.q[n, :2]))
+        counts[n] = sum(len(a) for a in got)
+    np.testing.assert_array_equal(np.vstack(got), sensed)
+    for n in range(N):
+        last = max(k for k in steps if k <= n)
+        assert ep.extras["n_known"][n] == counts[last]
+    # the alpha vector covers every sensed obstacle
+    assert [len(a) for a in ep.alpha[:N]] == list(ep.extras["n_known"][:N])
+
+
+def test_parameters_stay_nonnegative_and_inside_the_projection_box(episode):
+    ep, w = episode, SET.weights
+    alpha = np.concatenate(ep.alpha)
+    assert ep.beta.min() >= 0 and ep.lam.min() >= 0 and ep.mu.min() >= 0 and alpha.min() >= 0
+    assert ep.beta.max() <= 4 * w.beta and ep.lam.max() <= 4 * w.lam and ep.mu.max() <= 4 * w.mu
+    assert alpha.max() <= 4 * w.alpha
+    assert np.abs(ep.u_f).max() <= SET.online.u_max
+    # adaptation did act on this scene
+    assert ep.beta.max() > w.beta
+    assert np.any(ep.extras["events"])
+    assert np.abs(ep.u_f).max() > 0
+    assert np.any(ep.mu != w.mu) or np.any(ep.lam != w.lam) or np.any(alpha != w.alpha)
+
+
+def test_without_adaptation_the_parameters_are_the_fixed_ones(scene):
+    ep = navigate(scene, adapt=False)
+    w = SET.weights
+    np.testing.assert_array_equal(ep.beta, w.beta)
+    np.testing.assert_array_equal(ep.lam, w.lam)
+    np.testing.assert_array_equal(ep.mu, w.mu)
+    np.testing.assert_array_equal(ep.u_f, 0.0)
+    assert all(np.all(a == w.alpha) for a in ep.alpha)
+    assert not np.any(ep.extras["events"])
+
+
+def test_the_same_scene_twice_gives_the_same_episode(scene, episode):
+    assert_same_episode(episode, navigate(scene))
+
+
+# ------------------------------------------------------------------------------------ it gets there
+@pytest.mark.parametrize("make", [lambda: squeeze_scene(), lambda: open_scene([(3.0, 2.0, 0.3)]),
+                                  lambda: open_scene([(3.0, 2.0, 0.3)], kind="point", radius=0.2)],
+                         ids=["squeeze", "open-ring", "open-point"])
+def test_reaches_the_goal(make):
+    scene = make()
+    ep = navigate(scene)
+    assert ep.status == "goal"
+    assert np.hypot(*(ep.q[-1, :2] - scene.goal)) < SET.sim.eps_goal
+    assert ep.clearance.min() > 0.0
+    assert len(ep.extras["sensed"]) == len(scene.obstacles)      # every obstacle here lies by the way
