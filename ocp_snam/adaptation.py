@@ -29,7 +29,8 @@ import numpy as np
 
 from .config import OnlineSettings
 
-# rows (-clr, dist, -speed), columns (beta, lambda, alpha..., mu): +1 / -1 where the sign is physical, 0 free
+# rows (-clr, dist, -speed), columns (beta, lambda, alpha..., mu): the sign of each sensitivity, 0 where the
+# entry is held at zero (a barrier weight is not a progress or speed actuator; lambda only shapes the ring)
 _SIGN_FIXED = np.array([[+1.0, +1.0, -1.0], [-1.0, 0.0, +1.0], [-1.0, 0.0, +1.0]])   # beta, lambda, mu
 _SIGN_ALPHA = np.array([-1.0, 0.0, 0.0])
 
@@ -40,11 +41,18 @@ def sign_pattern(k_alpha: int) -> np.ndarray:
 
 
 def desired_increment(clr: float, progress: float, speed: float, s: OnlineSettings) -> np.ndarray:
-    """``dy_des = y* - y`` (3,) for clearance ``clr`` (m), progress (m per step) and frame speed (m/s)."""
+    """``dy_des = y* - y`` (3,) for clearance ``clr`` (m), progress (m per step) and frame speed (m/s).
+
+    Progress and the speed floor are only asked for while the clearance is safe (the paper gates the speed
+    floor by ``1{clr >= m_safe}``; the same gate on progress keeps the two from fighting a clearance deficit).
+    Speed is kept in the band ``[v_min, v_max]``: the paper's floor, plus a ceiling, since progress towards the
+    exit is not speed (a robot rounding an obstacle makes little progress at any speed)."""
+    safe = clr >= s.m_safe
+    v_lo = s.v_min if safe else 0.0
     return np.array([
         min(0.0, clr - s.m_safe),
-        (progress - s.eps_prog) if np.isfinite(progress) else 0.0,
-        min(0.0, speed - s.v_min) if clr >= s.m_safe else 0.0,
+        (progress - s.eps_prog) if (safe and np.isfinite(progress)) else 0.0,
+        speed - min(max(speed, v_lo), s.v_max),
     ])
 
 
@@ -57,6 +65,12 @@ def tikhonov(A: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
     if m < n:
         return A.T @ np.linalg.solve(A @ A.T + lam * np.eye(m), b)
     return np.linalg.solve(A.T @ A + lam * np.eye(n), A.T @ b)
+
+
+def proximal_tikhonov(A: np.ndarray, b: np.ndarray, lam: float, anchor: np.ndarray, lam_prox: float) -> np.ndarray:
+    """``argmin |A x - b|^2 + lam |x|^2 + lam_prox |x - anchor|^2 = (A^T A + (lam + lam_prox) I)^-1 (A^T b + lam_prox anchor)``."""
+    n = A.shape[1]
+    return np.linalg.solve(A.T @ A + (lam + lam_prox) * np.eye(n), A.T @ b + lam_prox * anchor)
 
 
 @dataclass
@@ -76,20 +90,24 @@ class SecantAdapter:
         self.s = s
         k = s.k_alpha
         self.sign = sign_pattern(k)
+        self.scale = np.asarray(zeta0, float)        # J is taken per relative change of each parameter
         self.J = s.J0 * self.sign
-        self._lo = np.where(self.sign > 0, 0.0, -np.inf)   # J stays inside the sign pattern
-        self._hi = np.where(self.sign < 0, 0.0, np.inf)
+        # J stays inside its pattern: J0 <= |J| <= J_max with the physical sign, zero where held at zero
+        self._lo = np.where(self.sign > 0, s.J0, np.where(self.sign < 0, -s.J_max, 0.0))
+        self._hi = np.where(self.sign < 0, -s.J0, np.where(self.sign > 0, s.J_max, 0.0))
         self.P: np.ndarray | None = None
         self.kappa = np.array([s.kappa_beta, s.kappa_lam] + [s.kappa_alpha] * k + [s.kappa_mu])
+        self.zeta_min = np.asarray(zeta0, float) / ratio
         self.zeta_max = ratio * np.asarray(zeta0, float)
         self.y_prev: np.ndarray | None = None
         self.u_prev: np.ndarray | None = None
 
     def _secant(self, M: np.ndarray, dy: np.ndarray, dx: np.ndarray, fallback: np.ndarray | None) -> np.ndarray:
+        """EMA of the least-change (Broyden) secant estimate ``M + (dy - M dx) dx^T / (|dx|^2 + eps)``."""
         s = self.s
         nrm2 = float(dx @ dx)
         if nrm2 > s.min_step ** 2:
-            tilde = np.outer(dy, dx) / (nrm2 + s.eps)
+            tilde = M + np.outer(dy - M @ dx, dx) / (nrm2 + s.eps)
         elif fallback is not None:
             tilde = fallback
         else:
@@ -97,17 +115,18 @@ class SecantAdapter:
         return s.rho * M + (1.0 - s.rho) * tilde
 
     def step(self, y: np.ndarray, dy_des: np.ndarray, zeta: np.ndarray, zeta_prev: np.ndarray | None,
-             cols: np.ndarray, u: np.ndarray, P_bar: np.ndarray) -> AdaptStep:
+             cols: np.ndarray, u: np.ndarray, P_bar: np.ndarray, zeta_prop: np.ndarray | None = None) -> AdaptStep:
         """Update J and P from the step just taken and solve for the next ``zeta`` and ``u_f``.
 
         ``zeta`` (3+k,) holds the parameters used at this step, ``zeta_prev`` the same obstacles' parameters one
         step earlier (None at the first step); ``cols`` (bool (3+k,)) marks the slots in use (fewer than k active
         obstacles leave alpha slots empty); ``u`` (2,) is the port force used; ``P_bar`` (3, 2) its linearised
-        effect on y."""
+        effect on y; ``zeta_prop`` the policy's proposal, which the update is anchored to with weight
+        ``lam_prox`` (default: ``zeta``, no pull)."""
         s = self.s
         if self.y_prev is not None and zeta_prev is not None:
             dy = y - self.y_prev
-            self.J = self._secant(self.J, dy, np.where(cols, zeta - zeta_prev, 0.0), None)
+            self.J = self._secant(self.J, dy, np.where(cols, (zeta - zeta_prev) / self.scale, 0.0), None)
             self.J = np.minimum(np.maximum(self.J, self._lo), self._hi)
             self.P = self._secant(self.P if self.P is not None else P_bar, dy, u - self.u_prev, P_bar)
         elif self.P is None:
@@ -115,10 +134,12 @@ class SecantAdapter:
         self.y_prev, self.u_prev = y.copy(), np.asarray(u, float).copy()
         Jc = self.J[:, cols]
         dz = np.zeros(len(zeta))
-        if dy_des.any():
-            dz[cols] = tikhonov(Jc, dy_des, s.lam_zeta)
-        upd = np.clip(zeta + self.kappa * dz, 0.0, self.zeta_max)
+        anchor = np.zeros(len(zeta)) if zeta_prop is None else (zeta_prop - zeta) / self.scale
+        if dy_des.any() or anchor[cols].any():
+            dz[cols] = proximal_tikhonov(Jc, dy_des, s.lam_zeta, anchor[cols], 0.0 if zeta_prop is None else s.lam_prox)
         resid = dy_des - Jc @ dz[cols]
+        dz = dz * self.scale                         # back to parameter units
+        upd = np.clip(zeta + self.kappa * dz, self.zeta_min, self.zeta_max)
         u_new = np.zeros(2)
         if resid.any():
             u_new = np.clip(tikhonov(self.P, resid, s.lam_u), -s.u_max, s.u_max)

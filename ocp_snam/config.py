@@ -106,13 +106,16 @@ class OnlineSettings:
     rho: float = 0.9           # EMA factor of the secant Jacobians J, P
     eps: float = 1e-4          # secant denominator regulariser
     min_step: float = 1e-6     # no secant update from a parameter change smaller than this (norm)
-    J0: float = 1e-2           # magnitude of the sign-structured initial Jacobian
+    J0: float = 0.05           # initial and least |dy/d(zeta/zeta_0)| of the sign-structured Jacobian (m or m/s)
+    J_max: float = 1.0         # largest |dy/d(zeta/zeta_0)| the secant may learn
     lam_zeta: float = 1e-3     # Tikhonov weight of the weight update
+    lam_prox: float = 1e-3     # proximal pull of the update towards the policy's proposal (tab:hyperparams)
     lam_u: float = 1e-5        # Tikhonov weight of the port update
     u_max: float = 1.0         # N, port box U = [-u_max, u_max]^2
     m_safe: float = 0.05       # m, clearance setpoint clr*
     eps_prog: float = 0.015    # m per step (0.5 m/s), progress setpoint towards the stage exit (two-sided)
     v_min: float = 0.2         # m/s, speed floor when clear of obstacles
+    v_max: float = 0.8         # m/s, speed ceiling
 
 
 @dataclass(frozen=True)

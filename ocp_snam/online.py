@@ -202,7 +202,7 @@ class OnlineNavigator:
                 zeta_prev[2 : 2 + len(ids)][ids < len(pa["alpha"])] = pa["alpha"][old]
             cols = self._cols(len(ids))
             P_bar = port_sensitivity(*self._directions(q1, v1), sim.tau, s.T_f, float(model.mass[0]))
-            res = self.adapter.step(y, dy_des, zeta, zeta_prev, cols, w.u_f - prop.u_f, P_bar)
+            res = self.adapter.step(y, dy_des, zeta, zeta_prev, cols, w.u_f - prop.u_f, P_bar, self._zeta(prop, ids))
             new_alpha = w.alpha.copy()
             new_alpha[ids] = res.zeta[2 : 2 + len(ids)]
             self.committed = Weights(float(res.zeta[0]), float(res.zeta[1]), new_alpha, float(res.zeta[-1]),
@@ -210,10 +210,10 @@ class OnlineNavigator:
             off.update(beta=self.committed.beta - prop.beta, lam=self.committed.lam - prop.lam,
                        mu=self.committed.mu - prop.mu, alpha=new_alpha - prop.alpha)
             self._u_corr = res.u_f
-            rec.update(event=bool(np.any(dy_des) and (np.any(res.dzeta) or np.any(res.u_f))), residual=res.residual)
+            rec.update(event=self._is_event(dy_des), residual=res.residual)
         else:
             self.committed = w
-            rec.update(event=False, residual=dy_des)
+            rec.update(event=self._is_event(dy_des), residual=dy_des)
         self.prev = (dict(beta=w.beta, lam=w.lam, mu=w.mu, alpha=w.alpha.copy()), dist, self.exit.copy())
         self._tick("adapt", t0)
         return q1, p1, rec
@@ -221,6 +221,11 @@ class OnlineNavigator:
     def committed_port(self) -> np.ndarray:
         """The port correction u_f committed by the last adaptation step (2,), N."""
         return self._u_corr
+
+    def _is_event(self, dy_des) -> bool:
+        """A correction event: clearance below its setpoint, a stall (progress short of half its setpoint), or
+        speed below its floor in the clear. (Progress is tracked two-sided, so small deviations are not events.)"""
+        return bool(dy_des[0] < 0.0 or dy_des[1] < -0.5 * self.s.eps_prog or dy_des[2] < 0.0)
 
     def _cols(self, n_ids: int) -> np.ndarray:
         """Bool mask of the zeta slots in use with ``n_ids`` adapted obstacles."""

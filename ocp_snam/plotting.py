@@ -282,12 +282,12 @@ def plot_online_correction(scene: Scene, ep_adapt, ep_frozen, model, path: str |
         az.text(0.5, 0.5, "no correction event", ha="center", va="center", transform=az.transAxes)
     h, l = ax.get_legend_handles_labels()
     h += [Line2D([], [], c="0.35", marker=r"$\rightarrow$", ls="none", ms=12),
-          Line2D([], [], c=C_AD, marker=r"$\rightarrow$", ls="none", ms=12),
-          Patch(fc="orange", alpha=0.25), Patch(fc="crimson", alpha=0.4),
-          Line2D([], [], c="crimson", lw=0.9, ls="-.")]
+          Line2D([], [], c=C_AD, marker=r"$\rightarrow$", ls="none", ms=12), Patch(fc="orange", alpha=0.25)]
     l += ["zoom: force direction, frozen weights", "zoom: force direction, adapted weights",
-          "right: correction event (merged steps)", r"right: clearance correction (clr < $m_\mathrm{safe}$)",
-          "right: first clearance correction"]
+          "right: correction event (merged steps)" if bands else "right: no correction event"]
+    if sbands:
+        h += [Patch(fc="crimson", alpha=0.4), Line2D([], [], c="crimson", lw=0.9, ls="-.")]
+        l += [r"right: clearance correction (clr < $m_\mathrm{safe}$)", "right: first clearance correction"]
     al.set_axis_off()
     al.legend(h, l, loc="upper left", fontsize=8.5, frameon=False, borderaxespad=0.0, handlelength=2.2)
 
@@ -407,7 +407,8 @@ def _draw_field_zoom(ax, az, scene, ep_adapt, ep_frozen, model, settings, k, ban
     az.set_xlabel("x [m]", fontsize=8)
     az.set_ylabel("y [m]", fontsize=8)
     az.set_title(f"zoom at t = {t[k]:.2f} s: direction of $-\\nabla_c R + u_f$\n"
-                 f"grey: frozen weights; blue: adapted (t = {t[j]:.2f} s)", fontsize=8.5)
+                 f"grey: frozen weights; blue: adapted (t = {t[j]:.2f} s)\n(no arrow where the ring would penetrate)",
+                 fontsize=8)
     from matplotlib.patches import ConnectionPatch, Rectangle
 
     x0, x1, y0, y1 = xs[0] - 0.08, xs[-1] + 0.08, ys[0] - 0.08, ys[-1] + 0.08

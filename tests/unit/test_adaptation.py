@@ -4,7 +4,8 @@
 import numpy as np
 import pytest
 
-from ocp_snam.adaptation import SecantAdapter, desired_increment, port_sensitivity, sign_pattern, tikhonov
+from ocp_snam.adaptation import (SecantAdapter, desired_increment, port_sensitivity, proximal_tikhonov, sign_pattern,
+                                  tikhonov)
 from ocp_snam.config import OnlineSettings
 from ocp_snam.dynamics import PortParams, symplectic_euler
 
@@ -33,26 +34,51 @@ def test_tikhonov_equals_least_squares_on_the_stacked_system(shape, lam):
 
 
 def test_desired_increment_components_on_hand_cases():
-    m, e, v = S.m_safe, S.eps_prog, S.v_min
-    assert (m, e, v) == (0.05, 0.015, 0.2)
+    m, e, v, V = S.m_safe, S.eps_prog, S.v_min, S.v_max
+    assert (m, e, v, V) == (0.05, 0.015, 0.2, 0.8)
     # clearance: one-sided, min(0, clr - m_safe)
-    assert desired_increment(0.02, e, 1.0, S)[0] == pytest.approx(-0.03, abs=1e-15)
-    assert desired_increment(-0.01, e, 1.0, S)[0] == pytest.approx(-0.06, abs=1e-15)
-    assert desired_increment(0.05, e, 1.0, S)[0] == 0.0
-    assert desired_increment(0.4, e, 1.0, S)[0] == 0.0
-    # progress: two-sided, progress - eps_prog; no information (NaN, inf: first step or a new exit) gives 0
-    assert desired_increment(1.0, 0.005, 1.0, S)[1] == pytest.approx(-0.010, abs=1e-15)
-    assert desired_increment(1.0, -0.02, 1.0, S)[1] == pytest.approx(-0.035, abs=1e-15)
-    assert desired_increment(1.0, 0.030, 1.0, S)[1] == pytest.approx(+0.015, abs=1e-15)
-    assert desired_increment(1.0, np.nan, 1.0, S)[1] == 0.0
-    assert desired_increment(1.0, np.inf, 1.0, S)[1] == 0.0
-    # speed: one-sided, speed - max(speed, v_min), and only when clear of obstacles
+    assert desired_increment(0.02, e, 0.5, S)[0] == pytest.approx(-0.03, abs=1e-15)
+    assert desired_increment(-0.01, e, 0.5, S)[0] == pytest.approx(-0.06, abs=1e-15)
+    assert desired_increment(0.05, e, 0.5, S)[0] == 0.0
+    assert desired_increment(0.4, e, 0.5, S)[0] == 0.0
+    # progress: two-sided, progress - eps_prog, while clear; no information (NaN, inf) gives 0
+    assert desired_increment(1.0, 0.005, 0.5, S)[1] == pytest.approx(-0.010, abs=1e-15)
+    assert desired_increment(1.0, -0.02, 0.5, S)[1] == pytest.approx(-0.035, abs=1e-15)
+    assert desired_increment(1.0, 0.030, 0.5, S)[1] == pytest.approx(+0.015, abs=1e-15)
+    assert desired_increment(0.01, 0.005, 0.5, S)[1] == 0.0     # no progress demand during a clearance deficit
+    assert desired_increment(1.0, np.nan, 0.5, S)[1] == 0.0
+    assert desired_increment(1.0, np.inf, 0.5, S)[1] == 0.0
+    # speed: kept in [v_min, v_max]; the floor only applies when clear of obstacles, the ceiling always
     assert desired_increment(1.0, e, 0.05, S)[2] == pytest.approx(-0.15, abs=1e-15)
     assert desired_increment(1.0, e, 0.5, S)[2] == 0.0
+    assert desired_increment(1.0, e, 1.1, S)[2] == pytest.approx(0.3, abs=1e-15)
     assert desired_increment(0.01, e, 0.05, S)[2] == 0.0        # squeezing slowly is fine
+    assert desired_increment(0.01, e, 1.0, S)[2] == pytest.approx(0.2, abs=1e-15)   # too fast near an obstacle
     assert desired_increment(m, e, 0.05, S)[2] == pytest.approx(-0.15, abs=1e-15)   # clr >= m_safe counts
     # on every setpoint: nothing to do
     np.testing.assert_array_equal(desired_increment(0.3, e, 0.3, S), [0.0, 0.0, 0.0])
+
+
+def test_proximal_tikhonov_is_the_minimiser_and_pulls_to_the_anchor():
+    rng = np.random.default_rng(5)
+    A, b, a = rng.normal(size=(3, 5)), rng.normal(size=3), rng.normal(size=5)
+    lam, lp = 1e-2, 0.3
+    x = proximal_tikhonov(A, b, lam, a, lp)
+    # stacked least squares [A; sqrt(lam) I; sqrt(lp) I] x = [b; 0; sqrt(lp) a]
+    ref = np.linalg.lstsq(np.r_[A, np.sqrt(lam) * np.eye(5), np.sqrt(lp) * np.eye(5)],
+                          np.r_[b, np.zeros(5), np.sqrt(lp) * a], rcond=None)[0]
+    np.testing.assert_allclose(x, ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(proximal_tikhonov(A, b, lam, a, 0.0), tikhonov(A, b, lam), rtol=1e-10)
+    # no request: the adapter moves zeta towards the proposal, by kappa (lam_prox / (lam_prox + lam_zeta + J^T J))
+    ad = SecantAdapter(S, ZETA0)
+    P_bar = port_sensitivity((0.0, 1.0), (1.0, 0.0), (1.0, 0.0), 0.03, 5, 1.5)
+    zeta = ZETA0 * np.r_[1.5, 0.8, 2.0, 1.0, 0.5]
+    res = ad.step(np.zeros(3), np.zeros(3), zeta, None, _cols(2), np.zeros(2), P_bar, ZETA0)
+    J = ad.J
+    rel = np.linalg.solve(J.T @ J + (S.lam_zeta + S.lam_prox) * np.eye(5), S.lam_prox * (ZETA0 - zeta) / ZETA0)
+    np.testing.assert_allclose(res.dzeta, rel * ZETA0, rtol=1e-12)
+    # J couples the parameters, so single entries may overshoot; the relative distance to the proposal shrinks
+    assert np.linalg.norm((res.zeta - ZETA0) / ZETA0) < 0.95 * np.linalg.norm((zeta - ZETA0) / ZETA0)
 
 
 def _cols(k_used: int) -> np.ndarray:
@@ -63,6 +89,7 @@ def test_projection_keeps_zeta_in_the_box():
     rng = np.random.default_rng(3)
     ad = SecantAdapter(S, ZETA0)
     np.testing.assert_array_equal(ad.zeta_max, 4.0 * ZETA0)
+    np.testing.assert_array_equal(ad.zeta_min, ZETA0 / 4.0)
     P_bar = port_sensitivity((1.0, 0.0), (0.0, 1.0), (1.0, 0.0), 0.03, 5, 1.5)
     zeta = ZETA0.copy()
     prev = None
@@ -71,36 +98,36 @@ def test_projection_keeps_zeta_in_the_box():
         y = rng.normal(size=3) * 10 ** rng.uniform(-3, 1)
         dy = rng.normal(size=3) * 10 ** rng.uniform(-3, 2)          # up to large, adversarial requests
         res = ad.step(y, dy, zeta, prev, _cols(rng.integers(0, 3)), rng.uniform(-1, 1, 2), P_bar)
-        assert np.all(res.zeta >= 0.0) and np.all(res.zeta <= ad.zeta_max)
+        assert np.all(res.zeta >= ad.zeta_min) and np.all(res.zeta <= ad.zeta_max)
         assert np.all(np.abs(res.u_f) <= S.u_max)
-        hit_lo |= bool(np.any(res.zeta == 0.0))
+        hit_lo |= bool(np.any(res.zeta == ad.zeta_min))
         hit_hi |= bool(np.any(res.zeta == ad.zeta_max))
         prev, zeta = zeta, res.zeta
     assert hit_lo and hit_hi                     # the clip was exercised at both ends
-    # a hand case: a big deficit at the initial J drives alpha to its cap and beta to 0
+    # a hand case: a big deficit at the initial J drives alpha to its cap and beta to its floor
     res = SecantAdapter(S, ZETA0).step(np.zeros(3), np.array([-100.0, 0.0, 0.0]), ZETA0, None, _cols(2),
                                        np.zeros(2), P_bar)
-    np.testing.assert_array_equal(res.zeta[[0, 2, 3]], [0.0, 40.0, 40.0])
+    np.testing.assert_array_equal(res.zeta[[0, 2, 3]], [0.25, 40.0, 40.0])
 
 
-def test_J_stays_in_the_sign_pattern_under_adversarial_data():
+def test_J_stays_in_its_pattern_under_adversarial_data():
     rng = np.random.default_rng(8)
     ad = SecantAdapter(S, ZETA0)
     sign = ad.sign
     P_bar = port_sensitivity((0.0, 1.0), (1.0, 0.0), (1.0, 0.0), 0.03, 5, 1.5)
     zeta, prev, clamped = ZETA0.copy(), None, 0
     for n in range(200):
-        # y moves against the physical sign of the last parameter step
+        # y moves at random, often against the physical sign of the last parameter step
         z_new = np.clip(zeta + rng.normal(size=5) * 0.5, 0.0, None)
         y = rng.normal(size=3)
         ad.step(y, np.zeros(3), z_new, zeta if prev is not None else None, _cols(2), np.zeros(2), P_bar)
-        assert np.all(ad.J[sign > 0] >= 0.0) and np.all(ad.J[sign < 0] <= 0.0)
-        clamped += int(np.sum(ad.J[sign != 0] == 0.0))
+        assert np.all(ad.J[sign > 0] >= S.J0) and np.all(ad.J[sign < 0] <= -S.J0)
+        assert np.all(np.abs(ad.J) <= S.J_max) and np.all(ad.J[sign == 0] == 0.0)
+        clamped += int(np.sum(np.isin(np.abs(ad.J[sign != 0]), (S.J0, S.J_max))))
         prev, zeta = zeta, z_new
-    assert clamped > 0                           # the data did push entries across the pattern
-    assert np.any(ad.J[sign == 0] != 0.0)        # free entries learn from the data
+    assert clamped > 0                           # the data did push entries out of the pattern
 
-    # one step by hand: J+ = clamp(rho J + (1 - rho) dy dz^T / (|dz|^2 + eps))
+    # one step by hand: J+ = clamp(rho J + (1 - rho) (J + (dy - J dx) dx^T / (|dx|^2 + eps))), dx = dzeta / zeta0
     ad = SecantAdapter(S, ZETA0)
     J0 = ad.J.copy()
     y0, y1 = np.array([-0.2, 1.0, -0.3]), np.array([-0.25, 0.9, -0.2])
@@ -108,9 +135,12 @@ def test_J_stays_in_the_sign_pattern_under_adversarial_data():
     ad.step(y0, np.zeros(3), ZETA0, None, _cols(2), np.zeros(2), P_bar)
     np.testing.assert_array_equal(ad.J, J0)      # no previous step: no secant
     ad.step(y1, np.zeros(3), z1, ZETA0, _cols(2), np.zeros(2), P_bar)
-    dz = z1 - ZETA0
-    raw = S.rho * J0 + (1 - S.rho) * np.outer(y1 - y0, dz) / (dz @ dz + S.eps)
-    expect = np.where(sign > 0, np.maximum(raw, 0), np.where(sign < 0, np.minimum(raw, 0), raw))
+    dx = (z1 - ZETA0) / ZETA0
+    broyden = J0 + np.outer(y1 - y0 - J0 @ dx, dx) / (dx @ dx + S.eps)
+    raw = S.rho * J0 + (1 - S.rho) * broyden
+    lo = np.where(sign > 0, S.J0, np.where(sign < 0, -S.J_max, 0.0))
+    hi = np.where(sign < 0, -S.J0, np.where(sign > 0, S.J_max, 0.0))
+    expect = np.clip(raw, lo, hi)
     np.testing.assert_allclose(ad.J, expect, rtol=1e-14, atol=1e-16)
     assert np.sum(expect != raw) > 0             # this hand case exercises the clamp
 
@@ -144,13 +174,14 @@ def test_clearance_deficit_at_the_initial_J_raises_alpha_and_lowers_beta():
     np.testing.assert_allclose(dy, [clr - S.m_safe, 0.0, 0.0], atol=1e-15)
     y = np.array([-clr, 1.0, -0.5])
     res = ad.step(y, dy, ZETA0, None, _cols(2), np.zeros(2), P_bar)
-    dz = np.linalg.solve(J.T @ J + S.lam_zeta * np.eye(5), J.T @ dy)
+    rel = np.linalg.solve(J.T @ J + S.lam_zeta * np.eye(5), J.T @ dy)   # per relative change of each parameter
+    dz = rel * ZETA0
     np.testing.assert_allclose(res.dzeta, dz, rtol=1e-12)
     assert dz[0] < 0 and dz[2] > 0 and dz[3] > 0         # beta down, both alpha slots up
     assert res.zeta[0] < ZETA0[0] and res.zeta[2] > ZETA0[2] and res.zeta[3] > ZETA0[3]
     kappa = np.r_[S.kappa_beta, S.kappa_lam, S.kappa_alpha, S.kappa_alpha, S.kappa_mu]
     np.testing.assert_allclose(res.zeta, ZETA0 + kappa * dz, rtol=1e-14)
-    np.testing.assert_allclose(res.residual, dy - J @ dz, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(res.residual, dy - J @ rel, rtol=1e-12, atol=1e-18)
     assert res.residual[0] < 0 and abs(res.residual[0]) < abs(dy[0])   # the weights take part of the deficit
     # the port takes the rest: u = clip(tikhonov(P_bar, r, lam_u)), pushing along the obstacle normal (+y)
     u = np.clip(tikhonov(P_bar, res.residual, S.lam_u), -S.u_max, S.u_max)
@@ -161,7 +192,7 @@ def test_clearance_deficit_at_the_initial_J_raises_alpha_and_lowers_beta():
     res1 = SecantAdapter(S, ZETA0).step(y, dy, ZETA0, None, _cols(1), np.zeros(2), P_bar)
     assert res1.dzeta[3] == 0.0 and res1.zeta[3] == ZETA0[3] and res1.dzeta[2] > 0
     Jc = J[:, _cols(1)]
-    np.testing.assert_allclose(res1.residual, dy - Jc @ res1.dzeta[_cols(1)], rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(res1.residual, dy - Jc @ (res1.dzeta / ZETA0)[_cols(1)], rtol=1e-12, atol=1e-18)
     # nothing requested: nothing changes, no port force
     res0 = SecantAdapter(S, ZETA0).step(y, np.zeros(3), ZETA0, None, _cols(2), np.zeros(2), P_bar)
     np.testing.assert_array_equal(res0.zeta, ZETA0)

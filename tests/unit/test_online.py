@@ -2,6 +2,8 @@
 only, keeps its books per step, is deterministic and reaches the goal."""
 
 import numpy as np
+
+from ocp_snam.config import build
 import pytest
 
 from ocp_snam.config import Settings
@@ -164,7 +166,10 @@ def test_without_adaptation_the_parameters_are_the_fixed_ones(scene):
     np.testing.assert_array_equal(ep.mu, w.mu)
     np.testing.assert_array_equal(ep.u_f, 0.0)
     assert all(np.all(a == w.alpha) for a in ep.alpha)
-    assert not np.any(ep.extras["events"])
+    # the observables are still watched: events mark where a setpoint was missed (nothing acts on them)
+    dy, S = ep.extras["dy_des"], build().online
+    expect = (dy[:, 0] < 0) | (dy[:, 1] < -0.5 * S.eps_prog) | (dy[:, 2] < 0)
+    np.testing.assert_array_equal(ep.extras["events"], expect)
 
 
 def test_the_same_scene_twice_gives_the_same_episode(scene, episode):
