@@ -62,7 +62,7 @@ def run(scene: Scene, settings: Settings):
             break
         q, p, _ = nav.step(n, q, p)
         steps.append(time.perf_counter() - t1)
-    return np.array(steps), np.array(env), dict(nav.timings), len(nav.known), status
+    return np.array(steps), np.array(env), dict(nav.timings), len(nav.known.revealed), status
 
 
 def main(argv=None) -> int:

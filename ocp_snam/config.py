@@ -76,6 +76,7 @@ class SimSettings:
     d_safe: float = 0.02       # m, a step with clearance below it is a barrier violation
     integrator: str = "symplectic_euler"   # or "leapfrog"
     window_half: float = 1.0   # m, half side of the sensing window W(q) (mapping ratio)
+    wall_barrier: bool = True  # grl-snam: barriers on the (known) workspace walls, as large tangent discs
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from .dynamics import PortParams, kinetic, leapfrog, symplectic_euler
 from .energy import PreparedObstacles
 from .policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
 from .scene import Scene, Workspace
-from .sensing import SensedMap, WindowSensor
+from .sensing import SensedMap, WindowSensor, wall_discs
 from .simulate import Episode, initial_state, make_model, terminal_status
 from .stages import StageManager
 
@@ -52,7 +52,7 @@ class OnlineNavigator:
         self.model, self.settings, self.policy, self.sensor = model, settings, policy, sensor
         self.s = settings.online
         self.goal = np.asarray(goal, float)
-        self.known = SensedMap()
+        self.known = SensedMap(wall_discs(workspace) if settings.sim.wall_barrier else None)
         r = model.r_robot if model.nq == 2 else model.geom.rho_max
         r_pass = r if model.nq == 2 else settings.ring.s_min * r
         self.stages = StageManager(workspace, self.goal, r_pass, r, settings.stages)
@@ -63,6 +63,7 @@ class OnlineNavigator:
         self.timed = timed
         self.timings: dict[str, float] = defaultdict(float)
         self.exit = self.goal.copy()
+        self.anchor = None
         self.stage = -1
         self.committed: Weights | None = None    # eta_n, mu_n, u_f,n (the adapted state)
         self.offset: dict | None = None          # committed minus the proposal it was adapted from
@@ -84,7 +85,7 @@ class OnlineNavigator:
         ws = self.settings.weights
         return self.model.value_grad(q, self.known.prepared, beta=w.beta if beta is None else beta,
                                      lam=w.lam if lam is None else lam, alpha=w.alpha, goal=self.exit,
-                                     goal_saturation=ws.goal_saturation)
+                                     anchor=self.anchor, sensor_S=ws.sensor_S, goal_saturation=ws.goal_saturation)
 
     def _port_params(self, mu: float, u_f) -> PortParams:
         key = (mu, float(u_f[0]), float(u_f[1]))
@@ -125,8 +126,9 @@ class OnlineNavigator:
         delta = np.zeros((0, 4))
         if n % s.T_y == 0 or np.hypot(*(q[:2] - self.exit)) < sim.eps_goal:
             delta = self.sensor.sense(q[:2])
+            self.anchor = q[:2].copy()            # E_sensor's anchor: the centre of the last window sensed
             self.known.update(delta)
-            sig = self.stages.update(q[:2], self.known.obstacles, self.known.version)
+            sig = self.stages.update(q[:2], self.known.revealed, self.known.version)
             self.exit, self.stage = sig.exit, sig.index
             rec["replanned"] = sig.replanned
         if self.d is None or len(self.d) != len(self.known):
@@ -173,7 +175,7 @@ class OnlineNavigator:
         out = self.step_fn(q, p, grad, self.m_inv, sim.tau, port)
         q1, p1 = out[0], out[1]
         rec.update(H=kinetic(p, self.m_inv) + R, weights=w, exit=self.exit.copy(), stage=self.stage,
-                   n_known=len(self.known), n_active=len(active))
+                   n_known=len(self.known.revealed), n_active=len(active))
         t0 = self._tick("step", t0)
 
         # (F) observables at z_{n+1};  (G, H) adaptation and port correction;  (I) commit
@@ -306,7 +308,7 @@ def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Setting
         events=np.array([r["event"] for r in recs][: len(Q)]), stage=np.array([r["stage"] for r in recs][: len(Q)]),
         exit=np.array([r["exit"] for r in recs][: len(Q)]), n_known=np.array([r["n_known"] for r in recs][: len(Q)]),
         n_active=np.array([r["n_active"] for r in recs][: len(Q)]), replans=nav.stages.replans,
-        sensed=nav.known.obstacles.copy(), path=nav.stages.path.copy(), timings=dict(nav.timings),
+        sensed=nav.known.revealed.copy(), path=nav.stages.path.copy(), timings=dict(nav.timings),
     )
     return Episode(np.array(Q), np.array(P), np.array(T), np.array(H), np.array(CL),
                    np.array([w.beta for w in ws]), np.array([w.lam for w in ws]), np.array([w.mu for w in ws]),

@@ -45,16 +45,43 @@ class WindowSensor:
         return self._obs[new].copy()
 
 
-class SensedMap:
-    """E_n: the obstacles revealed so far, in order of discovery, with a cached :class:`PreparedObstacles`."""
+def wall_discs(ws, bulge: float = 0.02) -> np.ndarray:
+    """Rows (n, 4) of large discs just outside ``ws`` whose union's boundary follows the walls within ``bulge`` (m).
 
-    def __init__(self):
-        self.obstacles = np.zeros((0, 4))
+    Each wall gets discs of radius ``R = max(width, height)`` tangent to it from outside, spaced
+    ``sqrt(8 R bulge)`` apart (between tangent points the disc surface recedes by at most ``bulge``), the
+    first and last tangent at the corners. The workspace box is known in advance, so the navigator's energy
+    may hold barriers on it; circles are the only obstacle shape the energy has."""
+    W, H = ws.xmax - ws.xmin, ws.ymax - ws.ymin
+    R = max(W, H)
+    rows = []
+    for length, along, place in (
+        (W, lambda t: ws.xmin + t, lambda a: [(a, ws.ymin - R), (a, ws.ymax + R)]),
+        (H, lambda t: ws.ymin + t, lambda a: [(ws.xmin - R, a), (ws.xmax + R, a)]),
+    ):
+        n = max(1, int(np.ceil(length / np.sqrt(8.0 * R * bulge))))
+        for t in np.linspace(0.0, length, n + 1):
+            rows += [(x, y, R, 1.0) for x, y in place(along(t))]
+    return np.array(rows, float)
+
+
+class SensedMap:
+    """E_n: the obstacles known so far. ``prior`` rows (known in advance: the walls) come first, then the
+    revealed ones in order of discovery; :attr:`prepared` caches the :class:`PreparedObstacles`."""
+
+    def __init__(self, prior: np.ndarray | None = None):
+        self.n_prior = 0 if prior is None else len(prior)
+        self.obstacles = np.zeros((0, 4)) if prior is None else np.asarray(prior, float).reshape(-1, 4).copy()
         self.prepared = PreparedObstacles.of(self.obstacles)
         self.version = 0   # bumped by every non-empty update
 
     def __len__(self) -> int:
         return len(self.obstacles)
+
+    @property
+    def revealed(self) -> np.ndarray:
+        """The rows the sensor revealed (without the prior), (k, 4)."""
+        return self.obstacles[self.n_prior :]
 
     def update(self, delta: np.ndarray) -> int:
         """E_n <- E_n ∪ Delta E; returns the number of obstacles added."""

@@ -6,7 +6,8 @@ the robot is deepest inside, so the signal switches half way through an overlap 
 reaches the exit it was heading for.
 
 Exits come from the sensed map only (unknown space is free). On a grid of the workspace, obstacles are
-inflated by ``r_inflate`` and the clearance of every cell centre is taken. The planner looks for the widest
+inflated by ``r_inflate`` and the clearance of every cell centre is taken; cells nearer a wall than the robot's
+minimum radius plus ``r_inflate`` are closed (the energy has no wall term). The planner looks for the widest
 path from the robot to the goal: the largest threshold ``t`` such that cells of clearance ``>= t`` connect
 them, capped at the robot's rest radius, since a passage wider than the rest ring gains nothing. It then
 takes the shortest path through the cells of clearance ``>= t``. The exit ``g_t`` is the last point of that
@@ -156,6 +157,11 @@ class StageManager:
     def _plan(self, c, obs: np.ndarray) -> None:
         s, grid = self.settings, self.grid
         clr = clearance_on(grid, self.workspace, obs, s.r_inflate)
+        # the energy has no wall term: routes keep the centre at least r_pass + r_inflate from the walls
+        xs, ys = grid.centers()
+        ws = self.workspace
+        wall = np.minimum(np.minimum(xs - ws.xmin, ws.xmax - xs)[None, :], np.minimum(ys - ws.ymin, ws.ymax - ys)[:, None])
+        clr[wall < self.r_pass + s.r_inflate] = -1e9
         start, goal = grid.cell_of(c), grid.cell_of(self.goal)
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         t = self._widest(clr, start, goal)

@@ -2,15 +2,13 @@
 only, keeps its books per step, is deterministic and reaches the goal."""
 
 import numpy as np
-
-from ocp_snam.config import build
 import pytest
 
-from ocp_snam.config import Settings
+from ocp_snam.config import Settings, build
 from ocp_snam.online import navigate
 from ocp_snam.scene import Scene
 from ocp_snam.scenegen import generate_scenes
-from ocp_snam.sensing import WindowSensor, window_hits
+from ocp_snam.sensing import WindowSensor, wall_discs, window_hits
 from tests.problems import open_scene, squeeze_scene, with_obstacles
 
 SET = Settings()
@@ -141,7 +139,9 @@ def test_episode_rows_and_what_was_sensed(scene, episode):
         last = max(k for k in steps if k <= n)
         assert ep.extras["n_known"][n] == counts[last]
     # the alpha vector covers every sensed obstacle
-    assert [len(a) for a in ep.alpha[:N]] == list(ep.extras["n_known"][:N])
+    # alpha covers the known walls (large discs tangent to the workspace box) and every revealed obstacle
+    n_walls = len(wall_discs(scene.workspace))
+    assert [len(a) for a in ep.alpha[:N]] == [n_walls + k for k in ep.extras["n_known"][:N]]
 
 
 def test_parameters_stay_nonnegative_and_inside_the_projection_box(episode):
