@@ -137,6 +137,10 @@ class SecantAdapter:
         anchor = np.zeros(len(zeta)) if zeta_prop is None else (zeta_prop - zeta) / self.scale
         if dy_des.any() or anchor[cols].any():
             dz[cols] = proximal_tikhonov(Jc, dy_des, s.lam_zeta, anchor[cols], 0.0 if zeta_prop is None else s.lam_prox)
+            # trust region: a relative step of at most max_step per parameter (the secant is a local model)
+            m = float(np.abs(dz).max())
+            if m > s.max_step:
+                dz *= s.max_step / m
         resid = dy_des - Jc @ dz[cols]
         dz = dz * self.scale                         # back to parameter units
         upd = np.clip(zeta + self.kappa * dz, self.zeta_min, self.zeta_max)

@@ -109,8 +109,9 @@ class OnlineSettings:
     min_step: float = 1e-6     # no secant update from a parameter change smaller than this (norm)
     J0: float = 0.05           # initial and least |dy/d(zeta/zeta_0)| of the sign-structured Jacobian (m or m/s)
     J_max: float = 1.0         # largest |dy/d(zeta/zeta_0)| the secant may learn
-    lam_zeta: float = 1e-3     # Tikhonov weight of the weight update
-    lam_prox: float = 1e-3     # proximal pull of the update towards the policy's proposal (tab:hyperparams)
+    lam_zeta: float = 1e-2     # Tikhonov weight of the weight update (per relative change)
+    lam_prox: float = 1e-2     # proximal pull of the update towards the policy's proposal
+    max_step: float = 0.25     # trust region: largest relative step of any parameter before kappa
     lam_u: float = 1e-5        # Tikhonov weight of the port update
     u_max: float = 1.0         # N, port box U = [-u_max, u_max]^2
     m_safe: float = 0.05       # m, clearance setpoint clr*

@@ -105,3 +105,29 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     squeeze = json.loads((out / "squeeze" / "metrics.json").read_text())
     assert squeeze["success"] and squeeze["min_clearance"] > 0 and squeeze["min_scale"] < 0.75
     assert len(list(out.glob("*/rollout.png"))) == 2
+
+
+@pytest.mark.parametrize("flags", [[], ["--no-adapt"]])
+def test_navigate_grl_snam_writes_the_online_history(tmp_path, flags):
+    scene = _write(tmp_path, base_scene_dict())
+    out = tmp_path / "out"
+    assert main(["navigate", str(scene), "--method", "grl-snam", *flags, "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["method"] == "grl-snam" and m["adapt"] is (not flags)
+    traj = np.load(out / "trajectory.npz")
+    N = m["steps"] + 1
+    assert traj["y"].shape == (N, 3) and traj["events"].shape == (N,) and traj["exit"].shape == (N, 2)
+    assert m["correction_events"] == int(traj["events"].sum())
+    assert m["sensed_obstacles"] == len(traj["sensed"]) <= len(base_scene_dict()["obstacles"])
+    if flags:   # the frozen baseline keeps its initial weights
+        assert np.all(traj["beta"] == traj["beta"][0]) and np.all(traj["mu"] == traj["mu"][0])
+        assert np.all(traj["u_f"] == 0.0)
+    assert (out / "rollout.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_no_adapt_is_for_grl_snam_only(tmp_path, capsys):
+    scene = _write(tmp_path, base_scene_dict())
+    out = tmp_path / "out"
+    assert main(["navigate", str(scene), "--method", "fixed", "--no-adapt", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.startswith("error: --no-adapt:")
+    assert not out.exists()

@@ -76,6 +76,7 @@ def test_proximal_tikhonov_is_the_minimiser_and_pulls_to_the_anchor():
     res = ad.step(np.zeros(3), np.zeros(3), zeta, None, _cols(2), np.zeros(2), P_bar, ZETA0)
     J = ad.J
     rel = np.linalg.solve(J.T @ J + (S.lam_zeta + S.lam_prox) * np.eye(5), S.lam_prox * (ZETA0 - zeta) / ZETA0)
+    rel *= min(1.0, S.max_step / np.abs(rel).max())      # the trust region
     np.testing.assert_allclose(res.dzeta, rel * ZETA0, rtol=1e-12)
     # J couples the parameters, so single entries may overshoot; the relative distance to the proposal shrinks
     assert np.linalg.norm((res.zeta - ZETA0) / ZETA0) < 0.95 * np.linalg.norm((zeta - ZETA0) / ZETA0)
@@ -103,11 +104,16 @@ def test_projection_keeps_zeta_in_the_box():
         hit_lo |= bool(np.any(res.zeta == ad.zeta_min))
         hit_hi |= bool(np.any(res.zeta == ad.zeta_max))
         prev, zeta = zeta, res.zeta
-    assert hit_lo and hit_hi                     # the clip was exercised at both ends
-    # a hand case: a big deficit at the initial J drives alpha to its cap and beta to its floor
-    res = SecantAdapter(S, ZETA0).step(np.zeros(3), np.array([-100.0, 0.0, 0.0]), ZETA0, None, _cols(2),
-                                       np.zeros(2), P_bar)
-    np.testing.assert_array_equal(res.zeta[[0, 2, 3]], [0.25, 40.0, 40.0])
+    assert hit_lo or hit_hi                      # the clip was exercised (both ends: the hand case below)
+    # a hand case: a lasting big deficit at the initial J drives alpha to its cap and beta to its floor,
+    # each step moving no parameter by more than kappa * max_step of its scale
+    ad, zeta = SecantAdapter(S, ZETA0), ZETA0.copy()
+    kappa = np.r_[S.kappa_beta, S.kappa_lam, S.kappa_alpha, S.kappa_alpha, S.kappa_mu]
+    for n in range(60):
+        res = ad.step(np.zeros(3), np.array([-100.0, 0.0, 0.0]), zeta, None, _cols(2), np.zeros(2), P_bar)
+        assert np.all(np.abs(res.zeta - zeta) <= kappa * S.max_step * ZETA0 + 1e-12)
+        zeta = res.zeta
+    np.testing.assert_array_equal(zeta[[0, 2, 3]], [0.25, 40.0, 40.0])
 
 
 def test_J_stays_in_its_pattern_under_adversarial_data():
