@@ -193,8 +193,8 @@ def plot_online_correction(scene: Scene, ep_adapt, ep_frozen, model, path: str |
 
     Left: the map (true obstacles light, sensed ones dark), the frozen run (no adaptation, dashed red) and the
     GRL-SNAM run (adaptation, solid blue), ring outlines, start/goal, stage exits (dots), the first correction
-    event and the first clearance correction (an event with ``clr < m_safe``). Middle: a zoom on that
-    clearance correction (the first event if there is none) with the direction of the frame force
+    band's start and the first clearance correction (an event with ``clr < m_safe``). Middle: a zoom on that
+    clearance correction (on the longest band if there is none) with the direction of the frame force
     ``-grad_c R + u_f`` on a grid, for the frozen weights and for the adapted weights at the end of the band
     holding it; beneath it the legend. Right: ``y = [-clr, dist, -speed]`` over time (both runs), then the
     adaptive run's ``beta, lambda/10``, the alphas of the two nearest active obstacles ``/10``, ``mu`` and
@@ -220,6 +220,11 @@ def plot_online_correction(scene: Scene, ep_adapt, ep_frozen, model, path: str |
     safety = events & (dy_des[:, 0] < 0)
     bands, sbands = event_bands(t_a, events), event_bands(t_a, safety)
     k_first = int(np.argmax(events)) if events.any() else None
+    # the longest correction band (a start from rest is a short speed-floor event: not the one to show)
+    k_long = None
+    if bands:
+        a0, _b0 = max(bands, key=lambda ab: ab[1] - ab[0])
+        k_long = min(int(np.searchsorted(t_a, a0)), len(t_a) - 1)
     k_safe = int(np.argmax(safety)) if safety.any() else None
     sensed = np.asarray(ex_a.get("sensed", np.zeros((0, 4))), float).reshape(-1, 4)
     sensed_f = np.asarray(ep_frozen.extras.get("sensed", np.zeros((0, 4))), float).reshape(-1, 4)
@@ -260,9 +265,9 @@ def plot_online_correction(scene: Scene, ep_adapt, ep_frozen, model, path: str |
     _start_goal(ax, scene)
     ax.plot([], [], "o", c="0.3", ms=3.2, mec="none", label="stage exits (colour of the run)")
     ax.plot([], [], "-", c="0.3", lw=0.8, label=f"ring outline ({n_outlines} times per run)")
-    if k_first is not None:
-        ax.plot(*ep_adapt.q[k_first, :2], "o", ms=12, mfc="none", mec="darkorange", mew=2.0, zorder=7,
-                label=f"first correction event (t = {t_a[k_first]:.2f} s)")
+    if k_long is not None:
+        ax.plot(*ep_adapt.q[k_long, :2], "o", ms=12, mfc="none", mec="darkorange", mew=2.0, zorder=7,
+                label=f"longest correction band starts (t = {t_a[k_long]:.2f} s)")
     if k_safe is not None:
         ax.plot(*ep_adapt.q[k_safe, :2], "*", ms=16, c="crimson", mec="k", zorder=7,
                 label=f"first clearance correction (t = {t_a[k_safe]:.2f} s)")
@@ -273,7 +278,7 @@ def plot_online_correction(scene: Scene, ep_adapt, ep_frozen, model, path: str |
     ax.set_title("rollouts on the same map", fontsize=11)
 
     # ---- middle: the zoom on the first (clearance) correction, then the legend
-    k_in = k_safe if k_safe is not None else k_first
+    k_in = k_safe if k_safe is not None else k_long
     zoom = None
     if k_in is not None and len(sensed):
         zoom = _draw_field_zoom(ax, az, scene, ep_adapt, ep_frozen, model, settings, k_in, bands, union, C_AD, C_FR)
