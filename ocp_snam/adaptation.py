@@ -40,18 +40,21 @@ def sign_pattern(k_alpha: int) -> np.ndarray:
     return np.column_stack([_SIGN_FIXED[:, :2], np.tile(_SIGN_ALPHA[:, None], (1, k_alpha)), _SIGN_FIXED[:, 2]])
 
 
-def desired_increment(clr: float, progress: float, speed: float, s: OnlineSettings) -> np.ndarray:
+def desired_increment(clr: float, progress: float, speed: float, s: OnlineSettings, ease: float = 1.0) -> np.ndarray:
     """``dy_des = y* - y`` (3,) for clearance ``clr`` (m), progress (m per step) and frame speed (m/s).
 
     Progress and the speed floor are only asked for while the clearance is safe (the paper gates the speed
     floor by ``1{clr >= m_safe}``; the same gate on progress keeps the two from fighting a clearance deficit).
     Speed is kept in the band ``[v_min, v_max]``: the paper's floor, plus a ceiling, since progress towards the
-    exit is not speed (a robot rounding an obstacle makes little progress at any speed)."""
+    exit is not speed (a robot rounding an obstacle makes little progress at any speed).
+    ``ease`` in [0, 1] scales the progress setpoint and the speed floor down on the final approach
+    (``dist / approach`` within ``approach`` of the goal itself), so that the robot may slow down and stop
+    there instead of orbiting the goal."""
     safe = clr >= s.m_safe
-    v_lo = s.v_min if safe else 0.0
+    v_lo = ease * s.v_min if safe else 0.0
     return np.array([
         min(0.0, clr - s.m_safe),
-        (progress - s.eps_prog) if (safe and np.isfinite(progress)) else 0.0,
+        (progress - ease * s.eps_prog) if (safe and np.isfinite(progress)) else 0.0,
         speed - min(max(speed, v_lo), s.v_max),
     ])
 

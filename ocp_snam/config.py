@@ -118,6 +118,7 @@ class OnlineSettings:
     eps_prog: float = 0.015    # m per step (0.5 m/s), progress setpoint towards the stage exit (two-sided)
     v_min: float = 0.2         # m/s, speed floor when clear of obstacles
     v_max: float = 0.8         # m/s, speed ceiling
+    approach: float = 0.5      # m, final approach: progress and speed-floor setpoints shrink as dist / approach
 
 
 @dataclass(frozen=True)

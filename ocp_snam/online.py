@@ -186,7 +186,9 @@ class OnlineNavigator:
         speed = float(np.hypot(*v1))
         y = np.array([-min(clr, 10.0), dist, -speed])
         prev_dist = self.prev[1] if (self.prev is not None and np.array_equal(self.prev[2], self.exit)) else math.nan
-        dy_des = desired_increment(clr, prev_dist - dist, speed, s)
+        final = self.exit[0] == self.goal[0] and self.exit[1] == self.goal[1]
+        ease = min(1.0, dist / s.approach) if final else 1.0
+        dy_des = desired_increment(clr, prev_dist - dist, speed, s, ease)
         rec.update(y=y, dy_des=dy_des)
         near = np.argsort(self.d)[: s.k_alpha] if len(self.d) else np.zeros(0, int)
         ids = near[self.d[near] <= self.settings.barrier.dhat]

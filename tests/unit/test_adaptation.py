@@ -57,6 +57,11 @@ def test_desired_increment_components_on_hand_cases():
     assert desired_increment(m, e, 0.05, S)[2] == pytest.approx(-0.15, abs=1e-15)   # clr >= m_safe counts
     # on every setpoint: nothing to do
     np.testing.assert_array_equal(desired_increment(0.3, e, 0.3, S), [0.0, 0.0, 0.0])
+    # the final approach eases the progress setpoint and the speed floor, not the ceiling or the clearance
+    np.testing.assert_allclose(desired_increment(0.02, 0.0, 0.05, S, 0.5), [-0.03, 0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(desired_increment(1.0, 0.0, 0.05, S, 0.5), [0.0, -0.5 * e, 0.05 - 0.5 * v], atol=1e-15)
+    np.testing.assert_allclose(desired_increment(1.0, 0.0, 0.0, S, 0.0), [0.0, 0.0, 0.0], atol=1e-15)
+    assert desired_increment(1.0, e, 1.0, S, 0.0)[2] == pytest.approx(1.0 - V, abs=1e-15)
 
 
 def test_proximal_tikhonov_is_the_minimiser_and_pulls_to_the_anchor():
