@@ -72,3 +72,26 @@ def with_obstacles(scene: Scene, rows) -> Scene:
     d["obstacles"] = d["obstacles"] + [{"x": float(x), "y": float(y), "r": float(r), "w": float(w)}
                                        for x, y, r, w in np.asarray(rows, float).reshape(-1, 4)]
     return Scene.from_dict(d)
+
+
+def bryson_denham(l: float = 1.0 / 9.0, N: int = 300):
+    """The Bryson-Denham problem: min 1/2 int_0^1 u^2 dt, x' = v, v' = u, x(0) = 0, v(0) = 1, x(1) = 0,
+    v(1) = -1, x(t) <= l (the data p = [l]). Returns ``(ocp, x_guess)``, a strictly feasible guess.
+
+    Analytic solution (Bryson, Denham & Dreyfus 1963): for l <= 1/6, cost 4 / (9 l), a boundary arc
+    x = l on [3 l, 1 - 3 l], and a state-constraint multiplier made of two atoms of mass 2 / (9 l^2) at the
+    junctions (total 4 / (9 l^2)); the costate lambda_x = 2 / (9 l^2) before the arc and -2 / (9 l^2) after.
+    For l >= 1/4 the constraint is inactive: u = -2, cost 2."""
+    import casadi as ca
+
+    from ocp_snam.ocp import OCP
+
+    ocp = OCP(nx=2, nu=1, n_p=1, N=N, T=1.0,
+              dynamics=lambda x, u, p: ca.vertcat(x[1], u[0]),
+              running=lambda x, u, p: 0.5 * u[0] ** 2,
+              x_init=lambda p: ca.vertcat(0.0, 1.0),
+              constraints=lambda x, p: ca.vertcat(p[0] - x[0]), n_c=1,
+              terminal_eq=lambda x, p: ca.vertcat(x[0], x[1] + 1.0))
+    t = np.linspace(0.0, 1.0, N + 1)
+    x_guess = np.c_[0.5 * l * np.sin(np.pi * t), np.zeros(N + 1)]
+    return ocp, x_guess

@@ -1,0 +1,265 @@
+"""A declarative state-constrained OCP on CasADi, its log/IPC relaxations, and a barrier homotopy driver.
+
+The problem (multiple shooting on N intervals of length h = T/N, RK4 with piecewise-constant controls)::
+
+    min   sum_k h L(x_k, u_k, p) + Phi(x_N, p)  [+ mu sum_k h sum_i alpha_i phi(c_i(x_k, p))]   (relaxed)
+    s.t.  x_0 = x_init(p),  x_{k+1} = F(x_k, u_k, p),  E(x_N, p) = 0,
+          c(x_k, p) >= 0  for k = 1..N                                                            (hard)
+
+``phi`` is ``-log c`` ("log") or the IPC barrier ``b(c; dhat)`` ("ipc"). ``mu``, ``alpha`` (m,), ``dhat`` and
+the problem data ``p`` are NLP parameters: the NLP is built once per shape and re-solved with new data.
+
+Signs (CasADi/IPOPT): the NLP Lagrangian is ``f + lam_g^T g + lam_x^T w`` and a lower bound that is active has
+``lam <= 0``. :class:`OCPSolution` stores the state-constraint multipliers as ``nu = -lam_g >= 0`` (a discrete
+measure: ``nu_{k,i}`` is the mass at node k), and the costate ``lam_dyn[k] = lam_g`` of the defect
+``x_{k+1} - F(x_k, u_k)``, i.e. the multiplier of the dynamics, with the sign CasADi gives it (tests check it
+against the KKT stationarity of the Lagrangian assembled from these pieces).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+RELAXATIONS = ("hard", "log", "ipc")
+
+
+def ipopt_options(max_iter: int = 3000, tol: float = 1e-10, warm: bool = False, mu_init: float | None = None) -> dict:
+    """IPOPT options of DESIGN.md §4 (MUMPS, quiet, timed); ``warm`` adds the primal-dual warm start settings."""
+    o = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "record_time": True,
+         "show_eval_warnings": False, "ipopt.linear_solver": "mumps", "ipopt.max_iter": max_iter,
+         "ipopt.tol": tol}
+    if warm:
+        o.update({"ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-9,
+                  "ipopt.warm_start_bound_frac": 1e-9, "ipopt.warm_start_slack_bound_push": 1e-9,
+                  "ipopt.warm_start_slack_bound_frac": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9})
+    if mu_init is not None:
+        o["ipopt.mu_init"] = mu_init
+    return o
+
+
+@dataclass
+class OCPSolution:
+    """A primal-dual iterate (acados style): states ``x`` (N+1, nx), controls ``u`` (N, nu), the dynamics
+    multipliers ``lam_dyn`` (N, nx), the state-constraint multipliers ``nu`` (N, m) at nodes 1..N (hard) or
+    the barrier-induced ``mu alpha_i phi'``-multipliers (relaxed; ``nu = -h mu alpha phi'(c) >= 0``), the
+    constraint values ``c`` (N, m), the cost, and solver ``stats`` (status, iterations, seconds)."""
+
+    x: np.ndarray
+    u: np.ndarray
+    lam_dyn: np.ndarray
+    nu: np.ndarray
+    c: np.ndarray
+    cost: float
+    stats: dict = field(default_factory=dict)
+    w: np.ndarray | None = None        # the raw NLP primal, for warm starts
+    lam_g: np.ndarray | None = None
+    lam_x: np.ndarray | None = None
+
+    @property
+    def success(self) -> bool:
+        return bool(self.stats.get("success", False))
+
+    @property
+    def costate(self) -> np.ndarray:
+        """(N, nx) PMP costate ``lambda(t_{k+1}) = -lam_dyn[k]`` for ``H = L + lambda^T f`` (checked on the
+        Bryson-Denham problem, whose costate is known in closed form)."""
+        return -self.lam_dyn
+
+    def complementarity(self) -> float:
+        """``sum_k sum_i c_{k,i} nu_{k,i}``: 0 at a hard optimum; ``mu h sum alpha_i N`` for the log barrier."""
+        return float(np.sum(self.c * self.nu))
+
+    def save(self, path) -> None:
+        """Write the iterate to ``path`` (.npz), atomically."""
+        from .io import atomic_path
+
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, x=self.x, u=self.u, lam_dyn=self.lam_dyn, nu=self.nu, c=self.c, cost=self.cost)
+
+    @classmethod
+    def load(cls, path) -> "OCPSolution":
+        d = np.load(path)
+        return cls(d["x"], d["u"], d["lam_dyn"], d["nu"], d["c"], float(d["cost"]))
+
+    def allclose(self, other: "OCPSolution", rtol: float = 1e-8, atol: float = 1e-10) -> bool:
+        """Same primal and dual arrays within tolerances."""
+        return all(np.allclose(getattr(self, k), getattr(other, k), rtol=rtol, atol=atol)
+                   for k in ("x", "u", "lam_dyn", "nu", "c"))
+
+
+@dataclass(frozen=True)
+class OCP:
+    """A declared OCP (see the module docstring). Functions take CasADi SX symbols and return SX:
+    ``dynamics(x, u, p) -> xdot (nx,)``, ``running(x, u, p) -> scalar``, ``constraints(x, p) -> (m,)``,
+    ``x_init(p) -> (nx,)``, ``terminal_eq(x, p) -> (e,)`` or None, ``terminal_cost(x, p) -> scalar`` or None."""
+
+    nx: int
+    nu: int
+    n_p: int
+    N: int
+    T: float
+    dynamics: Callable
+    running: Callable
+    x_init: Callable
+    constraints: Callable | None = None
+    n_c: int = 0
+    terminal_eq: Callable | None = None
+    terminal_cost: Callable | None = None
+
+    @property
+    def h(self) -> float:
+        return self.T / self.N
+
+
+class OCPSolver:
+    """The NLP of an :class:`OCP` under one relaxation, built once; :meth:`solve` re-solves it with new data."""
+
+    def __init__(self, ocp: OCP, relax: str = "hard", options: dict | None = None):
+        import casadi as ca
+
+        if relax not in RELAXATIONS:
+            raise ValueError(f"unknown relaxation {relax!r}; expected one of {RELAXATIONS}")
+        self.ocp, self.relax = ocp, relax
+        o, h, m = ocp, ocp.h, ocp.n_c
+        x, u, p = ca.SX.sym("x", o.nx), ca.SX.sym("u", o.nu), ca.SX.sym("p", o.n_p)
+        f = ca.Function("f", [x, u, p], [ca.vertcat(o.dynamics(x, u, p))])
+        k1 = f(x, u, p)
+        k2 = f(x + h / 2 * k1, u, p)
+        k3 = f(x + h / 2 * k2, u, p)
+        k4 = f(x + h * k3, u, p)
+        F = ca.Function("F", [x, u, p], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        Lf = ca.Function("L", [x, u, p], [o.running(x, u, p)])
+        cf = ca.Function("c", [x, p], [ca.vertcat(o.constraints(x, p))]) if m else None
+
+        X = ca.SX.sym("X", o.nx, o.N + 1)
+        U = ca.SX.sym("U", o.nu, o.N)
+        mu, alpha, dhat = ca.SX.sym("mu"), ca.SX.sym("alpha", m), ca.SX.sym("dhat")
+        J = 0
+        g = [X[:, 0] - ca.vertcat(o.x_init(p))]
+        for k in range(o.N):
+            J += h * Lf(X[:, k], U[:, k], p)
+            g.append(X[:, k + 1] - F(X[:, k], U[:, k], p))
+        if o.terminal_cost is not None:
+            J += o.terminal_cost(X[:, o.N], p)
+        n_eq_tail = 0
+        if o.terminal_eq is not None:
+            te = ca.vertcat(o.terminal_eq(X[:, o.N], p))
+            g.append(te)
+            n_eq_tail = te.shape[0]
+        C = [cf(X[:, k], p) for k in range(1, o.N + 1)] if m else []
+        if m and relax == "hard":
+            g += C
+        elif m:
+            for ck in C:
+                if relax == "log":
+                    phi = -ca.log(ck)
+                else:   # unclamped IPC on (0, dhat), 0 beyond: the OCP keeps the path strictly feasible
+                    phi = ca.if_else(ck < dhat, -(ck - dhat) ** 2 * ca.log(ck / dhat), 0)
+                J += mu * h * ca.dot(alpha, phi)
+        w = ca.veccat(X, U)
+        par = ca.vertcat(p, mu, alpha, dhat)
+        self._n_eq = o.nx * (o.N + 1) + n_eq_tail
+        self._g = ca.vertcat(*g)
+        self.solver = ca.nlpsol("ocp", "ipopt", {"x": w, "p": par, "f": J, "g": self._g}, options or ipopt_options())
+        self._Cf = ca.Function("C", [w, par], [ca.horzcat(*C).T if m else ca.DM.zeros(0, 1)])
+        self._Jf = ca.Function("J", [w, par], [J])
+        # the relaxed problems' barrier-induced multipliers: nu = -h mu alpha phi'(c)
+        if m and relax != "hard":
+            cs = ca.SX.sym("cs", m)
+            phi = -ca.log(cs) if relax == "log" else ca.if_else(cs < dhat, -(cs - dhat) ** 2 * ca.log(cs / dhat), 0)
+            dphi = ca.diag(ca.jacobian(phi, cs))     # phi acts elementwise: its Jacobian is diagonal
+            self._nu_rel = ca.Function("nu", [cs, mu, alpha, dhat], [-h * mu * alpha * dphi])
+        self._grad = ca.Function("grad", [w, par], [ca.gradient(J, w), ca.jacobian(self._g, w)])
+        self.ng = self._g.shape[0]
+
+    def _split(self, wv: np.ndarray):
+        o = self.ocp
+        nX = o.nx * (o.N + 1)
+        X = wv[:nX].reshape(o.N + 1, o.nx)
+        U = wv[nX:].reshape(o.N, o.nu)
+        return X, U
+
+    def solve(self, p, x_guess, u_guess=None, mu: float = 0.0, alpha=None, dhat: float = 1.0,
+              warm: OCPSolution | None = None) -> OCPSolution:
+        """Solve with data ``p`` (n_p,) from a primal guess (``x_guess`` (N+1, nx), ``u_guess`` (N, nu)) or a
+        previous solution ``warm`` (primal and dual); ``mu``, ``alpha`` (m,), ``dhat`` set the relaxation."""
+        o, m = self.ocp, self.ocp.n_c
+        alpha = np.ones(m) if alpha is None else np.asarray(alpha, float).reshape(m)
+        par = np.r_[np.asarray(p, float).reshape(o.n_p), mu, alpha, dhat]
+        lbg = np.zeros(self.ng)
+        ubg = np.zeros(self.ng)
+        if m and self.relax == "hard":
+            ubg[self._n_eq :] = np.inf
+        kw = dict(p=par, lbg=lbg, ubg=ubg)
+        if warm is not None and warm.w is not None:
+            kw.update(x0=warm.w, lam_g0=warm.lam_g, lam_x0=warm.lam_x)
+        else:
+            ug = np.zeros((o.N, o.nu)) if u_guess is None else np.asarray(u_guess, float)
+            kw["x0"] = np.r_[np.asarray(x_guess, float).ravel(), ug.ravel()]
+        t0 = time.perf_counter()
+        r = self.solver(**kw)
+        wall = time.perf_counter() - t0
+        st = self.solver.stats()
+        wv = np.asarray(r["x"]).ravel()
+        lam_g = np.asarray(r["lam_g"]).ravel()
+        X, U = self._split(wv)
+        C = np.asarray(self._Cf(wv, par)).reshape(o.N, m) if m else np.zeros((o.N, 0))
+        lam_dyn = lam_g[o.nx : o.nx * (o.N + 1)].reshape(o.N, o.nx)
+        if m and self.relax == "hard":
+            nu = -lam_g[self._n_eq :].reshape(o.N, m)
+        elif m:
+            nu = np.asarray(self._nu_rel(C.T, mu, alpha, dhat)).T.reshape(o.N, m) if np.all(C > 0) else np.full((o.N, m), np.nan)
+        else:
+            nu = np.zeros((o.N, 0))
+        stats = dict(status=st.get("return_status"), success=bool(st.get("success")), iterations=int(st.get("iter_count", -1)),
+                     wall_s=wall, mu=mu)
+        return OCPSolution(X, U, lam_dyn, nu, C, float(r["f"]), stats, wv, lam_g, np.asarray(r["lam_x"]).ravel())
+
+    def kkt_residual(self, sol: OCPSolution, p, mu: float = 0.0, alpha=None, dhat: float = 1.0) -> float:
+        """``|grad f + J_g^T lam_g + lam_x|_inf`` at ``sol``: stationarity of the NLP Lagrangian."""
+        m = self.ocp.n_c
+        alpha = np.ones(m) if alpha is None else np.asarray(alpha, float)
+        par = np.r_[np.asarray(p, float), mu, alpha, dhat]
+        gf, Jg = self._grad(sol.w, par)
+        r = np.asarray(gf).ravel() + np.asarray(Jg.T @ sol.lam_g).ravel() + sol.lam_x
+        return float(np.abs(r).max())
+
+
+@dataclass
+class HomotopyStep:
+    """One level of :func:`barrier_homotopy`: the solution and its logged row."""
+
+    mu: float
+    solution: OCPSolution
+    row: dict
+
+
+def barrier_homotopy(solver: OCPSolver, p, x_guess, u_guess=None, mus=(1e-1, 1e-2, 1e-3, 1e-4, 1e-5), alpha=None,
+                     dhat: float = 1.0, tol: float | None = None, reference: OCPSolution | None = None,
+                     log: Callable[[str], None] | None = None) -> list[HomotopyStep]:
+    """Solve the relaxed problem for decreasing ``mus``, each level warm-started from the previous one.
+
+    Each row logs ``mu``, the complementarity ``sum c nu``, the KKT residual, the cost, the seconds, the IPOPT
+    iterations and status, and (with ``reference``, e.g. the hard solution) ``dist = max |x_mu - x_ref|``.
+    Stops early when ``dist`` (or, without a reference, the change of x between levels) is below ``tol``."""
+    out: list[HomotopyStep] = []
+    prev = None
+    for mu in mus:
+        sol = solver.solve(p, x_guess, u_guess, mu=mu, alpha=alpha, dhat=dhat, warm=prev)
+        ref = reference.x if reference is not None else (prev.x if prev is not None else None)
+        dist = float(np.abs(sol.x - ref).max()) if ref is not None else math.inf
+        row = dict(mu=mu, complementarity=sol.complementarity(), kkt=solver.kkt_residual(sol, p, mu, alpha, dhat),
+                   cost=sol.cost, time_s=sol.stats["wall_s"], iterations=sol.stats["iterations"],
+                   status=sol.stats["status"], dist=dist)
+        out.append(HomotopyStep(mu, sol, row))
+        if log is not None:
+            log(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
+        prev = sol
+        if tol is not None and dist <= tol:
+            break
+    return out
