@@ -95,3 +95,18 @@ def bryson_denham(l: float = 1.0 / 9.0, N: int = 300):
     t = np.linspace(0.0, 1.0, N + 1)
     x_guess = np.c_[0.5 * l * np.sin(np.pi * t), np.zeros(N + 1)]
     return ocp, x_guess
+
+
+def ten_obstacle_stage(seed: int = 0):
+    """A point-agent stage with 10 disjoint discs between start (1, 3) and target (7, 3) in [0, 8] x [0, 6]:
+    ``(workspace, start, target, obstacles (10, 4), r_robot)``."""
+    from ocp_snam.scene import Workspace
+
+    rng = np.random.default_rng(seed)
+    obs = []
+    while len(obs) < 10:
+        x, y, r = rng.uniform(1.5, 6.5), rng.uniform(1.0, 5.0), rng.uniform(0.25, 0.5)
+        if (all(np.hypot(x - o[0], y - o[1]) > r + o[2] + 0.4 for o in obs)
+                and np.hypot(x - 1, y - 3) > r + 0.5 and np.hypot(x - 7, y - 3) > r + 0.5):
+            obs.append((x, y, r, 1.0))
+    return Workspace(0.0, 8.0, 0.0, 6.0), np.array([1.0, 3.0]), np.array([7.0, 3.0]), np.array(obs), 0.15

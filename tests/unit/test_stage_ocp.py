@@ -1,0 +1,48 @@
+"""The point agent's stage OCP (ocp_snam.stage_ocp) on a 10-obstacle stage: the log-barrier homotopy converges
+to the hard solution, its barrier multipliers converge to IPOPT's, and its complementarity is the identity
+sum_k c nu = mu alpha T per obstacle."""
+
+import numpy as np
+import pytest
+
+from ocp_snam.ocp import OCPSolver, barrier_homotopy
+from ocp_snam.stage_ocp import detour_guess, point_stage_ocp, stage_params
+from tests.problems import ten_obstacle_stage
+
+MUS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
+
+
+@pytest.fixture(scope="module")
+def stage():
+    ws, a, b, obs, rr = ten_obstacle_stage()
+    ocp = point_stage_ocp(len(obs), N=60, T=6.0, r_robot=rr)
+    p = stage_params(a, b, obs)
+    xg, ug = detour_guess(ws, a, b, obs, rr, ocp.N, ocp.T)
+    hard = OCPSolver(ocp, "hard")
+    return ocp, p, xg, ug, hard, hard.solve(p, xg, ug)
+
+
+def test_the_guess_is_strictly_feasible_and_the_hard_problem_solves(stage):
+    ocp, p, xg, ug, hard, ref = stage
+    obs = p[4:].reshape(-1, 3)
+    d = np.linalg.norm(xg[:, None, :] - obs[None, :, :2], axis=2) - obs[None, :, 2] - 0.15
+    assert d.min() > 0
+    assert ref.success and hard.kkt_residual(ref, p) < 1e-8
+    assert (ref.nu > 1e-3 * ref.nu.max()).sum() >= 1        # some obstacle is touched
+    assert ref.c.min() > -1e-8
+    np.testing.assert_allclose(ref.x[0], p[:2], atol=1e-12)
+    np.testing.assert_allclose(ref.x[-1], p[2:4], atol=1e-9)
+
+
+def test_log_barrier_homotopy_on_a_ten_obstacle_stage(stage):
+    ocp, p, xg, ug, hard, ref = stage
+    C = ocp.n_c
+    steps = barrier_homotopy(OCPSolver(ocp, "log"), p, xg, ug, mus=MUS, alpha=np.ones(C), reference=ref)
+    assert all(s.solution.success for s in steps)
+    dist = [s.row["dist"] for s in steps]
+    assert all(a > b for a, b in zip(dist, dist[1:])) and dist[-1] <= 1e-3
+    for s in steps:   # an identity of the log barrier: c nu = h mu alpha at every node
+        assert s.row["complementarity"] == pytest.approx(s.mu * C * ocp.T, rel=1e-8)
+    act = ref.nu > 1e-3 * ref.nu.max()
+    rel = np.abs(steps[-1].solution.nu[act] - ref.nu[act]) / ref.nu[act]
+    assert rel.max() <= 1e-2
