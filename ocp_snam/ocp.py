@@ -45,9 +45,10 @@ def ipopt_options(max_iter: int = 3000, tol: float = 1e-10, warm: bool = False, 
 @dataclass
 class OCPSolution:
     """A primal-dual iterate (acados style): states ``x`` (N+1, nx), controls ``u`` (N, nu), the dynamics
-    multipliers ``lam_dyn`` (N, nx), the state-constraint multipliers ``nu`` (N, m) at nodes 1..N (hard) or
-    the barrier-induced ``mu alpha_i phi'``-multipliers (relaxed; ``nu = -h mu alpha phi'(c) >= 0``), the
-    constraint values ``c`` (N, m), the cost, and solver ``stats`` (status, iterations, seconds)."""
+    multipliers ``lam_dyn`` (N, nx), the state-constraint multipliers ``nu`` (N S, m) at the constraint points
+    (hard; S = ``substeps``, row k S + j - 1 is the point j/S along interval k, so with S = 1 the nodes 1..N) or
+    the barrier-induced multipliers (relaxed; ``nu = -(h/S) mu alpha phi'(c) >= 0``), the constraint values
+    ``c`` (N S, m), the cost, and solver ``stats`` (status, iterations, seconds)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -119,13 +120,15 @@ class OCP:
 class OCPSolver:
     """The NLP of an :class:`OCP` under one relaxation, built once; :meth:`solve` re-solves it with new data."""
 
-    def __init__(self, ocp: OCP, relax: str = "hard", options: dict | None = None):
+    def __init__(self, ocp: OCP, relax: str = "hard", options: dict | None = None, substeps: int = 1):
         import casadi as ca
 
         if relax not in RELAXATIONS:
             raise ValueError(f"unknown relaxation {relax!r}; expected one of {RELAXATIONS}")
-        self.ocp, self.relax = ocp, relax
-        o, h, m = ocp, ocp.h, ocp.n_c
+        if int(substeps) < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps}")
+        self.ocp, self.relax, self.substeps = ocp, relax, int(substeps)
+        o, h, m, S = ocp, ocp.h, ocp.n_c, int(substeps)
         x, u, p = ca.SX.sym("x", o.nx), ca.SX.sym("u", o.nu), ca.SX.sym("p", o.n_p)
         f = ca.Function("f", [x, u, p], [ca.vertcat(o.dynamics(x, u, p))])
         k1 = f(x, u, p)
@@ -151,7 +154,9 @@ class OCPSolver:
             te = ca.vertcat(o.terminal_eq(X[:, o.N], p))
             g.append(te)
             n_eq_tail = te.shape[0]
-        C = [cf(X[:, k], p) for k in range(1, o.N + 1)] if m else []
+        # constraints at x_k + (j/S)(x_{k+1} - x_k), j = 1..S, on every interval (S = 1: the nodes 1..N); the
+        # intermediate points catch a path that tunnels through an obstacle between knots
+        C = [cf(X[:, k] + (j / S) * (X[:, k + 1] - X[:, k]), p) for k in range(o.N) for j in range(1, S + 1)] if m else []
         if m and relax == "hard":
             g += C
         elif m:
@@ -160,7 +165,7 @@ class OCPSolver:
                     phi = -ca.log(ck)
                 else:   # unclamped IPC on (0, dhat), 0 beyond: the OCP keeps the path strictly feasible
                     phi = ca.if_else(ck < dhat, -(ck - dhat) ** 2 * ca.log(ck / dhat), 0)
-                J += mu * h * ca.dot(alpha, phi)
+                J += mu * (h / S) * ca.dot(alpha, phi)
         w = ca.veccat(X, U)
         par = ca.vertcat(p, mu, alpha, dhat)
         self._n_eq = o.nx * (o.N + 1) + n_eq_tail
@@ -173,7 +178,7 @@ class OCPSolver:
             cs = ca.SX.sym("cs", m)
             phi = -ca.log(cs) if relax == "log" else ca.if_else(cs < dhat, -(cs - dhat) ** 2 * ca.log(cs / dhat), 0)
             dphi = ca.diag(ca.jacobian(phi, cs))     # phi acts elementwise: its Jacobian is diagonal
-            self._nu_rel = ca.Function("nu", [cs, mu, alpha, dhat], [-h * mu * alpha * dphi])
+            self._nu_rel = ca.Function("nu", [cs, mu, alpha, dhat], [-(h / S) * mu * alpha * dphi])
         self._grad = ca.Function("grad", [w, par], [ca.gradient(J, w), ca.jacobian(self._g, w)])
         self.ng = self._g.shape[0]
 
@@ -208,14 +213,15 @@ class OCPSolver:
         wv = np.asarray(r["x"]).ravel()
         lam_g = np.asarray(r["lam_g"]).ravel()
         X, U = self._split(wv)
-        C = np.asarray(self._Cf(wv, par)).reshape(o.N, m) if m else np.zeros((o.N, 0))
+        nC = o.N * self.substeps
+        C = np.asarray(self._Cf(wv, par)).reshape(nC, m) if m else np.zeros((nC, 0))
         lam_dyn = lam_g[o.nx : o.nx * (o.N + 1)].reshape(o.N, o.nx)
         if m and self.relax == "hard":
-            nu = -lam_g[self._n_eq :].reshape(o.N, m)
+            nu = -lam_g[self._n_eq :].reshape(nC, m)
         elif m:
-            nu = np.asarray(self._nu_rel(C.T, mu, alpha, dhat)).T.reshape(o.N, m) if np.all(C > 0) else np.full((o.N, m), np.nan)
+            nu = np.asarray(self._nu_rel(C.T, mu, alpha, dhat)).T.reshape(nC, m) if np.all(C > 0) else np.full((nC, m), np.nan)
         else:
-            nu = np.zeros((o.N, 0))
+            nu = np.zeros((nC, 0))
         stats = dict(status=st.get("return_status"), success=bool(st.get("success")), iterations=int(st.get("iter_count", -1)),
                      wall_s=wall, mu=mu)
         return OCPSolution(X, U, lam_dyn, nu, C, float(r["f"]), stats, wv, lam_g, np.asarray(r["lam_x"]).ravel())

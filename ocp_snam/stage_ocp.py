@@ -51,3 +51,39 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rad
     s = np.linspace(0.0, arc[-1], N + 1)
     x = np.c_[np.interp(s, arc, path.xy[:, 0]), np.interp(s, arc, path.xy[:, 1])]
     return x, np.diff(x, axis=0) / (T / N)
+
+
+def segment_clearances(x: np.ndarray, obstacles: np.ndarray, r_robot: float = 0.0) -> np.ndarray:
+    """(N,) exact minimum clearance (m) of each straight segment ``x_k -> x_{k+1}`` of ``x`` (N+1, 2) to the discs."""
+    x = np.asarray(x, float)
+    obs = np.asarray(obstacles, float).reshape(-1, 4)
+    if len(obs) == 0:
+        return np.full(len(x) - 1, np.inf)
+    a, d = x[:-1], np.diff(x, axis=0)                               # (N, 2)
+    rel = obs[None, :, :2] - a[:, None, :]                          # (N, C, 2)
+    dd = np.maximum((d * d).sum(1), 1e-300)[:, None]
+    t = np.clip((rel * d[:, None, :]).sum(2) / dd, 0.0, 1.0)        # (N, C) closest point parameter
+    gap = np.linalg.norm(rel - t[..., None] * d[:, None, :], axis=2) - obs[None, :, 2] - r_robot
+    return gap.min(axis=1)
+
+
+def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, r_robot: float, relax: str = "hard",
+                             tol: float = 1e-4, max_substeps: int = 16, **kw):
+    """Solve the stage OCP and check every segment between knots exactly; where a segment penetrates (clearance
+    below ``-tol``) although the constraint points are feasible, re-solve with twice the constraint sub-steps,
+    from the last solution as the primal guess (a new NLP shape: its multipliers do not carry over). Returns ``(solution, solver, substeps)``; the solution's
+    ``stats["tunnelling"]`` lists the offending intervals of the first solve."""
+    from .ocp import OCPSolver
+
+    S, first = 1, None
+    while True:
+        solver = OCPSolver(ocp, relax, substeps=S)
+        sol = solver.solve(p, x_guess, u_guess, **kw)
+        bad = np.flatnonzero(segment_clearances(sol.x, obstacles, r_robot) < -tol)
+        if first is None:
+            first = bad.tolist()
+        if len(bad) == 0 or S >= max_substeps:
+            sol.stats.update(tunnelling=first, substeps=S, tunnelling_left=bad.tolist())
+            return sol, solver, S
+        S *= 2
+        x_guess, u_guess = sol.x, sol.u

@@ -46,3 +46,23 @@ def test_log_barrier_homotopy_on_a_ten_obstacle_stage(stage):
     act = ref.nu > 1e-3 * ref.nu.max()
     rel = np.abs(steps[-1].solution.nu[act] - ref.nu[act]) / ref.nu[act]
     assert rel.max() <= 1e-2
+
+
+def test_a_path_that_tunnels_between_knots_is_refined():
+    """Eight knots 0.5 m apart on a straight stage, a 0.1 m disc between two of them: the knots alone let the
+    optimal path run straight through it; the sub-step refinement makes it go round."""
+    from ocp_snam.stage_ocp import segment_clearances, solve_without_tunnelling
+
+    obs = np.array([[1.25, 0.01, 0.1, 1.0]])
+    ocp = point_stage_ocp(1, N=8, T=4.0)
+    p = stage_params([0.0, 0.0], [4.0, 0.0], obs)
+    xg = np.c_[np.linspace(0.0, 4.0, 9), np.full(9, -0.3)]
+    xg[0, 1] = xg[-1, 1] = 0.0
+    ug = np.diff(xg, axis=0) / ocp.h
+    coarse = OCPSolver(ocp, "hard").solve(p, xg, ug)
+    assert coarse.success and coarse.c.min() > -1e-8                  # feasible at the knots ...
+    assert segment_clearances(coarse.x, obs).min() < -0.05            # ... but through the disc between them
+    sol, solver, S = solve_without_tunnelling(ocp, p, xg, ug, obs, 0.0)
+    assert sol.success and S > 1 and sol.stats["tunnelling"] == [2] and sol.stats["tunnelling_left"] == []
+    assert segment_clearances(sol.x, obs).min() >= -1e-4
+    assert sol.nu.shape == (ocp.N * S, 1) and sol.cost > coarse.cost
