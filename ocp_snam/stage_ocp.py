@@ -87,3 +87,28 @@ def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, r_robot: 
             return sol, solver, S
         S *= 2
         x_guess, u_guess = sol.x, sol.u
+
+
+def stage_diagnostics(solver, sol, p, mass: float, reference=None, mu: float = 0.0, alpha=None, dhat: float = 1.0,
+                      active_tol: float = 1e-8) -> dict:
+    """Certificates of a stage solution (kinematic ``qdot = u``, effort ``1/2 u^T M u``, M = mass I):
+
+    * ``kkt``: stationarity of the NLP Lagrangian, ``|grad f + J_g^T lam_g + lam_x|_inf``;
+    * ``complementarity``: ``sum c nu`` (0 at a hard optimum; ``mu alpha T`` per obstacle for the log barrier);
+    * ``max_condition``: ``max_k |p_k - M u_k|`` with the momentum ``p_k = lam_dyn[k]`` (the PMP costate is
+      ``-p``; DESIGN.md §2): the maximum condition of the Hamiltonian, discrete;
+    * ``adjoint``: ``max |p_k - p_{k-1}|`` over nodes where no constraint point is active (free flight keeps the
+      momentum: the discrete adjoint equation on interior arcs);
+    * ``dist_hard``: ``max |q - q_ref|`` against a ``reference`` (the hard solution), for relaxations."""
+    S = solver.substeps
+    out = dict(kkt=solver.kkt_residual(sol, p, mu, alpha, dhat), complementarity=sol.complementarity(),
+               max_condition=float(np.abs(sol.lam_dyn - mass * sol.u).max()))
+    nu_node = np.abs(sol.nu).reshape(len(sol.u), S, -1).sum(axis=(1, 2)) if sol.nu.size else np.zeros(len(sol.u))
+    free = nu_node[:-1] <= active_tol                       # node k+1 carries no constraint mass
+    if S > 1:
+        free &= nu_node[1:] <= active_tol
+    jumps = np.abs(np.diff(sol.lam_dyn, axis=0)).max(axis=1)
+    out["adjoint"] = float(jumps[free].max()) if free.any() else 0.0
+    if reference is not None:
+        out["dist_hard"] = float(np.abs(sol.x - reference.x).max())
+    return out

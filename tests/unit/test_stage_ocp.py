@@ -66,3 +66,22 @@ def test_a_path_that_tunnels_between_knots_is_refined():
     assert sol.success and S > 1 and sol.stats["tunnelling"] == [2] and sol.stats["tunnelling_left"] == []
     assert segment_clearances(sol.x, obs).min() >= -1e-4
     assert sol.nu.shape == (ocp.N * S, 1) and sol.cost > coarse.cost
+
+
+def test_stage_diagnostics_certify_the_hard_and_log_solutions(stage):
+    from ocp_snam.stage_ocp import stage_diagnostics
+
+    ocp, p, xg, ug, hard, ref = stage
+    d = stage_diagnostics(hard, ref, p, 1.5)
+    assert d["kkt"] < 1e-8 and abs(d["complementarity"]) < 1e-8
+    assert d["max_condition"] < 1e-8                     # p = M u is exact for qdot = u
+    assert d["adjoint"] < 1e-8                           # momentum constant off the contacts
+    # where the path touches an obstacle, the momentum does jump (the adjoint certificate is not vacuous)
+    assert np.abs(np.diff(ref.lam_dyn, axis=0)).max() > 1e-2
+    log = OCPSolver(ocp, "log")
+    C = ocp.n_c
+    sol = log.solve(p, xg, ug, mu=1e-4, alpha=np.ones(C))
+    dl = stage_diagnostics(log, sol, p, 1.5, reference=ref, mu=1e-4, alpha=np.ones(C))
+    assert dl["kkt"] < 1e-6 and dl["max_condition"] < 1e-8
+    assert dl["complementarity"] == pytest.approx(1e-4 * C * ocp.T, rel=1e-8)
+    assert dl["dist_hard"] < 1e-3
