@@ -22,6 +22,7 @@ import numpy as np
 from ocp_snam.config import Settings, replace
 from ocp_snam.energy import PreparedObstacles
 from ocp_snam.online import PHASES, OnlineNavigator
+from ocp_snam.policy import FixedWeights
 from ocp_snam.scene import Scene
 from ocp_snam.scenegen import generate_scenes
 from ocp_snam.sensing import WindowSensor
@@ -42,11 +43,8 @@ def bench_scene(seed: int, n_obs: int = 20) -> Scene:
 def run(scene: Scene, settings: Settings):
     """Per-step seconds of the navigator, the environment's seconds per step, phase totals, sensed count, status."""
     model = make_model(scene, settings)
-    nav = OnlineNavigator(model, scene.workspace, scene.goal, None, settings,
+    nav = OnlineNavigator(model, scene.workspace, scene.goal, FixedWeights(settings.weights), settings,
                           WindowSensor(scene.obstacles, settings.sim.window_half), timed=True)
-    from ocp_snam.policy import FixedWeights
-
-    nav.policy = FixedWeights(settings.weights)
     truth = PreparedObstacles.of(scene.obstacles)
     q, p = initial_state(scene, model)
     Q, steps, env = [], [], []

@@ -71,6 +71,14 @@ def leapfrog(q, p, grad: Callable, m_inv, tau: float, port: PortParams | None = 
     return q_new, p_half - tau / 2 * (g_new + port.damping * m_inv * p_half - port.force), g_new
 
 
+def integrator(name: str) -> Callable:
+    """The step function called ``name``: ``"symplectic_euler"`` or ``"leapfrog"`` (``SimSettings.integrator``)."""
+    fn = {"symplectic_euler": symplectic_euler, "leapfrog": leapfrog}.get(name)
+    if fn is None:
+        raise ValueError(f"unknown integrator {name!r}")
+    return fn
+
+
 def kinetic(p, m_inv) -> float:
     """``1/2 p^T M^-1 p`` (J) for a diagonal mass."""
     p = np.asarray(p, float)

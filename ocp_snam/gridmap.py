@@ -89,8 +89,7 @@ def clearance_on(grid: Grid, workspace, obstacles: np.ndarray, inflate: float = 
     """(ny, nx) clearance (m) of ``grid``'s cell centres to ``obstacles`` (C, 4) inflated by ``inflate`` and to
     the walls of ``workspace`` (moved inwards by ``inflate``)."""
     xs, ys = grid.centers()
-    ws = workspace
-    clr = np.minimum(np.minimum(xs - ws.xmin, ws.xmax - xs)[None, :], np.minimum(ys - ws.ymin, ws.ymax - ys)[:, None])
+    clr = wall_clearance(grid, workspace)
     obs = np.asarray(obstacles, float).reshape(-1, 4)
     step = max(1, _CHUNK // max(1, grid.nx * grid.ny))
     for k in range(0, len(obs), step):
@@ -99,6 +98,12 @@ def clearance_on(grid: Grid, workspace, obstacles: np.ndarray, inflate: float = 
         d = np.hypot(dx, dy) - o[:, 2, None, None]
         clr = np.minimum(clr, d.min(axis=0))
     return clr - inflate
+
+
+def wall_clearance(grid: Grid, ws) -> np.ndarray:
+    """(ny, nx) distance (m) of ``grid``'s cell centres to the nearest wall of the box ``ws``."""
+    xs, ys = grid.centers()
+    return np.minimum(np.minimum(xs - ws.xmin, ws.xmax - xs)[None, :], np.minimum(ys - ws.ymin, ws.ymax - ys)[:, None])
 
 
 def free_mask(clr: np.ndarray, radius: float, h: float, mode: str = "conservative") -> np.ndarray:
@@ -132,10 +137,17 @@ def segment_clearance(scene: Scene, a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
     c = float(min(scene.workspace.boundary_distance(a), scene.workspace.boundary_distance(b)))
     if len(scene.obstacles):
-        d = b - a
-        dd = float(d @ d)
-        rel = scene.centers - a
-        t = np.clip(rel @ d / dd, 0.0, 1.0) if dd > 0 else np.zeros(len(rel))
-        dist = np.linalg.norm(rel - t[:, None] * d, axis=1) - scene.radii
-        c = min(c, float(dist.min()))
+        c = min(c, float(segment_disc_clearance(a, b, scene.obstacles)[0]))
     return c
+
+
+def segment_disc_clearance(a, b, discs: np.ndarray) -> np.ndarray:
+    """(n,) exact minimum clearance (m) of each segment ``a_k -> b_k`` (``a, b``: (n, 2) or (2,)) to the discs
+    (C, >= 3) rows ``(x, y, r, ...)``: the point-segment distance from each centre minus its radius."""
+    a, b = np.atleast_2d(np.asarray(a, float)), np.atleast_2d(np.asarray(b, float))
+    obs = np.asarray(discs, float)
+    d = b - a                                                        # (n, 2)
+    dd = (d * d).sum(axis=1)
+    rel = obs[None, :, :2] - a[:, None, :]                           # (n, C, 2)
+    t = np.clip((rel * d[:, None, :]).sum(axis=2) / np.where(dd > 0, dd, 1.0)[:, None], 0.0, 1.0)   # a point: t = 0
+    return (np.linalg.norm(rel - t[..., None] * d[:, None, :], axis=2) - obs[None, :, 2]).min(axis=1)

@@ -25,6 +25,9 @@ from typing import Callable
 
 import numpy as np
 
+from .barriers import ipc_raw, log_barrier
+from .xp import CasadiOps
+
 RELAXATIONS = ("hard", "log", "ipc")
 
 
@@ -157,27 +160,26 @@ class OCPSolver:
         # constraints at x_k + (j/S)(x_{k+1} - x_k), j = 1..S, on every interval (S = 1: the nodes 1..N); the
         # intermediate points catch a path that tunnels through an obstacle between knots
         C = [cf(X[:, k] + (j / S) * (X[:, k + 1] - X[:, k]), p) for k in range(o.N) for j in range(1, S + 1)] if m else []
+        xp = CasadiOps()
+
+        def phi(c):   # the log barrier, or the unclamped IPC barrier (the OCP keeps the path strictly feasible)
+            return log_barrier(xp, c) if relax == "log" else ipc_raw(xp, c, dhat)
+
         if m and relax == "hard":
             g += C
         elif m:
             for ck in C:
-                if relax == "log":
-                    phi = -ca.log(ck)
-                else:   # unclamped IPC on (0, dhat), 0 beyond: the OCP keeps the path strictly feasible
-                    phi = ca.if_else(ck < dhat, -(ck - dhat) ** 2 * ca.log(ck / dhat), 0)
-                J += mu * (h / S) * ca.dot(alpha, phi)
+                J += mu * (h / S) * ca.dot(alpha, phi(ck))
         w = ca.veccat(X, U)
         par = ca.vertcat(p, mu, alpha, dhat)
         self._n_eq = o.nx * (o.N + 1) + n_eq_tail
         self._g = ca.vertcat(*g)
         self.solver = ca.nlpsol("ocp", "ipopt", {"x": w, "p": par, "f": J, "g": self._g}, options or ipopt_options())
         self._Cf = ca.Function("C", [w, par], [ca.horzcat(*C).T if m else ca.DM.zeros(0, 1)])
-        self._Jf = ca.Function("J", [w, par], [J])
-        # the relaxed problems' barrier-induced multipliers: nu = -h mu alpha phi'(c)
+        # the relaxed problems' barrier-induced multipliers: nu = -(h/S) mu alpha phi'(c)
         if m and relax != "hard":
             cs = ca.SX.sym("cs", m)
-            phi = -ca.log(cs) if relax == "log" else ca.if_else(cs < dhat, -(cs - dhat) ** 2 * ca.log(cs / dhat), 0)
-            dphi = ca.diag(ca.jacobian(phi, cs))     # phi acts elementwise: its Jacobian is diagonal
+            dphi = ca.diag(ca.jacobian(phi(cs), cs))     # phi acts elementwise: its Jacobian is diagonal
             self._nu_rel = ca.Function("nu", [cs, mu, alpha, dhat], [-(h / S) * mu * alpha * dphi])
         self._grad = ca.Function("grad", [w, par], [ca.gradient(J, w), ca.jacobian(self._g, w)])
         self.ng = self._g.shape[0]

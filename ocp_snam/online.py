@@ -29,7 +29,7 @@ import numpy as np
 
 from .adaptation import SecantAdapter, desired_increment, port_sensitivity
 from .config import Settings
-from .dynamics import PortParams, kinetic, leapfrog, symplectic_euler
+from .dynamics import PortParams, integrator, kinetic, symplectic_euler
 from .energy import PreparedObstacles
 from .policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
 from .scene import Scene, Workspace
@@ -57,9 +57,7 @@ class OnlineNavigator:
         r_pass = r if model.nq == 2 else settings.ring.s_min * r
         self.stages = StageManager(workspace, self.goal, r_pass, r, settings.stages)
         self.m_inv = 1.0 / model.mass
-        self.step_fn = {"symplectic_euler": symplectic_euler, "leapfrog": leapfrog}.get(settings.sim.integrator)
-        if self.step_fn is None:
-            raise ValueError(f"unknown integrator {settings.sim.integrator!r}")
+        self.step_fn = integrator(settings.sim.integrator)
         self.timed = timed
         self.timings: dict[str, float] = defaultdict(float)
         self.exit = self.goal.copy()
@@ -72,7 +70,6 @@ class OnlineNavigator:
         self.frame_v = np.zeros((0, 2))
         self.prev = None                          # (zeta by obstacle identity, dist to exit, exit) at n-1
         self._port, self._port_key = None, None
-        self._u_corr = np.zeros(2)                # port correction committed by the last adaptation
 
     # ---------------------------------------------------------------- helpers
     def _tick(self, phase: str, t0: float) -> float:
@@ -109,11 +106,11 @@ class OnlineNavigator:
             Q.append(qq), P.append(pp)
         return np.array(Q), np.array(P)
 
-    def _zeta(self, w: Weights, ids: np.ndarray, alpha_of=None) -> np.ndarray:
-        a = w.alpha if alpha_of is None else alpha_of
+    def _zeta(self, w: Weights, ids: np.ndarray) -> np.ndarray:
+        """zeta = [beta, lambda, alpha_ids (k_alpha slots, zero-padded), mu] of ``w``."""
         z = np.zeros(3 + self.s.k_alpha)
         z[0], z[1], z[-1] = w.beta, w.lam, w.mu
-        z[2 : 2 + len(ids)] = a[ids]
+        z[2 : 2 + len(ids)] = w.alpha[ids]
         return z
 
     # ---------------------------------------------------------------- the step
@@ -140,11 +137,11 @@ class OnlineNavigator:
         if self.committed is None:   # Init: meta state from the policy
             self.committed = self.policy(Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, active,
                                                  stage=self.stage))
-            self.offset = dict(beta=0.0, lam=0.0, mu=0.0, alpha=np.zeros(len(self.known)))
+            self.offset = dict(beta=0.0, lam=0.0, mu=0.0, alpha=np.zeros(len(self.known)), u_f=np.zeros(2))
         w_n = self._pad_alpha(self.committed)
         R, g, d_min = self._value_grad(q, w_n)
         if n % s.T_f == 0 or len(self.frame_v) == 0:
-            Qf, Pf = self._rollout(q, p, w_n, s.T_f, slice(0, 2), w_n.beta, 0.0)
+            _, Pf = self._rollout(q, p, w_n, s.T_f, slice(0, 2), w_n.beta, 0.0)
             self.frame_v = Pf[:, :2] * self.m_inv[:2]
         if model.nq == 3:
             Qo, _ = self._rollout(q, p, w_n, s.T_o, slice(2, 3), 0.0, w_n.lam, g0=g)
@@ -163,7 +160,7 @@ class OnlineNavigator:
             off["alpha"] = np.concatenate([off["alpha"], np.zeros(len(self.known) - len(off["alpha"]))])
         w = Weights(max(prop.beta + off["beta"], 0.0), max(prop.lam + off["lam"], 0.0),
                     np.maximum(prop.alpha + off["alpha"], 0.0), max(prop.mu + off["mu"], 0.0),
-                    np.asarray(prop.u_f, float) + self.committed_port())
+                    np.asarray(prop.u_f, float) + off["u_f"])
         t0 = self._tick("policy", t0)
 
         # (D, E) assemble R(q; eta, E_n) and take one port-Hamiltonian step
@@ -212,8 +209,7 @@ class OnlineNavigator:
             self.committed = Weights(float(res.zeta[0]), float(res.zeta[1]), new_alpha, float(res.zeta[-1]),
                                      np.asarray(prop.u_f, float) + res.u_f)
             off.update(beta=self.committed.beta - prop.beta, lam=self.committed.lam - prop.lam,
-                       mu=self.committed.mu - prop.mu, alpha=new_alpha - prop.alpha)
-            self._u_corr = res.u_f
+                       mu=self.committed.mu - prop.mu, alpha=new_alpha - prop.alpha, u_f=res.u_f)
             rec.update(event=self._is_event(dy_des), residual=res.residual)
         else:
             self.committed = w
@@ -221,10 +217,6 @@ class OnlineNavigator:
         self.prev = (dict(beta=w.beta, lam=w.lam, mu=w.mu, alpha=w.alpha.copy()), dist, self.exit.copy())
         self._tick("adapt", t0)
         return q1, p1, rec
-
-    def committed_port(self) -> np.ndarray:
-        """The port correction u_f committed by the last adaptation step (2,), N."""
-        return self._u_corr
 
     def _is_event(self, dy_des) -> bool:
         """A correction event: clearance below its setpoint, a stall (progress short of half its setpoint), or
@@ -285,7 +277,7 @@ def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Setting
     nav = OnlineNavigator(model, scene.workspace, scene.goal, policy, settings,
                           WindowSensor(scene.obstacles, sim.window_half), timed)
     truth = PreparedObstacles.of(scene.obstacles)   # environment side only
-    Q, P, T, Hs, CL, recs = [], [], [], [], [], []
+    Q, P, T, CL, recs = [], [], [], [], []
     status = "timeout"
     t_start = time.perf_counter()
     for n in range(sim.n_max + 1):
@@ -303,16 +295,17 @@ def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Setting
                          exit=np.asarray(scene.goal, float), stage=-1, n_known=0, n_active=0, y=np.full(3, np.nan),
                          dy_des=np.zeros(3), event=False, residual=np.zeros(3)))
     recs.append(recs[-1])    # the last row repeats the previous parameters (Episode's convention)
-    ws = [r["weights"] for r in recs][: len(Q)]
-    H = [r["H"] for r in recs][: len(Q)]
-    extras = dict(
-        y=np.array([r["y"] for r in recs][: len(Q)]), dy_des=np.array([r["dy_des"] for r in recs][: len(Q)]),
-        events=np.array([r["event"] for r in recs][: len(Q)]), stage=np.array([r["stage"] for r in recs][: len(Q)]),
-        exit=np.array([r["exit"] for r in recs][: len(Q)]), n_known=np.array([r["n_known"] for r in recs][: len(Q)]),
-        n_active=np.array([r["n_active"] for r in recs][: len(Q)]), replans=nav.stages.replans,
-        sensed=nav.known.revealed.copy(), path=nav.stages.path.copy(), timings=dict(nav.timings),
-    )
-    return Episode(np.array(Q), np.array(P), np.array(T), np.array(H), np.array(CL),
+    recs = recs[: len(Q)]
+
+    def column(key):
+        return np.array([r[key] for r in recs])
+
+    ws = [r["weights"] for r in recs]
+    extras = dict(y=column("y"), dy_des=column("dy_des"), events=column("event"), stage=column("stage"),
+                  exit=column("exit"), n_known=column("n_known"), n_active=column("n_active"),
+                  replans=nav.stages.replans, sensed=nav.known.revealed.copy(), path=nav.stages.path.copy(),
+                  timings=dict(nav.timings))
+    return Episode(np.array(Q), np.array(P), np.array(T), column("H"), np.array(CL),
                    np.array([w.beta for w in ws]), np.array([w.lam for w in ws]), np.array([w.mu for w in ws]),
                    np.array([np.asarray(w.u_f, float) for w in ws]), [np.asarray(w.alpha, float) for w in ws],
                    status, wall, np.asarray(scene.goal, float), extras)

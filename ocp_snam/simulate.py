@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from .config import Settings
-from .dynamics import PortParams, kinetic, leapfrog, symplectic_euler
+from .dynamics import PortParams, integrator, kinetic
 from .energy import PointModel, PreparedObstacles, RingModel
 from .policy import Context, FixedWeights, WeightPolicy
 from .scene import Scene
@@ -129,9 +129,7 @@ def simulate(
     q, p = initial_state(scene, model)
     goal = np.asarray(scene.goal, float)
     gamma_s = settings.ring.gamma_s
-    step_fn = {"symplectic_euler": symplectic_euler, "leapfrog": leapfrog}.get(sim.integrator)
-    if step_fn is None:
-        raise ValueError(f"unknown integrator {sim.integrator!r}")
+    step_fn = integrator(sim.integrator)
 
     Q, P, T, Hs, CL, BE, LA, MU, UF, AL = [], [], [], [], [], [], [], [], [], []
     status = "timeout"

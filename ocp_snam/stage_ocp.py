@@ -55,16 +55,12 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rad
 
 def segment_clearances(x: np.ndarray, obstacles: np.ndarray, r_robot: float = 0.0) -> np.ndarray:
     """(N,) exact minimum clearance (m) of each straight segment ``x_k -> x_{k+1}`` of ``x`` (N+1, 2) to the discs."""
+    from .gridmap import segment_disc_clearance
+
     x = np.asarray(x, float)
-    obs = np.asarray(obstacles, float).reshape(-1, 4)
-    if len(obs) == 0:
+    if len(obstacles) == 0:
         return np.full(len(x) - 1, np.inf)
-    a, d = x[:-1], np.diff(x, axis=0)                               # (N, 2)
-    rel = obs[None, :, :2] - a[:, None, :]                          # (N, C, 2)
-    dd = np.maximum((d * d).sum(1), 1e-300)[:, None]
-    t = np.clip((rel * d[:, None, :]).sum(2) / dd, 0.0, 1.0)        # (N, C) closest point parameter
-    gap = np.linalg.norm(rel - t[..., None] * d[:, None, :], axis=2) - obs[None, :, 2] - r_robot
-    return gap.min(axis=1)
+    return segment_disc_clearance(x[:-1], x[1:], obstacles) - r_robot
 
 
 def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, r_robot: float, relax: str = "hard",

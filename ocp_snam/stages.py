@@ -7,7 +7,7 @@ reaches the exit it was heading for.
 
 Exits come from the sensed map only (unknown space is free). On a grid of the workspace, obstacles are
 inflated by ``r_inflate`` and the clearance of every cell centre is taken; cells nearer a wall than the robot's
-minimum radius plus ``r_inflate`` are closed (the energy has no wall term). The planner looks for the widest
+minimum radius plus ``r_inflate`` are closed. The planner looks for the widest
 path from the robot to the goal: the largest threshold ``t`` such that cells of clearance ``>= t`` connect
 them, capped at the robot's rest radius, since a passage wider than the rest ring gains nothing. It then
 takes the shortest path through the cells of clearance ``>= t``. The exit ``g_t`` is the last point of that
@@ -25,7 +25,7 @@ from scipy import ndimage
 
 from .astar import grid_distances
 from .config import StageSettings
-from .gridmap import HALF_DIAG, clearance_on, workspace_grid
+from .gridmap import HALF_DIAG, clearance_on, segment_disc_clearance, wall_clearance, workspace_grid
 from .scene import Workspace
 
 
@@ -139,13 +139,7 @@ class StageManager:
         a = pts[0]
         d_a = float((np.hypot(obs[:, 0] - a[0], obs[:, 1] - a[1]) - obs[:, 2]).min()) - self.settings.r_inflate
         thr = min(self.width - self.settings.h * HALF_DIAG, d_a) - 1e-9
-        seg = pts[1:] - a                                            # (m, 2) candidate segments a -> b
-        rel = obs[:, :2] - a                                         # (C, 2)
-        L2 = np.maximum((seg * seg).sum(1), 1e-12)
-        t = np.clip((rel @ seg.T) / L2, 0.0, 1.0)                    # (C, m)
-        dx = rel[:, 0, None] - t * seg[None, :, 0]
-        dy = rel[:, 1, None] - t * seg[None, :, 1]
-        clr = (np.hypot(dx, dy) - obs[:, 2, None]).min(0) - self.settings.r_inflate
+        clr = segment_disc_clearance(np.broadcast_to(a, pts[1:].shape), pts[1:], obs) - self.settings.r_inflate
         ok = np.flatnonzero(clr >= thr)
         # the farthest visible point before the first hidden one (a path point behind a wall may be "visible"
         # again past its end)
@@ -157,11 +151,8 @@ class StageManager:
     def _plan(self, c, obs: np.ndarray) -> None:
         s, grid = self.settings, self.grid
         clr = clearance_on(grid, self.workspace, obs, s.r_inflate)
-        # the energy has no wall term: routes keep the centre at least r_pass + r_inflate from the walls
-        xs, ys = grid.centers()
-        ws = self.workspace
-        wall = np.minimum(np.minimum(xs - ws.xmin, ws.xmax - xs)[None, :], np.minimum(ys - ws.ymin, ws.ymax - ys)[:, None])
-        clr[wall < self.r_pass + s.r_inflate] = -1e9
+        # routes keep the centre at least r_pass + r_inflate from the walls
+        clr[wall_clearance(grid, self.workspace) < self.r_pass + s.r_inflate] = -1e9
         start, goal = grid.cell_of(c), grid.cell_of(self.goal)
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         t = self._widest(clr, start, goal)

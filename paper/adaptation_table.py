@@ -11,8 +11,6 @@ and writes ``adaptation.json`` under ``--out``.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import multiprocessing as mp
 import sys
 from pathlib import Path
@@ -66,7 +64,7 @@ def main(argv=None) -> int:
         rows = list(tqdm(pool.imap(_run, jobs), total=len(jobs), desc="episodes"))
     off = [r for r in rows if not r["adapt"]]
     on = [r for r in rows if r["adapt"]]
-    print(f"| scene | no-adapt: status, SPL, min clr, viol | adapt: status, SPL, min clr, viol |")
+    print("| scene | no-adapt: status, SPL, min clr, viol | adapt: status, SPL, min clr, viol |")
     print("|---|---|---|")
     for a, b in zip(off, on):
         f = lambda r: f"{r['status']}, {r['spl']:.2f}, {r['min_clearance']:.3f}, {r['barrier_violations']:.4f}"
