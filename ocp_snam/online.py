@@ -263,7 +263,8 @@ def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Setting
     ``adapt`` overrides ``settings.online.adapt`` (False: the proposal is used as is). The episode's extras
     hold the observables ``y`` (N+1, 3), the desired increments ``dy_des``, the correction ``events`` (bool),
     the stage signal ``stage``, the exits ``exit`` (N+1, 2), the sensed and active counts, the number of
-    re-plans, the sensed obstacles and, with ``timed``, seconds per phase.
+    re-plans, the sensed obstacles, ``n_prior`` (the known wall discs that come first in every ``alpha`` row)
+    and, with ``timed``, seconds per phase.
     """
     from .config import replace
 
@@ -303,7 +304,8 @@ def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Setting
     ws = [r["weights"] for r in recs]
     extras = dict(y=column("y"), dy_des=column("dy_des"), events=column("event"), stage=column("stage"),
                   exit=column("exit"), n_known=column("n_known"), n_active=column("n_active"),
-                  replans=nav.stages.replans, sensed=nav.known.revealed.copy(), path=nav.stages.path.copy(),
+                  replans=nav.stages.replans, sensed=nav.known.revealed.copy(), n_prior=nav.known.n_prior,
+                  path=nav.stages.path.copy(),
                   timings=dict(nav.timings))
     return Episode(np.array(Q), np.array(P), np.array(T), column("H"), np.array(CL),
                    np.array([w.beta for w in ws]), np.array([w.lam for w in ws]), np.array([w.mu for w in ws]),

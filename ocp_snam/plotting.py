@@ -141,19 +141,21 @@ def active_alphas(episode, model, dhat: float, k: int = 2, obstacles=None) -> tu
     """Barrier weights of the *active* sensed obstacles (``d_i(q_n) <= dhat``) per step: ``(amax, near)`` with
     ``amax`` (N+1,) the largest alpha over the active set and ``near`` (N+1, k) the alphas of the ``k`` nearest
     active obstacles (the slots the adaptation updates, ``OnlineSettings.k_alpha``); NaN where fewer are active.
-    Row n's alpha covers the first ``len(alpha[n])`` sensed obstacles in discovery order
-    (``episode.extras['sensed']`` unless ``obstacles`` is given)."""
+    Row n's alpha covers the ``extras['n_prior']`` known wall discs, then the sensed obstacles in discovery
+    order (``episode.extras['sensed']`` unless ``obstacles`` is given); the walls are left out here."""
     obs = np.asarray(episode.extras["sensed"] if obstacles is None else obstacles, float).reshape(-1, 4)
+    skip = int(episode.extras.get("n_prior", 0))
     amax = np.full(len(episode.t), np.nan)
     near = np.full((len(episode.t), k), np.nan)
     for n, a in enumerate(episode.alpha[: len(amax)]):
+        a = np.asarray(a, float)[skip:]
         m = min(len(a), len(obs))
         if m == 0:
             continue
         d = model.obstacle_clearances(episode.q[n], obs[:m])
         act = np.flatnonzero(d <= dhat)
         if len(act):
-            a = np.asarray(a, float)[:m]
+            a = a[:m]
             amax[n] = float(np.max(a[act]))
             order = act[np.argsort(d[act], kind="stable")][:k]
             near[n, : len(order)] = a[order]

@@ -49,6 +49,25 @@ def test_active_alphas_match_the_recorded_weights(pair):
     assert np.all(np.isnan(amax[~seen]) & np.isnan(near[~seen, 0]))
 
 
+def test_active_alphas_skip_the_known_walls(pair):
+    """Each alpha row starts with the wall discs; the nearest active obstacle's alpha must be read past them."""
+    _scene, settings, model, ad, _fr = pair
+    k0 = int(ad.extras["n_prior"])
+    assert k0 > 0
+    _amax, near = active_alphas(ad, model, settings.barrier.dhat, 1)
+    obs = ad.extras["sensed"]
+    checked = 0
+    for n in range(0, len(ad.t), 7):
+        a = np.asarray(ad.alpha[n])[k0:]
+        if len(a) == 0:
+            continue
+        d = model.obstacle_clearances(ad.q[n], obs[: len(a)])
+        if d.min() <= settings.barrier.dhat:
+            assert near[n, 0] == a[int(np.argmin(d))]
+            checked += 1
+    assert checked > 0
+
+
 def test_plot_online_correction_writes_png(pair, tmp_path):
     scene, settings, model, ad, fr = pair
     out = tmp_path / "fig" / "online-correction-mechanism.png"
