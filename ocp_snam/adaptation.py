@@ -1,24 +1,21 @@
 """Online adaptation from observables: secant Jacobians, the projected Tikhonov update and the port correction.
 
-Eqs. impl:observables .. impl:port_update of the paper, with the choices of docs/online.md:
+Eqs. impl:observables .. impl:port_update of the paper, with the choices of docs/online.md (each measured there):
 
-* ``y = [-clr, dist, -speed]``. The desired increment ``dy = y* - y`` is one-sided in every component.
-  The clearance part is ``min(0, clr - m_safe)`` and the progress part ``min(0, progress - eps_prog)``, where
-  progress is the step's decrease of the distance to the stage exit. The speed part is the paper's
-  ``speed - max(speed, 1{clr >= m_safe} v_min)``, one-sided already. With ``dy = 0`` nothing changes: the
-  navigator's proposal stands until an observable misses its setpoint.
+* ``y = [-clr, dist, -speed]`` and ``dy = y* - y`` (:func:`desired_increment`): clearance one-sided,
+  ``min(0, clr - m_safe)``; progress towards the stage exit two-sided, ``progress - eps_prog``, asked only while
+  the clearance is safe; speed kept in ``[v_min, v_max]`` (the paper's floor, gated by the clearance, plus a
+  ceiling); progress setpoint and speed floor eased on the final approach.
 * ``zeta = [beta, lambda, alpha_{I_n}, mu]`` with ``I_n`` the ``k_alpha`` nearest active obstacles. The J
   columns of alpha are slots (nearest, second nearest). A secant difference compares the *same* obstacles'
-  alphas at n-1 and n.
-* The EMA secant is skipped when the parameters did not move (a secant needs a step; without the skip J decays
-  to zero whenever nothing is corrected and adaptation could never restart). J is kept inside the sign
-  pattern that the physics fixes (a larger alpha_i never lowers clearance, say), starting from that pattern
-  times ``J0``.
-* P (port -> y, 3 x 2) is an EMA of the secant when u_f moved, and otherwise of the linearised response
-  ``P_bar`` of a frame force held for T_f steps. The rows of ``P_bar`` follow the nearest obstacle's normal,
-  the exit direction and the velocity; a fixed P cannot describe a world-frame force.
-* The projection is onto the box ``[0, zeta_max]`` with ``zeta_max = ratio * zeta_0``: the paper's R_+ plus a
-  cap that keeps a stuck robot from raising beta without bound.
+  alphas at n-1 and n. J is taken per relative change ``zeta / zeta_0``.
+* J is an EMA of the least-change (Broyden) secant, skipped when the parameters did not move, and kept inside a
+  sign and sparsity pattern (:func:`sign_pattern`) with ``J0 <= |J| <= J_max``.
+* The step is the Tikhonov solution anchored to the proposal (``lam_prox``), shrunk to the trust region
+  ``max_step``, and projected onto the box ``[zeta_0 / 4, 4 zeta_0]`` (the paper's R_+, plus bounds that keep a
+  barrier weight from 0 and a stalled robot from raising beta without bound).
+* P (port -> y, 3 x 2) is an EMA of the Broyden secant when u_f moved, and otherwise of the linearised response
+  ``P_bar`` of a frame force held for T_f steps (:func:`port_sensitivity`); the port takes the residual.
 """
 
 from __future__ import annotations
