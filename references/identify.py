@@ -61,6 +61,13 @@ def identify(q: np.ndarray, p: np.ndarray, tau: float, features: Sequence[Callab
     q, p = np.asarray(q, float), np.asarray(p, float)
     y = (p[:-1] - p[1:]) / tau                                   # (T, nq)
     A = regression_columns(q, p, features, m_inv, damping)       # (T, nq, m)
+    return fit_nnls(A, y, tuple(names) + (("mu",) if damping else ()))
+
+
+def fit_nnls(A: np.ndarray, y: np.ndarray, names: Sequence[str]) -> Identification:
+    """NNLS of the targets ``y`` (T, nq) on the columns ``A`` (T, nq, m) named ``names`` (m,): the weights, the
+    Gram matrix's extreme eigenvalues and the residual ``y - A eta``."""
+    A, y = np.asarray(A, float), np.asarray(y, float)
     T, nq, m = A.shape
     As, ys = A.reshape(T * nq, m), y.reshape(T * nq)
     eta, _ = nnls(As, ys)
@@ -68,5 +75,4 @@ def identify(q: np.ndarray, p: np.ndarray, tau: float, features: Sequence[Callab
     ev = np.linalg.eigvalsh(G)
     r = (ys - As @ eta).reshape(T, nq)
     cond = float(ev[-1] / ev[0]) if ev[0] > 0 else np.inf
-    names = tuple(names) + (("mu",) if damping else ())
-    return Identification(eta, names, float(ev[0]), cond, r, float(np.linalg.norm(r) / max(np.linalg.norm(ys), 1e-300)))
+    return Identification(eta, tuple(names), float(ev[0]), cond, r, float(np.linalg.norm(r) / max(np.linalg.norm(ys), 1e-300)))

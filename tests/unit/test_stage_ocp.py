@@ -7,6 +7,7 @@ import pytest
 
 from ocp_snam.ocp import OCPSolver, barrier_homotopy
 from ocp_snam.stage_ocp import detour_guess, point_stage_ocp, stage_params
+from ocp_snam.scene import Workspace
 from tests.problems import ten_obstacle_stage
 
 MUS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
@@ -15,8 +16,8 @@ MUS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
 @pytest.fixture(scope="module")
 def stage():
     ws, a, b, obs, rr = ten_obstacle_stage()
-    ocp = point_stage_ocp(len(obs), N=60, T=6.0, r_robot=rr)
-    p = stage_params(a, b, obs)
+    ocp = point_stage_ocp(len(obs), N=60, T=6.0)
+    p = stage_params(a, b, obs, rr, ws)
     xg, ug = detour_guess(ws, a, b, obs, rr, ocp.N, ocp.T)
     hard = OCPSolver(ocp, "hard")
     return ocp, p, xg, ug, hard, hard.solve(p, xg, ug)
@@ -24,7 +25,7 @@ def stage():
 
 def test_the_guess_is_strictly_feasible_and_the_hard_problem_solves(stage):
     ocp, p, xg, ug, hard, ref = stage
-    obs = p[4:].reshape(-1, 3)
+    obs = p[9:].reshape(-1, 3)
     d = np.linalg.norm(xg[:, None, :] - obs[None, :, :2], axis=2) - obs[None, :, 2] - 0.15
     assert d.min() > 0
     assert ref.success and hard.kkt_residual(ref, p) < 1e-8
@@ -36,7 +37,7 @@ def test_the_guess_is_strictly_feasible_and_the_hard_problem_solves(stage):
 
 def test_log_barrier_homotopy_on_a_ten_obstacle_stage(stage):
     ocp, p, xg, ug, hard, ref = stage
-    C = ocp.n_c
+    C = ocp.n_c      # 10 obstacles and 4 walls
     steps = barrier_homotopy(OCPSolver(ocp, "log"), p, xg, ug, mus=MUS, alpha=np.ones(C), reference=ref)
     assert all(s.solution.success for s in steps)
     dist = [s.row["dist"] for s in steps]
@@ -55,7 +56,7 @@ def test_a_path_that_tunnels_between_knots_is_refined():
 
     obs = np.array([[1.25, 0.01, 0.1, 1.0]])
     ocp = point_stage_ocp(1, N=8, T=4.0)
-    p = stage_params([0.0, 0.0], [4.0, 0.0], obs)
+    p = stage_params([0.0, 0.0], [4.0, 0.0], obs, 0.0, Workspace(-1.0, 5.0, -2.0, 2.0))
     xg = np.c_[np.linspace(0.0, 4.0, 9), np.full(9, -0.3)]
     xg[0, 1] = xg[-1, 1] = 0.0
     ug = np.diff(xg, axis=0) / ocp.h
@@ -65,7 +66,7 @@ def test_a_path_that_tunnels_between_knots_is_refined():
     sol, solver, S = solve_without_tunnelling(ocp, p, xg, ug, obs, 0.0)
     assert sol.success and S > 1 and sol.stats["tunnelling"] == [2] and sol.stats["tunnelling_left"] == []
     assert segment_clearances(sol.x, obs).min() >= -1e-4
-    assert sol.nu.shape == (ocp.N * S, 1) and sol.cost > coarse.cost
+    assert sol.nu.shape == (ocp.N * S, 5) and sol.cost > coarse.cost
 
 
 def test_stage_diagnostics_certify_the_hard_and_log_solutions(stage):

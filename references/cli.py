@@ -1,0 +1,93 @@
+"""The ``ocp-snam references ...`` commands (the parsers live in ocp_snam.cli, which imports this lazily)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import numpy as np
+
+from .solve import CHECKS, ReferenceConfig, certificate_checks
+
+#: (column title, attribute, format) of the ``references check`` table
+COLUMNS = (("id", "id", "s"), ("kind", "kind", "s"), ("S", "substeps", "d"), ("it_h", "iterations_hard", "d"),
+           ("it_r", "iterations_relax", "d"), ("kkt_h", "hard_kkt", ".1e"), ("compl_h", "hard_complementarity", ".1e"),
+           ("maxcond", "hard_max_condition", ".1e"), ("adjoint", "hard_adjoint", ".1e"), ("kkt_r", "relax_kkt", ".1e"),
+           ("dist_h", "relax_dist_hard", ".1e"), ("seg_clr", "segment_clearance", ".1e"),
+           ("pmp_res", "pmp_residual", ".1e"), ("pmp_w", "pmp_weight_error", ".1e"),
+           ("n_id", "n_identifiable", "d"), ("gram_min", "gram_min_eig_live", ".1e"), ("cond", "gram_cond_live", ".1e"),
+           ("rel_res", "rel_residual", ".2f"))
+
+
+def _error(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def generate_command(args) -> int:
+    """``references generate``: exit 0 on success (failed solves are recorded, not fatal), 2 on bad input."""
+    from .generate import generate
+
+    try:
+        cfg = ReferenceConfig(N=args.nodes, T=args.horizon, C=args.obstacles, per_scene=args.per_scene,
+                              seed=args.seed, relax=args.relax, mu=args.mu)
+        s = generate(args.scenes, args.out, cfg, workers=args.workers, executor=args.executor, resume=args.resume)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        return _error(str(e))
+    print(f"wrote {args.out}: {s['n_problems']} certified stage problems, {s['n_failed']} failed "
+          f"({s['n_scenes']} scenes, {s['solved_now']} solved in this run)")
+    return 0
+
+
+def summarize(root: dict, ok: list[dict], bad: list[dict]) -> dict:
+    """Medians and maxima of the diagnostics, and the checks re-run on every stored problem."""
+    cfg = ReferenceConfig(**{k: tuple(v) if k == "stage_length" else v for k, v in json.loads(root["config"]).items()})
+    recheck = {r["id"]: [k for k, v in certificate_checks(r, cfg).items() if not v] for r in ok}
+    out = dict(n_problems=len(ok), n_failed=len(bad), config_hash=root["config_hash"],
+               recheck_failures={k: v for k, v in recheck.items() if v})
+    for _, key, fmt in COLUMNS:
+        vals = [r[key] for r in ok if isinstance(r.get(key), (int, float))]
+        if vals and fmt != "s":
+            out[key] = dict(median=float(np.median(vals)), max=float(np.max(vals)), min=float(np.min(vals)))
+    return out
+
+
+def check_command(args) -> int:
+    """``references check``: print the diagnostics table (or JSON); exit 1 when a stored problem fails a check."""
+    from pathlib import Path
+
+    from .dataset import read_table
+
+    if not Path(args.path).is_file():
+        return _error(f"path: {args.path} is not a file")
+    try:
+        root, ok, bad = read_table(args.path)
+    except (OSError, KeyError) as e:
+        return _error(f"path: {args.path} is not a reference dataset ({e})")
+    summary = summarize(root, ok, bad)
+    if args.json:
+        print(json.dumps(dict(summary=summary, problems=ok, failed=bad), indent=1, default=str))
+    else:
+        print(_table(ok))
+        print(f"\n{summary['n_problems']} certified, {summary['n_failed']} failed; config {root['config_hash'][:12]}; "
+              f"checks: {', '.join(CHECKS)}")
+        for r in bad:
+            st = " ".join(f"{k}={r[k]}" for k in ("status_hard", "status_relax") if k in r)
+            print(f"failed {r['id']} ({r.get('scene', '?')}): {r.get('reason')} {st}")
+        for k, v in summary["recheck_failures"].items():
+            print(f"CHECK FAILED {k}: {', '.join(v)}")
+    return 1 if summary["recheck_failures"] else 0
+
+
+def _table(rows: list[dict]) -> str:
+    def cell(r, key, fmt):
+        v = r.get(key)
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return "-"
+        return format(v, fmt) if fmt != "s" else str(v)
+
+    body = [[cell(r, k, f) for _, k, f in COLUMNS] for r in rows]
+    head = [t for t, _, _ in COLUMNS]
+    w = [max(len(x) for x in col) for col in zip(head, *body)]
+    return "\n".join("  ".join(x.rjust(n) for x, n in zip(line, w)) for line in [head] + body)

@@ -1,0 +1,132 @@
+"""``references generate``: sample stage problems from scene files, solve, identify and certify them in parallel,
+and store them (references.dataset).
+
+The unit of work is a scene: its problems are sampled and solved by one worker, and its shard is written
+atomically when it returns. Executors: a process pool (``spawn``, the default; IPOPT is never called from two
+threads of one process) or a Ray cluster (``executor="ray"``: a local one is started unless ``RAY_ADDRESS``
+points at one). Each scene's draws depend only on ``(seed, scene index)`` and every problem is solved cold from
+its own guess, so the dataset is the same for any worker count and executor.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ocp_snam.scene import Scene
+
+from .dataset import (SCHEMA_VERSION, assemble, done_scenes, file_sha256, parts_dir, remove_partial, shard_path,
+                      versions, write_shard)
+from .problems import sample_scene, scene_files
+from .solve import ReferenceConfig, solve_problem
+
+EXECUTORS = ("process", "ray")
+
+
+def scene_task(path: str, scene_index: int, cfg: ReferenceConfig) -> list[dict]:
+    """Sample and solve one scene's stage problems: its records (a scene without a path gives one failure)."""
+    scene = Scene.load(path)
+    probs, why = sample_scene(scene, Path(path).name, scene_index, cfg.per_scene, cfg.seed, cfg.N, cfg.T, cfg.C,
+                              stage_length=cfg.stage_length, box_margin=cfg.box_margin)
+    if why is not None:
+        return [dict(id=f"{scene_index:05d}_xx", ok=False, scene=Path(path).name,
+                     attrs=dict(reason=f"sampling: {why}", scene=Path(path).name), arrays={}, timing={})]
+    return [solve_problem(p, cfg) for p in probs]
+
+
+def _manifest(cfg: ReferenceConfig, files: list[Path]) -> dict:
+    return dict(schema_version=SCHEMA_VERSION, config_hash=cfg.hash(), config=json.dumps(cfg.to_dict(), sort_keys=True),
+                scenes=json.dumps([[f.name, file_sha256(f)] for f in files]))
+
+
+def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int = 2, executor: str = "process",
+             resume: bool = False, progress: bool = True) -> dict:
+    """Build the dataset ``out`` (.h5) from the scene files of ``scenes_dir``; returns ``{n_problems, n_failed,
+    n_scenes, solved_now}``. Raises FileExistsError when ``out`` exists, or when an unfinished run is there and
+    ``resume`` is false; ValueError when ``resume`` meets shards of another configuration or scene set."""
+    from tqdm import tqdm
+
+    cfg = cfg or ReferenceConfig()
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor: expected one of {EXECUTORS}, got {executor!r}")
+    if int(workers) < 1:
+        raise ValueError(f"workers: must be >= 1, got {workers}")
+    files = scene_files(scenes_dir)
+    out = Path(out)
+    if out.exists():
+        raise FileExistsError(f"{out} exists; remove it or write elsewhere")
+    man = _manifest(cfg, files)
+    mpath = parts_dir(out) / "manifest.json"
+    if parts_dir(out).is_dir():
+        if not resume:
+            raise FileExistsError(f"an unfinished run is in {parts_dir(out)}; pass --resume to finish it")
+        old = json.loads(mpath.read_text()) if mpath.exists() else None
+        if old != man:
+            raise ValueError(f"--resume: {parts_dir(out)} was written for another configuration or scene set")
+    else:
+        remove_partial(out)
+        from ocp_snam.io import write_json
+
+        write_json(mpath, man)
+    done = done_scenes(out)
+    todo = [i for i in range(len(files)) if i not in done]
+    bar = tqdm(total=len(files), initial=len(done), unit="scene", disable=not progress, desc="references")
+    counts = dict(ok=0, failed=0)
+
+    def record(i: int, recs: list[dict]) -> None:
+        write_shard(out, i, recs)
+        counts["ok"] += sum(r["ok"] for r in recs)
+        counts["failed"] += sum(not r["ok"] for r in recs)
+        bar.set_postfix(counts)
+        bar.update(1)
+
+    try:
+        if executor == "ray":
+            _run_ray(files, todo, cfg, workers, record)
+        elif workers == 1:
+            for i in todo:
+                record(i, scene_task(str(files[i]), i, cfg))
+        else:
+            _run_pool(files, todo, cfg, workers, record)
+    finally:
+        bar.close()
+    missing = [i for i in range(len(files)) if not shard_path(out, i).exists()]
+    if missing:
+        raise RuntimeError(f"scenes {missing[:5]} produced no shard")
+    summary = assemble(out, len(files), dict(man, versions=json.dumps(versions(), sort_keys=True)))
+    return dict(summary, n_scenes=len(files), solved_now=len(todo))
+
+
+def _run_pool(files, todo, cfg, workers, record) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        futs = {ex.submit(scene_task, str(files[i]), i, cfg): i for i in todo}
+        pending = set(futs)
+        while pending:
+            fin, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in fin:
+                record(futs[f], f.result())
+
+
+def _run_ray(files, todo, cfg, workers, record) -> None:
+    import os
+
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        kw = dict(address=os.environ["RAY_ADDRESS"]) if os.environ.get("RAY_ADDRESS") else dict(num_cpus=workers)
+        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **kw)
+    try:
+        task = ray.remote(num_cpus=1)(scene_task)
+        refs = {task.remote(str(files[i]), i, cfg): i for i in todo}
+        pending = list(refs)
+        while pending:
+            fin, pending = ray.wait(pending, num_returns=1)
+            for r in fin:
+                record(refs[r], ray.get(r))
+    finally:
+        if started:
+            ray.shutdown()

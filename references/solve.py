@@ -1,0 +1,230 @@
+"""Solve, identify and certify one stage problem: the work a reference worker does.
+
+For each :class:`~references.problems.StageProblem`:
+
+1. **hard**: IPOPT on the state-constrained stage OCP from the strictly feasible guess, with the sub-step
+   refinement wherever the path tunnels between knots (ocp_snam.stage_ocp.solve_without_tunnelling);
+2. **relaxation** (``ipc`` or ``log``, weight ``mu``, every ``alpha_j = 1``): from the same guess, on the same
+   constraint points;
+3. **diagnostics** of both (KKT, complementarity, maximum condition, discrete adjoint, distance to hard);
+4. **identification** from the relaxed reference's discrete momentum increments (``p_k = M u_k``, step h):
+
+   * the forward surrogate (eq. regression_target): ``y = (p_k - p_{k+1}) / h`` on the columns
+     ``grad |c - c_target|^2`` (beta), ``grad shape`` (lambda; ring), ``grad phi(d_i)`` (alpha_i, the C obstacles)
+     and the frame velocity (mu), by NNLS; the Gram matrix's smallest eigenvalue, its condition number and the
+     residual, whose frame part, negated, is the port reference ``u_f``. The OCP's Euler-Lagrange flow is
+     ``M qddot = +grad V`` (DESIGN.md §2): its optimal paths bend *towards* the obstacles they pass, which no
+     nonnegative repulsion reproduces, so that share lands in the residual, i.e. in the port;
+   * the PMP certificate: ``(p_{k+1} - p_k) / h = grad V`` with the OCP's own potential ``V = shape + mu sum_j
+     alpha_j phi(c_j)``. NNLS on these columns must give back weights 1 (shape) and ``mu alpha_j`` (every
+     constraint the path comes near) with a residual at round-off: the discrete PMP of the relaxed reference,
+     and the identifiability of its weights (Theorem identifiability_discrete) on real data.
+
+5. **certify**: the checks of :data:`CHECKS`; a reference is stored only when IPOPT succeeded on both problems
+   and every check passes. Anything else is a failure record with IPOPT's status and the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from ocp_snam.config import RingSettings
+from ocp_snam.ocp import OCPSolver, ipopt_options
+from ocp_snam.stage_ocp import (StageLayout, segment_clearances, solve_without_tunnelling, stage_diagnostics,
+                                stage_feature_jacobian, stage_mass, stage_ocp)
+
+from .identify import fit_nnls
+from .problems import StageProblem
+
+SCHEMA_VERSION = 1
+EXCITED_SHARE = 1e-3     # a PMP weight is checked when its column carries >= 0.1 % of |y|
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """Everything that determines a reference dataset (its hash is stored with the data)."""
+
+    N: int = 60                 # intervals per stage
+    T: float = 6.0              # s, stage horizon
+    C: int = 10                 # obstacles per stage problem
+    per_scene: int = 4          # stage problems per scene file
+    seed: int = 0
+    relax: str = "ipc"          # the relaxation solved beside the hard problem: "ipc" or "log"
+    mu: float = 1e-3            # barrier weight
+    dhat: float = 0.3           # m, IPC activation distance
+    lam: float = 10.0           # ring shape weight in the OCP's running cost
+    tol: float = 1e-8           # IPOPT tolerance
+    tunnel_tol: float = 5e-3    # m, penetration between knots that triggers refinement (chord sagitta is below)
+    max_substeps: int = 4
+    stage_length: tuple = (1.5, 2.5)
+    box_margin: float = 0.6     # m, stage box around the path chunk
+    kkt_tol: float = 1e-6       # certificate thresholds
+    pmp_tol: float = 1e-6
+
+    def __post_init__(self):
+        if self.relax not in ("ipc", "log"):
+            raise ValueError(f"relax: expected 'ipc' or 'log', got {self.relax!r}")
+        for k in ("N", "C", "per_scene", "max_substeps"):
+            if int(getattr(self, k)) < 1:
+                raise ValueError(f"{k}: must be >= 1, got {getattr(self, k)}")
+        for k in ("T", "mu", "dhat", "tol"):
+            if not float(getattr(self, k)) > 0:
+                raise ValueError(f"{k}: must be > 0, got {getattr(self, k)}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["stage_length"] = list(self.stage_length)
+        return d
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of the config and the schema version."""
+        import hashlib
+
+        return hashlib.sha256(json.dumps([SCHEMA_VERSION, self.to_dict()], sort_keys=True).encode()).hexdigest()
+
+
+@lru_cache(maxsize=32)
+def _ocp(kind: str, C: int, N: int, T: float, lam: float):
+    return stage_ocp(kind, C, N, T, lam=lam)
+
+
+@lru_cache(maxsize=32)
+def _solver(kind: str, C: int, N: int, T: float, lam: float, relax: str, substeps: int, tol: float) -> OCPSolver:
+    """One NLP per shape and relaxation per process, built on first use (DESIGN.md §4)."""
+    return OCPSolver(_ocp(kind, C, N, T, lam), relax, ipopt_options(tol=tol, fast=True), substeps)
+
+
+@lru_cache(maxsize=32)
+def _features(kind: str, C: int, N: int, relax: str, lam: float):
+    return stage_feature_jacobian(kind, C, N, relax, lam=lam)
+
+
+def feature_columns(kind: str, C: int, X: np.ndarray, p: np.ndarray, relax: str, dhat: float, lam: float) -> np.ndarray:
+    """(n, nx, n_f) gradients of the stage features (ocp_snam.stage_ocp.stage_feature_jacobian) at states X (n, nx)."""
+    n, nx = X.shape
+    J = np.asarray(_features(kind, C, n, relax, lam)(X.T, p, dhat))      # (n_f, nx n)
+    return J.reshape(-1, n, nx).transpose(1, 2, 0)
+
+
+def _solution_arrays(prefix: str, sol) -> dict:
+    return {f"{prefix}/{k}": np.asarray(getattr(sol, k)) for k in ("x", "u", "lam_dyn", "nu", "c")}
+
+
+def identification(prob: StageProblem, cfg: ReferenceConfig, sol) -> dict:
+    """The surrogate identification and the PMP certificate of a relaxed solution (module docstring, step 4)."""
+    L, h = prob.layout, cfg.T / cfg.N
+    M = stage_mass(prob.kind)
+    P = sol.u * M                                  # (N, nx): p_k = M u_k
+    A = feature_columns(prob.kind, L.C, sol.x[1:-1], prob.params, cfg.relax, cfg.dhat, cfg.lam)  # at x_1..x_{N-1}
+    ring = prob.kind == "ring"
+    # forward surrogate: beta, (lambda), alpha_1..C, damping mu
+    cols = [0] + ([1] if ring else []) + list(range(2, 2 + L.C))
+    names = ["beta"] + (["lambda"] if ring else []) + [f"alpha_{i}" for i in range(L.C)] + ["mu"]
+    damp = np.zeros_like(P[:-1])
+    damp[:, :2] = sol.u[:-1, :2]                   # M^-1 p on the frame block
+    A_s = np.concatenate([A[:, :, cols], damp[:, :, None]], axis=2)
+    sur = fit_nnls(A_s, (P[:-1] - P[1:]) / h, names)
+    out = {"identify/eta": sur.eta, "identify/residual": sur.residual, "identify/u_f": sur.u_f}
+    # obstacles the path never comes within dhat of leave zero columns: their weights are not identifiable, and
+    # the Gram matrix restricted to the others says how well the rest are
+    live = np.linalg.norm(A_s.reshape(-1, A_s.shape[2]), axis=0) > 0
+    ev = np.linalg.eigvalsh(np.einsum("tia,tib->ab", A_s[:, :, live], A_s[:, :, live])) if live.any() else [0.0]
+    attrs = dict(identify_names=json.dumps(list(sur.names)), gram_min_eig=sur.gram_min_eig, gram_cond=sur.gram_cond,
+                 rel_residual=sur.rel_residual, n_identifiable=int(live.sum()), gram_min_eig_live=float(ev[0]),
+                 gram_cond_live=float(ev[-1] / ev[0]) if ev[0] > 0 else float("inf"))
+    # PMP certificate: V = shape + mu sum_j alpha_j phi(c_j), every constraint (walls and s_min included)
+    m = L.n_c
+    pcols = ([1] if ring else []) + list(range(2, 2 + m))
+    truth = np.r_[[1.0] if ring else [], np.full(m, cfg.mu)]
+    A_p = A[:, :, pcols]
+    pmp = fit_nnls(A_p, (P[1:] - P[:-1]) / h, [str(j) for j in pcols])
+    y_p = (P[1:] - P[:-1]) / h
+    # a weight is recoverable to the solver's accuracy only where its column carries a share of the signal
+    share = np.linalg.norm(A_p.reshape(-1, len(pcols)), axis=0) * truth
+    excited = share >= EXCITED_SHARE * max(np.linalg.norm(y_p), 1e-300)
+    werr = float(np.max(np.abs(pmp.eta - truth)[excited] / truth[excited])) if excited.any() else 0.0
+    out.update({"pmp/eta": pmp.eta, "pmp/eta_true": truth})
+    attrs.update(pmp_residual=float(np.abs(pmp.residual).max()), pmp_rel_residual=pmp.rel_residual,
+                 pmp_weight_error=werr, pmp_excited=int(excited.sum()))
+    return out, attrs
+
+
+def _fail(prob: StageProblem, reason: str, **attrs) -> dict:
+    return dict(id=prob.id, ok=False, scene=prob.scene, attrs=dict(reason=reason, **attrs), arrays={}, timing={})
+
+
+def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
+    """Solve, identify and certify ``prob``: a record ``{id, ok, scene, arrays, attrs, timing}`` (arrays keyed
+    ``group/name``; attrs are scalars or strings; timing holds wall seconds, kept apart from the content)."""
+    L = prob.layout
+    p = prob.params
+    t0 = time.perf_counter()
+    key = (prob.kind, L.C, cfg.N, float(cfg.T), float(cfg.lam))
+    hard, solver, S = solve_without_tunnelling(
+        _ocp(*key), p, prob.x_guess, prob.u_guess, prob.obstacles, prob.r_robot, "hard", tol=cfg.tunnel_tol,
+        max_substeps=cfg.max_substeps, build=lambda S: _solver(*key, "hard", S, cfg.tol))
+    t1 = time.perf_counter()
+    if not hard.success:
+        return _fail(prob, "hard solve failed", status_hard=str(hard.stats["status"]),
+                     iterations_hard=hard.stats["iterations"])
+    alpha = np.ones(L.n_c)
+    rsolver = _solver(*key, cfg.relax, S, cfg.tol)
+    rel = rsolver.solve(p, prob.x_guess, prob.u_guess, mu=cfg.mu, alpha=alpha, dhat=cfg.dhat)
+    t2 = time.perf_counter()
+    if not rel.success:
+        return _fail(prob, f"{cfg.relax} solve failed", status_hard=str(hard.stats["status"]),
+                     status_relax=str(rel.stats["status"]), iterations_relax=rel.stats["iterations"])
+    M = stage_mass(prob.kind)
+
+    def shape_grad(sol):     # the running potential off the constraints: the ring's shape energy
+        return feature_columns(prob.kind, L.C, sol.x[1:-1], p, cfg.relax, cfg.dhat, cfg.lam)[:, :, 1]
+
+    dh = stage_diagnostics(solver, hard, p, M, grad_v=shape_grad(hard))
+    dr = stage_diagnostics(rsolver, rel, p, M, reference=hard, mu=cfg.mu, alpha=alpha, dhat=cfg.dhat,
+                           grad_v=shape_grad(rel))
+    seg = float(segment_clearances(hard.x, prob.obstacles, prob.r_robot).min())
+    arrays = {"p": p, "guess/x": prob.x_guess, **_solution_arrays("hard", hard), **_solution_arrays("relax", rel)}
+    attrs = dict(scene=prob.scene, scene_index=prob.scene_index, index=prob.index, kind=prob.kind, r_robot=prob.r_robot,
+                 substeps=S, status_hard=str(hard.stats["status"]), status_relax=str(rel.stats["status"]),
+                 iterations_hard=hard.stats["iterations"], iterations_relax=rel.stats["iterations"],
+                 cost_hard=hard.cost, cost_relax=rel.cost, segment_clearance=seg,
+                 tunnelling=json.dumps(hard.stats["tunnelling"]),
+                 **{f"hard_{k}": v for k, v in dh.items()}, **{f"relax_{k}": v for k, v in dr.items()})
+    if S == 1:
+        ida, idt = identification(prob, cfg, rel)
+        arrays.update(ida)
+        attrs.update(idt)
+    else:       # sub-steps put barrier terms between knots: the node-wise regression no longer applies
+        return _fail(prob, f"tunnelling needed {S} sub-steps; identification is defined on knots", substeps=S,
+                     status_hard=str(hard.stats["status"]))
+    t3 = time.perf_counter()
+    failed = [name for name, ok in certificate_checks(attrs, cfg).items() if not ok]
+    if failed:
+        return _fail(prob, "certificate: " + ", ".join(failed), status_hard=str(hard.stats["status"]),
+                     status_relax=str(rel.stats["status"]),
+                     **{k: attrs[k] for k in ("hard_kkt", "relax_kkt", "pmp_residual", "segment_clearance")})
+    attrs["certified"] = True
+    return dict(id=prob.id, ok=True, scene=prob.scene, arrays=arrays, attrs=attrs,
+                timing=dict(hard_s=t1 - t0, relax_s=t2 - t1, identify_s=t3 - t2))
+
+
+CHECKS = ("hard_kkt", "hard_complementarity", "hard_max_condition", "hard_adjoint", "relax_kkt",
+          "relax_max_condition", "segment_clearance", "pmp_residual", "pmp_weight_error")
+
+
+def certificate_checks(attrs: dict, cfg: ReferenceConfig) -> dict:
+    """Each check of :data:`CHECKS` -> passed. Thresholds: ``kkt_tol`` for the KKT, complementarity, maximum
+    condition and adjoint residuals; ``-tunnel_tol`` for the segment clearance; ``pmp_tol`` (N, a force) for the
+    largest PMP residual and ``1e-3`` relative for the recovered weights of the excited columns."""
+    t = cfg.kkt_tol
+    return dict(hard_kkt=attrs["hard_kkt"] <= t, hard_complementarity=abs(attrs["hard_complementarity"]) <= t,
+                hard_max_condition=attrs["hard_max_condition"] <= t, hard_adjoint=attrs["hard_adjoint"] <= t,
+                relax_kkt=attrs["relax_kkt"] <= t, relax_max_condition=attrs["relax_max_condition"] <= t,
+                segment_clearance=attrs["segment_clearance"] >= -cfg.tunnel_tol,
+                pmp_residual=attrs["pmp_residual"] <= cfg.pmp_tol,
+                pmp_weight_error=attrs["pmp_weight_error"] <= 1e-3)
