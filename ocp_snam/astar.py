@@ -16,7 +16,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .gridmap import HALF_DIAG, clearance_field, free_mask, segment_clearance
+from .gridmap import HALF_DIAG, clearance_field, free_mask, segment_clearance, segment_disc_clearance
 from .scene import Scene
 
 SQRT2 = math.sqrt(2.0)
@@ -137,12 +137,15 @@ def grid_distances(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:
     return dijkstra(move_graph(free), directed=True, indices=s).reshape(free.shape)
 
 
-def shortcut(points_xy: np.ndarray, segment_ok: Callable[[np.ndarray, np.ndarray], bool]) -> np.ndarray:
+def shortcut(points_xy: np.ndarray, segment_ok: Callable[[np.ndarray, np.ndarray], bool],
+             segments_ok: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> np.ndarray:
     """Greedy string pulling of a polyline ``points_xy`` (n, 2); returns the kept points (m, 2).
 
     From the current point, jump to the farthest later point whose straight segment passes
     ``segment_ok(a, b)``. The input polyline is taken as valid, so when no later segment passes the
     next point is kept (this absorbs round-off on segments the caller knows to be safe).
+    ``segments_ok(a, B) -> (k,) bool``, the same test for the segments from ``a`` to each row of ``B``
+    (k, 2), gives the same result in one vectorised call per kept point.
     """
     pts = np.asarray(points_xy, float)
     if len(pts) <= 2:
@@ -150,9 +153,13 @@ def shortcut(points_xy: np.ndarray, segment_ok: Callable[[np.ndarray, np.ndarray
     keep = [0]
     i, n = 0, len(pts)
     while i < n - 1:
-        j = n - 1
-        while j > i + 1 and not segment_ok(pts[i], pts[j]):
-            j -= 1
+        if segments_ok is not None:
+            ok = np.flatnonzero(segments_ok(pts[i], pts[i + 2 :])) if i + 2 < n else []
+            j = i + 2 + int(ok[-1]) if len(ok) else i + 1
+        else:
+            j = n - 1
+            while j > i + 1 and not segment_ok(pts[i], pts[j]):
+                j -= 1
         keep.append(j)
         i = j
     return pts[keep]
@@ -189,7 +196,14 @@ def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "con
     def ok(a: np.ndarray, b: np.ndarray) -> bool:
         return segment_clearance(scene, a, b) >= thr
 
+    def many(a: np.ndarray, B: np.ndarray) -> np.ndarray:   # segment_clearance for a fan of segments
+        ws = scene.workspace
+        c = np.minimum(ws.boundary_distance(a), ws.boundary_distance(B))
+        if len(scene.obstacles):
+            c = np.minimum(c, segment_disc_clearance(np.broadcast_to(a, B.shape), B, scene.obstacles))
+        return c >= thr
+
     if mode == "conservative" and not (ok(pts[0], pts[1]) and ok(pts[-2], pts[-1])):
         return None
-    xy = shortcut(pts, ok)
+    xy = shortcut(pts, ok, many)
     return PlannedPath(xy, polyline_length(xy), gp.length * h)

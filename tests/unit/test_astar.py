@@ -163,3 +163,30 @@ def test_narrow_gap_is_infeasible_in_liberal_mode():
         assert 1.7 < y < 2.1
         if mode == "conservative":
             assert min(segment_clearance(sc, a, b) for a, b in zip(p.xy[:-1], p.xy[1:])) >= 0.12
+
+
+def test_vectorised_string_pulling_keeps_the_same_points():
+    """``shortcut`` with the fan test ``segments_ok`` keeps exactly the points of the one-segment-at-a-time test,
+    on the A* cells of a cluttered generated scene."""
+    from ocp_snam.astar import shortcut
+    from ocp_snam.gridmap import segment_disc_clearance
+    from ocp_snam.scenegen import generate_scenes
+
+    sc = generate_scenes("train", 1, seed=3)[0]
+    r = 0.6 * sc.robot_radius
+    grid, clr = clearance_field(sc, 0.05)
+    gp = astar(free_mask(clr, r, 0.05), grid.cell_of(sc.start), grid.cell_of(sc.goal))
+    pts = np.vstack([sc.start, grid.center_of(gp.cells), sc.goal])
+
+    def one(a, b):
+        return segment_clearance(sc, a, b) >= r
+
+    def fan(a, B):
+        ws = sc.workspace
+        c = np.minimum(np.minimum(ws.boundary_distance(a), ws.boundary_distance(B)),
+                       segment_disc_clearance(np.broadcast_to(a, B.shape), B, sc.obstacles))
+        return c >= r
+
+    slow = shortcut(pts, one)
+    assert 2 < len(slow) < len(pts) // 4
+    np.testing.assert_array_equal(shortcut(pts, one, fan), slow)

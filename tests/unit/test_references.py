@@ -95,7 +95,7 @@ def test_tampered_attributes_fail_the_certificate(records):
 
 
 def test_an_unsolvable_problem_is_a_failure_record_with_the_ipopt_status(records):
-    """A target inside an obstacle: IPOPT reports infeasibility and the record says so, with no data."""
+    """A target inside an obstacle: IPOPT fails and the record says which solve, with its status, and no data."""
     import dataclasses
 
     probs, _ = records
@@ -104,9 +104,9 @@ def test_an_unsolvable_problem_is_a_failure_record_with_the_ipopt_status(records
     obs[0] = [p.target[0] + 0.05, p.target[1], 0.3]
     r = solve_problem(dataclasses.replace(p, obstacles=obs), CFG)
     assert not r["ok"] and r["arrays"] == {}
-    assert r["attrs"]["reason"] == "hard solve failed"
-    assert r["attrs"]["status_hard"] in ("Infeasible_Problem_Detected", "Restoration_Failed",
-                                         "Maximum_Iterations_Exceeded", "Local_Infeasibility")
+    # the relaxation is solved first: its guess goes through the new disc, so IPOPT fails on it
+    assert r["attrs"]["reason"] == "ipc solve failed"
+    assert r["attrs"]["status_relax"] not in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
 def test_bad_configuration_is_rejected():
