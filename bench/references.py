@@ -10,7 +10,7 @@ identification) on 2 workers, against a naive CasADi baseline, side by side in o
   (rest scale), IPOPT's default options, the same identification afterwards. Run on the first
   ``--naive`` problems (it is slow); its success rate (both IPOPT solves succeed) is reported too.
 
-    python bench/references.py [--scenes 50] [--naive 24] [--workers 2]
+    python bench/references.py [--scenes 100] [--naive 24] [--workers 2]
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--scenes", type=int, default=50)
+    ap.add_argument("--scenes", type=int, default=100)
     ap.add_argument("--naive", type=int, default=24)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
@@ -116,9 +116,13 @@ def main() -> None:
         sc.save(tmp / f"scene_{i:03d}.json")
     files = sorted(tmp.glob("scene_*.json"))
 
+    stamps = []
     t0 = time.perf_counter()
-    s = generate(tmp, tmp / "refs.h5", CFG, workers=a.workers, progress=False)
+    s = generate(tmp, tmp / "refs.h5", CFG, workers=a.workers, progress=False,
+                 on_scene=lambda i, recs: stamps.append((time.perf_counter(), len(recs))))
     wall = time.perf_counter() - t0
+    # steady state: from the first scene in (pool started, solvers built) to the last
+    steady = sum(n for _, n in stamps[1:]) / (stamps[-1][0] - stamps[0][0])
     n_total = s["n_problems"] + s["n_failed"]
     rate = s["n_problems"] / wall
 
@@ -138,9 +142,10 @@ def main() -> None:
 
     print(f"ring stage problems, N={CFG.N}, C={CFG.C}, hard + {CFG.relax} + identification, {a.workers} workers")
     print(f"pipeline : {s['n_problems']}/{n_total} certified ({100 * s['n_problems'] / n_total:.1f} %) in {wall:.2f} s "
-          f"-> {rate:.1f} certified problems/s (end to end)")
+          f"-> {rate:.1f} certified problems/s end to end (pool start, builds, HDF5 included); "
+          f"{steady:.1f} problems/s in steady state")
     print(f"naive    : {n_ok}/{len(sub)} solved ({100 * n_ok / len(sub):.1f} %) in {wall_n:.2f} s -> {rate_n:.2f} "
-          f"solved problems/s; median {per:.2f} s per problem")
+          f"solved problems/s ({len(sub) / wall_n:.2f} attempted/s); median {per:.2f} s per problem")
     fails = {}
     for r in res:
         if not r["ok"]:
@@ -148,7 +153,8 @@ def main() -> None:
             fails[k] = fails.get(k, 0) + 1
     for k, v in fails.items():
         print(f"           naive failure x{v}: {k}")
-    print(f"ratio    : {rate / max(rate_n, 1e-12):.1f}x (targets: >= 20 problems/s, >= 5x, >= 99 % certified)")
+    print(f"ratio    : {rate / max(rate_n, 1e-12):.1f}x solved/s, {rate / (len(sub) / wall_n):.1f}x attempted/s "
+          f"(targets: >= 20 problems/s, >= 5x, >= 99 % certified)")
 
 
 if __name__ == "__main__":

@@ -171,7 +171,8 @@ def polyline_length(xy: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
 
 
-def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "conservative") -> PlannedPath | None:
+def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "conservative",
+                  field: tuple | None = None) -> PlannedPath | None:
     """Shortest path (m) for a disc of ``radius`` (m) from ``scene.start`` to ``scene.goal``.
 
     A* on ``free_mask(clearance_field(scene, h), radius, h, mode)`` between the cells of start and goal,
@@ -179,9 +180,10 @@ def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "con
     exact clearance (:func:`~ocp_snam.gridmap.segment_clearance`) is >= ``radius`` (conservative) or
     >= ``radius - h sqrt(2)/2`` (liberal, matching the mask). Returns None if the start or goal cell is
     not free, the goal is unreachable, or (conservative) the start/goal cannot be joined to its cell
-    centre with clearance >= ``radius``.
+    centre with clearance >= ``radius``. ``field``: ``clearance_field(scene, h)`` when the caller has it
+    (several radii on one scene).
     """
-    grid, clr = clearance_field(scene, h)
+    grid, clr = field if field is not None else clearance_field(scene, h)
     free = free_mask(clr, radius, h, mode)
     s, t = grid.cell_of(scene.start), grid.cell_of(scene.goal)
     if not (free[s] and free[t]):

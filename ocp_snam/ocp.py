@@ -103,6 +103,16 @@ class OCPSolution:
                    for k in ("x", "u", "lam_dyn", "nu", "c"))
 
 
+def hard_warm_start(relaxed: OCPSolution) -> OCPSolution:
+    """A relaxed solution as a primal-dual start for the hard NLP of the same OCP and sub-steps: its
+    barrier-induced multipliers stand in for the constraint multipliers (they converge to them as mu -> 0,
+    Prop. barrier_convergence). On the ring's stage OCP this halves the hard solve's IPOPT iterations."""
+    import dataclasses
+
+    return dataclasses.replace(relaxed, lam_g=np.r_[relaxed.lam_g, -relaxed.nu.ravel()],
+                               lam_x=np.zeros_like(relaxed.lam_x))
+
+
 @dataclass(frozen=True)
 class OCP:
     """A declared OCP (see the module docstring). Functions take CasADi SX symbols and return SX:

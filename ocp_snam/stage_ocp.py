@@ -35,6 +35,9 @@ from .ocp import OCP
 from .scene import Scene, Workspace
 
 KINDS = ("point", "ring")
+#: (margin m, A* grid m) for detour guesses, tried in turn: a coarse grid is 4x faster where the corridors are
+#: wide; a certified squeeze leaves room only for a thin margin on a fine one
+GUESS_MARGINS = ((0.05, 0.1), (0.05, 0.05), (0.02, 0.05), (0.01, 0.025), (0.005, 0.025))
 
 
 @dataclass(frozen=True)
@@ -246,6 +249,7 @@ def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, r_robot: 
             return sol, solver, S
         S *= 2
         x_guess, u_guess = sol.x, sol.u
+        kw.pop("warm", None)                 # a primal-dual start of the old shape does not fit the new one
 
 
 def stage_diagnostics(solver, sol, p, mass, reference=None, mu: float = 0.0, alpha=None, dhat: float = 1.0,

@@ -5,9 +5,13 @@ HDF5 schema (``SCHEMA_VERSION`` 1; h5py):
 * ``/`` attributes: ``schema_version``, ``config_hash`` (sha256 of the ReferenceConfig), ``config`` (JSON),
   ``versions`` (JSON: ocp_snam, casadi, numpy, scipy, h5py, python), ``scenes`` (JSON list of
   ``[file name, sha256 of its bytes]`` in scene-index order), ``n_problems``, ``n_failed``.
+* ``/diagnostics``: a table (structured array), one row per certified problem sorted by ``id``: r_robot,
+  substeps, IPOPT iterations, costs, every diagnostic (``hard_*``, ``relax_*``), the segment clearance, the
+  identification's Gram eigenvalues, condition numbers and residual, the PMP certificate's residual and weight
+  error. :func:`read_table` joins it to the groups' attributes.
 * ``/problems/<id>`` one group per certified stage problem (``id = <scene index>_<problem index>``), with
-  attributes (scene, kind, r_robot, substeps, IPOPT statuses and iterations, costs, every diagnostic, the
-  identification's Gram eigenvalue, condition number and residual, ``certified``) and datasets
+  string attributes (scene, kind, IPOPT statuses, identification names, tunnelling intervals, ``certified``)
+  and datasets
 
   - ``p`` the OCP's data vector (ocp_snam.stage_ocp.stage_params), ``guess/x`` the initial guess (N+1, nx);
   - ``hard/{x, u, lam_dyn, nu, c}`` and ``relax/{x, u, lam_dyn, nu, c}``: the two OCPSolutions (signs in
@@ -19,14 +23,16 @@ HDF5 schema (``SCHEMA_VERSION`` 1; h5py):
 * ``/timing/<id>``: wall seconds per phase. Excluded from :func:`content_hash`, the only part that may differ
   between two runs of the same configuration.
 
-Shards (``<out>.parts/scene_<index>.npz``) hold one scene's records, each written to a temporary name and
-renamed, so a killed run leaves whole shards only; ``--resume`` keeps them and solves the rest.
+Shards (``<out>.parts/scene_<index>.pkl``) hold one scene's records, each written to a temporary name and
+renamed, so a killed run leaves whole shards only; ``--resume`` keeps them and solves the rest. The HDF5 file is
+written to a temporary name while the workers run and renamed when every scene is in.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -59,65 +65,100 @@ def parts_dir(out) -> Path:
 
 
 def shard_path(out, scene_index: int) -> Path:
-    return parts_dir(out) / f"scene_{scene_index:05d}.npz"
+    return parts_dir(out) / f"scene_{scene_index:05d}.pkl"
 
 
 def write_shard(out, scene_index: int, records: list[dict]) -> None:
-    """Write one scene's records atomically."""
+    """Write one scene's records atomically (a pickle: the shards are this program's own scratch files)."""
+    import pickle
+
     from ocp_snam.io import atomic_path
 
-    arrays = {f"{r['id']}/{k}": v for r in records for k, v in r["arrays"].items()}
-    meta = [dict(id=r["id"], ok=r["ok"], scene=r["scene"], attrs=r["attrs"], timing=r["timing"]) for r in records]
-    path = shard_path(out, scene_index)
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, __meta__=np.array(json.dumps(meta)), **arrays)
+    with atomic_path(shard_path(out, scene_index)) as tmp, open(tmp, "wb") as fh:
+        pickle.dump(records, fh, protocol=5)
 
 
 def read_shard(path) -> list[dict]:
-    with np.load(path) as z:
-        meta = json.loads(str(z["__meta__"]))
-        for r in meta:
-            pre = r["id"] + "/"
-            r["arrays"] = {k[len(pre):]: z[k] for k in z.files if k.startswith(pre)}
-    return meta
+    import pickle
+
+    with open(path, "rb") as fh:
+        return pickle.load(fh)
 
 
 def done_scenes(out) -> set[int]:
     d = parts_dir(out)
-    return {int(p.stem.split("_")[1]) for p in d.glob("scene_*.npz")} if d.is_dir() else set()
+    return {int(p.stem.split("_")[1]) for p in d.glob("scene_*.pkl")} if d.is_dir() else set()
 
 
 # ---------------------------------------------------------------------------------------------- HDF5
 
-def assemble(out, n_scenes: int, root_attrs: dict) -> dict:
-    """Gather the shards of scenes ``0..n_scenes-1`` into the HDF5 file ``out`` (written to a temporary name
-    and renamed), then remove the shards. Returns ``{n_problems, n_failed}``."""
-    import h5py
+def diagnostics_table(rows: list[tuple[str, dict]]) -> np.ndarray:
+    """A structured array, one row per problem sorted by id: ``id`` then every numeric attribute (float64, or
+    int64 for integers), sorted by name; NaN / -1 where a problem lacks one."""
+    keys = sorted({k for _, d in rows for k in d})
+    ints = {k for k in keys if all(isinstance(d.get(k, 0), (int, np.integer)) for _, d in rows)}
+    dt = [("id", "S16")] + [(k, "i8" if k in ints else "f8") for k in keys]
+    out = np.zeros(len(rows), dtype=dt)
+    for j, (i, d) in enumerate(sorted(rows, key=lambda r: r[0])):
+        out[j]["id"] = i.encode()
+        for k in keys:
+            out[j][k] = d.get(k, -1 if k in ints else np.nan)
+    return out
 
-    from ocp_snam.io import atomic_path
 
-    records = [r for i in range(n_scenes) for r in read_shard(shard_path(out, i))]
-    records.sort(key=lambda r: r["id"])
-    n_ok = sum(r["ok"] for r in records)
-    with atomic_path(out) as tmp:
-        with h5py.File(tmp, "w") as f:
-            for k, v in root_attrs.items():
-                f.attrs[k] = v
-            f.attrs["n_problems"] = n_ok
-            f.attrs["n_failed"] = len(records) - n_ok
-            for grp in ("problems", "failed", "timing"):
-                f.create_group(grp)
-            for r in records:
-                g = f["problems" if r["ok"] else "failed"].create_group(r["id"])
-                for k, v in r["attrs"].items():
-                    g.attrs[k] = v
-                for k, v in r["arrays"].items():
-                    g.create_dataset(k, data=v)
-                t = f["timing"].create_group(r["id"])
-                for k, v in r["timing"].items():
-                    t.attrs[k] = v
-    shutil.rmtree(parts_dir(out), ignore_errors=True)
-    return dict(n_problems=n_ok, n_failed=len(records) - n_ok)
+class DatasetWriter:
+    """Writes records into a temporary HDF5 file beside ``out`` as they arrive (overlapping the solves);
+    :meth:`commit` renames it onto ``out`` and removes the shards. The shards stay the record of progress: a
+    killed run loses only the temporary file, and a resumed one writes the old shards' records first."""
+
+    def __init__(self, out, root_attrs: dict):
+        import tempfile
+
+        import h5py
+
+        self.out = Path(out)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=self.out.parent)
+        os.close(fd)
+        self.tmp = Path(tmp)
+        self.f = h5py.File(self.tmp, "w")
+        for k, v in root_attrs.items():
+            self.f.attrs[k] = v
+        for grp in ("problems", "failed", "timing"):
+            self.f.create_group(grp)
+        self.n_ok = self.n_failed = 0
+        self.rows: list[tuple[str, dict]] = []
+
+    def add(self, records: list[dict]) -> None:
+        for r in records:
+            g = self.f["problems" if r["ok"] else "failed"].create_group(r["id"])
+            for k, v in r["attrs"].items():
+                if r["ok"] and isinstance(v, (int, float, np.number)) and not isinstance(v, bool):
+                    continue                 # numbers go to the /diagnostics table (one write, not dozens)
+                g.attrs[k] = v
+            if r["ok"]:
+                self.rows.append((r["id"], {k: v for k, v in r["attrs"].items()
+                                            if isinstance(v, (int, float, np.number)) and not isinstance(v, bool)}))
+            for k, v in r["arrays"].items():
+                g.create_dataset(k, data=v)
+            t = self.f["timing"].create_group(r["id"])
+            for k, v in r["timing"].items():
+                t.attrs[k] = v
+            self.n_ok += bool(r["ok"])
+            self.n_failed += not r["ok"]
+
+    def commit(self) -> dict:
+        self.f.create_dataset("diagnostics", data=diagnostics_table(self.rows))
+        self.f.attrs["n_problems"] = self.n_ok
+        self.f.attrs["n_failed"] = self.n_failed
+        self.f.close()
+        os.replace(self.tmp, self.out)
+        shutil.rmtree(parts_dir(self.out), ignore_errors=True)
+        return dict(n_problems=self.n_ok, n_failed=self.n_failed)
+
+    def abort(self) -> None:
+        self.f.close()
+        self.tmp.unlink(missing_ok=True)
 
 
 def content_hash(path) -> str:
@@ -157,7 +198,10 @@ def read_table(path) -> tuple[dict, list[dict], list[dict]]:
 
     with h5py.File(path, "r") as f:
         root = {k: _plain(v) for k, v in f.attrs.items()}
-        ok = [dict(id=k, **{a: _plain(v) for a, v in g.attrs.items()}) for k, g in f["problems"].items()]
+        tab = f["diagnostics"][()]
+        nums = {row["id"].decode(): {k: _plain(row[k]) for k in tab.dtype.names[1:]} for row in tab}
+        ok = [{"id": k, **nums.get(k, {}), **{a: _plain(v) for a, v in g.attrs.items()}}
+              for k, g in f["problems"].items()]
         bad = [dict(id=k, **{a: _plain(v) for a, v in g.attrs.items()}) for k, g in f["failed"].items()]
     return root, ok, bad
 
@@ -170,9 +214,14 @@ def _plain(v):
     return v
 
 
-def remove_partial(out) -> None:
-    """Remove the shards of an unfinished run, and temporary files a killed run left beside ``out``."""
-    shutil.rmtree(parts_dir(out), ignore_errors=True)
+def remove_stale_tmp(out) -> None:
+    """Remove the temporary files a killed run left beside ``out``."""
     out = Path(out)
     for tmp in out.parent.glob(f".{out.name}.*.tmp"):
         tmp.unlink()
+
+
+def remove_partial(out) -> None:
+    """Remove the shards of an unfinished run and its temporary files."""
+    shutil.rmtree(parts_dir(out), ignore_errors=True)
+    remove_stale_tmp(out)

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from ocp_snam.scene import Scene
 
-from .dataset import (SCHEMA_VERSION, assemble, done_scenes, file_sha256, parts_dir, remove_partial, shard_path,
-                      versions, write_shard)
+from .dataset import (SCHEMA_VERSION, DatasetWriter, done_scenes, file_sha256, parts_dir, read_shard,
+                      remove_partial, remove_stale_tmp, shard_path, versions, write_shard)
 from .problems import sample_scene, scene_files
 from .solve import ReferenceConfig, solve_problem
 
@@ -40,10 +40,11 @@ def _manifest(cfg: ReferenceConfig, files: list[Path]) -> dict:
 
 
 def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int = 2, executor: str = "process",
-             resume: bool = False, progress: bool = True) -> dict:
+             resume: bool = False, progress: bool = True, on_scene=None) -> dict:
     """Build the dataset ``out`` (.h5) from the scene files of ``scenes_dir``; returns ``{n_problems, n_failed,
     n_scenes, solved_now}``. Raises FileExistsError when ``out`` exists, or when an unfinished run is there and
-    ``resume`` is false; ValueError when ``resume`` meets shards of another configuration or scene set."""
+    ``resume`` is false; ValueError when ``resume`` meets shards of another configuration or scene set.
+    ``on_scene(scene_index, records)`` is called in this process as each scene comes in."""
     from tqdm import tqdm
 
     cfg = cfg or ReferenceConfig()
@@ -63,6 +64,7 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
         old = json.loads(mpath.read_text()) if mpath.exists() else None
         if old != man:
             raise ValueError(f"--resume: {parts_dir(out)} was written for another configuration or scene set")
+        remove_stale_tmp(out)
     else:
         remove_partial(out)
         from ocp_snam.io import write_json
@@ -71,14 +73,20 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
     done = done_scenes(out)
     todo = [i for i in range(len(files)) if i not in done]
     bar = tqdm(total=len(files), initial=len(done), unit="scene", disable=not progress, desc="references")
-    counts = dict(ok=0, failed=0)
+    writer = DatasetWriter(out, dict(man, versions=json.dumps(versions(), sort_keys=True)))
+    for i in sorted(done):
+        writer.add(read_shard(shard_path(out, i)))
+    counts = dict(ok=writer.n_ok, failed=writer.n_failed)
 
     def record(i: int, recs: list[dict]) -> None:
         write_shard(out, i, recs)
+        writer.add(recs)
         counts["ok"] += sum(r["ok"] for r in recs)
         counts["failed"] += sum(not r["ok"] for r in recs)
         bar.set_postfix(counts)
         bar.update(1)
+        if on_scene is not None:
+            on_scene(i, recs)
 
     try:
         if executor == "ray":
@@ -88,12 +96,12 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
                 record(i, scene_task(str(files[i]), i, cfg))
         else:
             _run_pool(files, todo, cfg, workers, record)
+    except BaseException:
+        writer.abort()
+        raise
     finally:
         bar.close()
-    missing = [i for i in range(len(files)) if not shard_path(out, i).exists()]
-    if missing:
-        raise RuntimeError(f"scenes {missing[:5]} produced no shard")
-    summary = assemble(out, len(files), dict(man, versions=json.dumps(versions(), sort_keys=True)))
+    summary = writer.commit()
     return dict(summary, n_scenes=len(files), solved_now=len(todo))
 
 

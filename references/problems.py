@@ -1,7 +1,8 @@
 """Stage problems sampled from scene files: the unit of work of a reference dataset.
 
 A scene gives one A* path from start to goal for a disc of the robot's admissible size (the squeezed ring,
-``s_min r``, plus a margin of 5 cm, or 2 or 1 cm where a squeeze leaves no wider path). Each stage problem is a chunk of that path: a start at a uniformly drawn arc length,
+``s_min r``, plus a margin: 5 cm, or less where a squeeze leaves no wider path; stage_ocp.GUESS_MARGINS).
+Each stage problem is a chunk of that path: a start at a uniformly drawn arc length,
 a target 1.5-2.5 m further on (the stage size of StageSettings), the C obstacles nearest to the chunk, and the
 stage box (the chunk's bounding box grown by ``box_margin``, inside the workspace) as its walls. The chunk itself,
 resampled at N + 1 points, is the strictly feasible initial guess. Scenes with fewer than C obstacles are padded
@@ -21,9 +22,8 @@ import numpy as np
 
 from ocp_snam.config import RingSettings
 from ocp_snam.scene import Scene, Workspace
-from ocp_snam.stage_ocp import StageLayout, scale_guess, stage_params
+from ocp_snam.stage_ocp import GUESS_MARGINS, StageLayout, scale_guess, stage_params
 
-MARGINS = (0.05, 0.02, 0.01)   # m, inflation of the guess's disc beyond the robot (strict feasibility)
 PAD = 50.0      # m, how far outside the stage box padding discs sit
 
 
@@ -67,21 +67,25 @@ def _path_distance(points: np.ndarray, discs: np.ndarray) -> np.ndarray:
 
 
 def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: int, N: int, T: float, C: int,
-                 ring: RingSettings | None = None, stage_length=(1.5, 2.5), box_margin: float = 0.6,
-                 h: float = 0.05) -> tuple[list[StageProblem], str | None]:
+                 ring: RingSettings | None = None, stage_length=(1.5, 2.5),
+                 box_margin: float = 0.6) -> tuple[list[StageProblem], str | None]:
     """Up to ``n`` stage problems of ``scene`` (their guesses have N intervals over T s), and the reason when the
     scene yields none (no A* path). Deterministic in ``(seed, scene_index)``."""
     from ocp_snam.astar import shortest_path
+    from ocp_snam.gridmap import clearance_field
 
     g = ring or RingSettings()
     kind, r = scene.robot_kind, float(scene.robot_radius)
     base = g.s_min * r if kind == "ring" else r
-    for margin in MARGINS:      # the widest margin that leaves a path: tight squeezes get a thinner one
-        path = shortest_path(scene, base + margin, h)
+    fields: dict = {}
+    for margin, h in GUESS_MARGINS:     # the widest margin that leaves a path: tight squeezes get a thinner one
+        if h not in fields:
+            fields[h] = clearance_field(scene, h)
+        path = shortest_path(scene, base + margin, h, field=fields[h])
         if path is not None:
             break
     else:
-        return [], f"no A* path for a disc of radius {base + MARGINS[-1]:.3f} m"
+        return [], f"no A* path for a disc of radius {base + GUESS_MARGINS[-1][0]:.3f} m"
     xy = path.xy
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
     rng = np.random.default_rng([int(seed), int(scene_index)])

@@ -48,6 +48,8 @@ def test_the_dataset_has_the_documented_schema(reference):
         g = f["problems"][sorted(f["problems"])[0]]
         assert g["hard/x"].shape == (31, 3) and g["hard/nu"].shape == (30, CFG.C + 5)
         assert g["identify/u_f"].shape == (29, 2) and g.attrs["certified"]
+        tab = f["diagnostics"][()]
+        assert [i.decode() for i in tab["id"]] == sorted(f["problems"]) and (tab["hard_kkt"] < 1e-6).all()
         assert set(f["timing"]) == set(f["problems"]) | set(f["failed"])
     assert not parts_dir(out).exists()                       # shards are gone once the file is assembled
 
@@ -71,16 +73,18 @@ def test_sigkill_then_resume_gives_the_same_content(scenes, reference, tmp_path)
            "--workers", "1"] + ARGS
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.monotonic() + 120
-    while len(list(parts_dir(out).glob("scene_*.npz"))) < 3 and proc.poll() is None and time.monotonic() < deadline:
+    while len(list(parts_dir(out).glob("scene_*.pkl"))) < 3 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
     assert proc.poll() is None, "the run finished before it could be killed"
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    done = len(list(parts_dir(out).glob("scene_*.npz")))
+    done = len(list(parts_dir(out).glob("scene_*.pkl")))
     assert 3 <= done < 8 and not out.exists()
+    assert list(tmp_path.glob(".killed.h5.*.tmp"))            # the half-written HDF5 file it was filling
     assert main(["references", "generate", "--scenes", str(scenes), "--out", str(out)] + ARGS) == 2   # needs --resume
     assert main(["references", "generate", "--scenes", str(scenes), "--out", str(out), "--resume"] + ARGS) == 0
     assert content_hash(out) == content_hash(reference[0])
+    assert not list(tmp_path.glob(".killed.h5.*.tmp")) and not parts_dir(out).exists()
 
 
 def test_resume_refuses_shards_of_another_configuration(scenes, tmp_path):
@@ -93,7 +97,7 @@ def test_resume_refuses_shards_of_another_configuration(scenes, tmp_path):
     (parts_dir(out2) / "manifest.json").write_text(json.dumps({"config_hash": "something else"}))
     write_shard(out2, 0, [])
     assert main(["references", "generate", "--scenes", str(scenes), "--out", str(out2), "--resume"] + ARGS) == 2
-    assert (parts_dir(out2) / "scene_00000.npz").exists()            # nothing lost
+    assert (parts_dir(out2) / "scene_00000.pkl").exists()            # nothing lost
 
 
 def test_check_prints_the_table_and_json(reference, capsys):
@@ -113,7 +117,9 @@ def test_check_fails_on_a_tampered_dataset(reference, tmp_path, capsys):
     bad = tmp_path / "tampered.h5"
     shutil.copy(reference[0], bad)
     with h5py.File(bad, "a") as f:
-        f["problems"][sorted(f["problems"])[0]].attrs["hard_kkt"] = 1.0
+        tab = f["diagnostics"][()]
+        tab["hard_kkt"][0] = 1.0
+        f["diagnostics"][...] = tab
     assert main(["references", "check", str(bad)]) == 1
     assert "CHECK FAILED" in capsys.readouterr().out
 
