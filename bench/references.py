@@ -37,7 +37,7 @@ def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
     import casadi as ca
 
     from references.identify import fit_nnls
-    from references.solve import feature_columns
+    from ocp_snam.stage_ocp import feature_columns
 
     t0 = time.perf_counter()
     N, h, C = cfg.N, cfg.T / cfg.N, len(prob.obstacles)

@@ -132,6 +132,73 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _positive(value, field: str, integer: bool = False, minimum: float = 0.0):
+    """``value`` if it is finite and above ``minimum`` (at least ``minimum`` for integers), else InputError."""
+    if value is None:
+        return None
+    if integer:
+        if value < minimum:
+            raise InputError(field, f"must be >= {minimum:g}, got {value}")
+    elif not (math.isfinite(value) and value > minimum):
+        raise InputError(field, f"must be a finite number > {minimum:g}, got {value}")
+    return value
+
+
+def cmd_ocp_solve(args) -> int:
+    """Solve a scene's start-to-goal OCP; write ``solution.npz``, ``diagnostics.json`` and ``solution.png``
+    into ``--out`` (only ``diagnostics.json`` and the figure when IPOPT fails: exit 1)."""
+    from .io import write_json
+    from .ocp import RELAXATIONS
+    from .scene import Scene
+    from .scene_ocp import InfeasibleSceneError, solve_scene
+
+    scene = Scene.load(args.scene)
+    if args.relax not in RELAXATIONS:
+        raise InputError("--relax", f"unknown relaxation {args.relax!r} (available: {', '.join(RELAXATIONS)})")
+    if args.mu is not None and args.relax == "hard":
+        raise InputError("--mu", "applies to --relax log|ipc only")
+    mu = _positive(1e-3 if args.mu is None else args.mu, "--mu")
+    N = _positive(args.nodes, "--nodes", integer=True, minimum=2)
+    T = _positive(args.horizon, "--horizon")
+    try:
+        result = solve_scene(scene, args.relax, mu=mu, N=N, T=T)
+    except InfeasibleSceneError as exc:
+        raise InputError("scene", str(exc)) from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    diag = dict(scene=str(args.scene), **result.diagnostics)
+    from .plotting import plot_ocp_solution
+
+    plot_ocp_solution(scene, result, out / "solution.png")
+    if result.success:
+        result.solution.save(out / "solution.npz")
+    elif (out / "solution.npz").exists():     # a previous run's solution would pass for this one's
+        (out / "solution.npz").unlink()
+    write_json(out / "diagnostics.json", diag)
+    cols = ["relax", "status", "iterations", "cost", "kkt", "complementarity", "min_segment_clearance", "N", "substeps"]
+    if "dist_hard" in diag:
+        cols.append("dist_hard")
+    print(_table([{k: f"{diag[k]:.3g}" if isinstance(diag.get(k), float) else diag.get(k) for k in cols}], cols))
+    if not result.success:
+        hs = diag.get("hard", {}).get("status")
+        print(f"error: IPOPT failed ({diag['status']}" + (f"; hard reference: {hs}" if hs else "") + f"); wrote {out}",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_references_generate(args) -> int:
+    from references.cli import generate_command
+
+    return generate_command(args)
+
+
+def cmd_references_check(args) -> int:
+    from references.cli import check_command
+
+    return check_command(args)
+
+
 def _table(rows: list[dict], cols: list[str]) -> str:
     def fmt(v):
         if isinstance(v, float):
@@ -173,6 +240,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     _add_settings_args(p)
     p.set_defaults(func=cmd_navigate)
+
+    p = sub.add_parser("ocp", help="optimal-control problems")
+    osub = p.add_subparsers(dest="ocp_command", required=True)
+    o = osub.add_parser("solve", help="solve a scene's start-to-goal OCP (hard or relaxed) and certify it")
+    o.add_argument("scene", help="scene JSON file")
+    o.add_argument("--relax", default="hard", metavar="{hard,log,ipc}",
+                   help="hard constraints, or the log / IPC barrier relaxation (default: hard)")
+    o.add_argument("--mu", type=float, default=None, help="barrier weight of a relaxation (default 1e-3)")
+    o.add_argument("--nodes", type=int, default=None, help="intervals N (default: from the guess path length)")
+    o.add_argument("--horizon", type=float, default=None, help="horizon T in s (default: path length / 0.6 m/s)")
+    o.add_argument("--out", required=True)
+    o.set_defaults(func=cmd_ocp_solve)
+
+    p = sub.add_parser("references", help="PMP-consistent reference data sets")
+    rsub = p.add_subparsers(dest="references_command", required=True)
+    r = rsub.add_parser("generate", help="sample stage problems from scenes, solve and certify them, store HDF5")
+    r.add_argument("--scenes", required=True, help="directory of scene JSON files")
+    r.add_argument("--out", required=True, help="output HDF5 file")
+    r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--executor", choices=("process", "ray"), default="process")
+    r.add_argument("--resume", action="store_true", help="keep the stages already in --out")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--per-scene", type=int, default=4, help="stage problems sampled per scene")
+    r.add_argument("--relax", choices=("ipc", "log"), default="ipc")
+    r.add_argument("--mu", type=float, default=1e-3)
+    r.add_argument("--nodes", type=int, default=60)
+    r.add_argument("--obstacles", type=int, default=10, help="obstacles per stage problem")
+    r.add_argument("--horizon", type=float, default=6.0, help="stage horizon T in s")
+    r.set_defaults(func=cmd_references_generate)
+    r = rsub.add_parser("check", help="re-certify a reference file")
+    r.add_argument("path", help="reference HDF5 file")
+    r.add_argument("--json", action="store_true", help="print the report as JSON")
+    r.set_defaults(func=cmd_references_check)
     return ap
 
 

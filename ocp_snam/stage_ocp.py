@@ -147,6 +147,20 @@ def stage_feature_jacobian(kind: str, n_obstacles: int, N: int, relax: str = "ip
     return f.map(N)
 
 
+@lru_cache(maxsize=64)
+def _feature_fn(kind: str, C: int, n: int, relax: str, ring: RingSettings | None, lam: float):
+    return stage_feature_jacobian(kind, C, n, relax, ring, lam)
+
+
+def feature_columns(kind: str, C: int, X: np.ndarray, p: np.ndarray, relax: str = "ipc", dhat: float = 0.3,
+                    lam: float = 10.0, ring: RingSettings | None = None) -> np.ndarray:
+    """(n, nx, n_f) gradients of the stage features (:func:`stage_feature_jacobian`; column 1 is the shape
+    energy, the running potential) at the states ``X`` (n, nx); the mapped function is built once per shape."""
+    n, nx = X.shape
+    J = np.asarray(_feature_fn(kind, C, n, relax, ring, float(lam))(np.asarray(X, float).T, p, dhat))  # (n_f, nx n)
+    return J.reshape(-1, n, nx).transpose(1, 2, 0)
+
+
 def point_stage_ocp(n_obstacles: int, N: int = 60, T: float = 6.0, mass: float = 1.5) -> OCP:
     """The point agent's stage OCP (:func:`stage_ocp` with kind "point")."""
     return stage_ocp("point", n_obstacles, N, T, mass=mass)

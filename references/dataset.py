@@ -31,7 +31,6 @@ written to a temporary name while the workers run and renamed when every scene i
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 import sys

@@ -34,10 +34,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from ocp_snam.config import RingSettings
 from ocp_snam.ocp import OCPSolver, hard_warm_start, ipopt_options
-from ocp_snam.stage_ocp import (StageLayout, segment_clearances, solve_without_tunnelling, stage_diagnostics,
-                                stage_feature_jacobian, stage_mass, stage_ocp)
+from ocp_snam.stage_ocp import (feature_columns, segment_clearances, solve_without_tunnelling, stage_diagnostics,
+                                stage_mass, stage_ocp)
 
 from .identify import fit_nnls
 from .problems import StageProblem
@@ -102,18 +101,6 @@ def _solver(kind: str, C: int, N: int, T: float, lam: float, relax: str, substep
     start near the optimum (warm-start pushes, initial barrier 1e-6)."""
     opts = ipopt_options(tol=tol, fast=True, warm=warm, mu_init=1e-6 if warm else None)
     return OCPSolver(_ocp(kind, C, N, T, lam), relax, opts, substeps)
-
-
-@lru_cache(maxsize=32)
-def _features(kind: str, C: int, N: int, relax: str, lam: float):
-    return stage_feature_jacobian(kind, C, N, relax, lam=lam)
-
-
-def feature_columns(kind: str, C: int, X: np.ndarray, p: np.ndarray, relax: str, dhat: float, lam: float) -> np.ndarray:
-    """(n, nx, n_f) gradients of the stage features (ocp_snam.stage_ocp.stage_feature_jacobian) at states X (n, nx)."""
-    n, nx = X.shape
-    J = np.asarray(_features(kind, C, n, relax, lam)(X.T, p, dhat))      # (n_f, nx n)
-    return J.reshape(-1, n, nx).transpose(1, 2, 0)
 
 
 def _solution_arrays(prefix: str, sol) -> dict:

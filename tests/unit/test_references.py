@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 
-from ocp_snam.scene import Scene
 from ocp_snam.stage_ocp import segment_clearances
 from references.problems import sample_scene
 from references.solve import ReferenceConfig, certificate_checks, solve_problem
@@ -65,10 +64,10 @@ def test_the_surrogate_residual_is_the_port(records):
     """The port reference is minus the frame part of the regression residual: rolling the surrogate's symplectic
     Euler step forward with the identified weights, that port and the scale residual reproduces the reference's
     momenta exactly."""
-    from references.solve import feature_columns
+    from ocp_snam.stage_ocp import feature_columns
 
-    probs, recs = records
-    p, r = probs[0], recs[0]
+    _, recs = records
+    r = recs[0]
     x, a = r["arrays"], r["attrs"]
     names = json.loads(a["identify_names"])
     assert names[0] == "beta" and names[1] == "lambda" and names[-1] == "mu" and len(names) == CFG.C + 3
