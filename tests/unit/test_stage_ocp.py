@@ -86,3 +86,28 @@ def test_stage_diagnostics_certify_the_hard_and_log_solutions(stage):
     assert dl["kkt"] < 1e-6 and dl["max_condition"] < 1e-8
     assert dl["complementarity"] == pytest.approx(1e-4 * C * ocp.T, rel=1e-8)
     assert dl["dist_hard"] < 1e-3
+
+
+def test_log_barrier_homotopy_on_a_ring_stage_that_squeezes():
+    """The ring's stage OCP (q = (c, s)) on a sampled 10-obstacle stage problem where the hard solution squeezes
+    (s < 0.9): the log homotopy converges monotonically to it, its complementarity is the identity mu m T, and
+    each touched obstacle's contact mass sum_k nu_k is recovered within 1e-2."""
+    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.stage_ocp import ring_stage_ocp
+    from references.problems import sample_scene
+
+    probs, _ = sample_scene(generate_scenes("train", 1, seed=0)[0], "s", 0, 2, 0, 60, 6.0, 10)
+    pr = probs[1]
+    ocp = ring_stage_ocp(10, 60, 6.0)
+    ref = OCPSolver(ocp, "hard").solve(pr.params, pr.x_guess, pr.u_guess)
+    assert ref.success and ref.x[:, 2].min() < 0.9
+    steps = barrier_homotopy(OCPSolver(ocp, "log"), pr.params, pr.x_guess, pr.u_guess,
+                             mus=MUS, alpha=np.ones(ocp.n_c), reference=ref)
+    assert all(s.solution.success for s in steps)
+    dist = [s.row["dist"] for s in steps]
+    assert all(a > b for a, b in zip(dist, dist[1:])) and dist[-1] <= 1e-3
+    for s in steps:
+        assert s.row["complementarity"] == pytest.approx(s.mu * ocp.n_c * ocp.T, rel=1e-8)
+    mass_h, mass_r = ref.nu.sum(axis=0), steps[-1].solution.nu.sum(axis=0)
+    touched = mass_h > 1e-3 * mass_h.max()
+    assert touched.any() and np.all(np.abs(mass_r - mass_h)[touched] / mass_h[touched] <= 1e-2)
