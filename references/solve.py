@@ -97,8 +97,8 @@ def _ocp(kind: str, C: int, N: int, T: float, lam: float):
 @lru_cache(maxsize=32)
 def _solver(kind: str, C: int, N: int, T: float, lam: float, relax: str, substeps: int, tol: float,
             warm: bool = False) -> OCPSolver:
-    """One NLP per shape and relaxation per process, built on first use (DESIGN.md §4); ``warm``: for a primal
-    start near the optimum (warm-start pushes, initial barrier 1e-6)."""
+    """One NLP per shape and relaxation per process, built on first use (DESIGN.md §4); ``warm``: for a
+    primal-dual start near the optimum (warm-start pushes, initial barrier 1e-6)."""
     opts = ipopt_options(tol=tol, fast=True, warm=warm, mu_init=1e-6 if warm else None)
     return OCPSolver(_ocp(kind, C, N, T, lam), relax, opts, substeps)
 
@@ -107,9 +107,10 @@ def _solution_arrays(prefix: str, sol) -> dict:
     return {f"{prefix}/{k}": np.asarray(getattr(sol, k)) for k in ("x", "u", "lam_dyn", "nu", "c")}
 
 
-def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray | None = None) -> dict:
-    """The surrogate identification and the PMP certificate of a relaxed solution (module docstring, step 4);
-    ``A``: its feature columns at ``x_1..x_{N-1}`` (:func:`feature_columns`), when already computed."""
+def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray | None = None) -> tuple[dict, dict]:
+    """The surrogate identification and the PMP certificate of a relaxed solution (module docstring, step 4):
+    ``(arrays, attrs)``. ``A``: its feature columns at ``x_1..x_{N-1}`` (:func:`feature_columns`), when
+    already computed."""
     L, h = prob.layout, cfg.T / cfg.N
     M = stage_mass(prob.kind)
     P = sol.u * M                                  # (N, nx): p_k = M u_k
@@ -136,8 +137,8 @@ def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray 
     pcols = ([1] if ring else []) + list(range(2, 2 + m))
     truth = np.r_[[1.0] if ring else [], np.full(m, cfg.mu)]
     A_p = A[:, :, pcols]
-    pmp = fit_nnls(A_p, (P[1:] - P[:-1]) / h, [str(j) for j in pcols])
     y_p = (P[1:] - P[:-1]) / h
+    pmp = fit_nnls(A_p, y_p, [str(j) for j in pcols])
     # a weight is recoverable to the solver's accuracy only where its column carries a share of the signal
     share = np.linalg.norm(A_p.reshape(-1, len(pcols)), axis=0) * truth
     excited = share >= max(EXCITED_SHARE * np.linalg.norm(y_p), EXCITED_FLOOR)
@@ -155,7 +156,8 @@ def _fail(prob: StageProblem, reason: str, **attrs) -> dict:
 
 def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     """Solve, identify and certify ``prob``: a record ``{id, ok, scene, arrays, attrs, timing}`` (arrays keyed
-    ``group/name``; attrs are scalars or strings; timing holds wall seconds, kept apart from the content)."""
+    ``group/name``; attrs are scalars or strings; timing holds the wall seconds of the relaxed solve, the hard
+    solve and the diagnostics plus identification, kept apart from the content)."""
     L = prob.layout
     p = prob.params
     t0 = time.perf_counter()
@@ -208,7 +210,7 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
                      **{k: attrs[k] for k in ("hard_kkt", "relax_kkt", "pmp_residual", "segment_clearance")})
     attrs["certified"] = True
     return dict(id=prob.id, ok=True, scene=prob.scene, arrays=arrays, attrs=attrs,
-                timing=dict(relax_s=t1 - t0, hard_s=t2 - t1, identify_s=t3 - t2))
+                timing=dict(relax_s=t1 - t0, hard_s=t2 - t1, certify_s=t3 - t2))
 
 
 CHECKS = ("hard_kkt", "hard_complementarity", "hard_max_condition", "hard_adjoint", "relax_kkt",
