@@ -110,3 +110,18 @@ def ten_obstacle_stage(seed: int = 0):
                 and np.hypot(x - 1, y - 3) > r + 0.5 and np.hypot(x - 7, y - 3) > r + 0.5):
             obs.append((x, y, r, 1.0))
     return Workspace(0.0, 8.0, 0.0, 6.0), np.array([1.0, 3.0]), np.array([7.0, 3.0]), np.array(obs), 0.15
+
+
+def ten_obstacle_stage_ocp(seed: int = 0):
+    """The point agent's stage OCP on :func:`ten_obstacle_stage` (N = 60, T = 6 s) with its data vector, the A*
+    detour guess and IPOPT's hard solution: ``(ocp, p, x_guess, u_guess, hard_solution, obstacles, r_robot)``."""
+    from ocp_snam.ocp import OCPSolver
+    from ocp_snam.stage_ocp import detour_guess, point_stage_ocp, stage_params
+
+    ws, a, b, obs, rr = ten_obstacle_stage(seed)
+    ocp = point_stage_ocp(len(obs), N=60, T=6.0)
+    p = stage_params(a, b, obs, rr, ws)
+    xg, ug = detour_guess(ws, a, b, obs, rr, ocp.N, ocp.T)
+    ref = OCPSolver(ocp, "hard").solve(p, xg, ug)
+    assert ref.success, ref.stats
+    return ocp, p, xg, ug, ref, obs, rr

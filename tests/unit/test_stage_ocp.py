@@ -6,21 +6,17 @@ import numpy as np
 import pytest
 
 from ocp_snam.ocp import OCPSolver, barrier_homotopy
-from ocp_snam.stage_ocp import detour_guess, point_stage_ocp, stage_params
+from ocp_snam.stage_ocp import point_stage_ocp, stage_params
 from ocp_snam.scene import Workspace
-from tests.problems import ten_obstacle_stage
+from tests.problems import ten_obstacle_stage_ocp
 
 MUS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
 
 
 @pytest.fixture(scope="module")
 def stage():
-    ws, a, b, obs, rr = ten_obstacle_stage()
-    ocp = point_stage_ocp(len(obs), N=60, T=6.0)
-    p = stage_params(a, b, obs, rr, ws)
-    xg, ug = detour_guess(ws, a, b, obs, rr, ocp.N, ocp.T)
-    hard = OCPSolver(ocp, "hard")
-    return ocp, p, xg, ug, hard, hard.solve(p, xg, ug)
+    ocp, p, xg, ug, ref, _, _ = ten_obstacle_stage_ocp()
+    return ocp, p, xg, ug, OCPSolver(ocp, "hard"), ref
 
 
 def test_the_guess_is_strictly_feasible_and_the_hard_problem_solves(stage):
