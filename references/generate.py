@@ -2,9 +2,9 @@
 and store them (references.dataset).
 
 The unit of work is a scene: its problems are sampled and solved by one worker, and its shard is written
-atomically when it returns. Executors: a process pool (``spawn``, the default; IPOPT is never called from two
-threads of one process) or a Ray cluster (``executor="ray"``: a local one is started unless ``RAY_ADDRESS``
-points at one). Each scene's draws depend only on ``(seed, scene index)`` and every problem is solved cold from
+atomically when it returns. Executors (ocp_snam.parallel): a process pool (``spawn``, the default; IPOPT is
+never called from two threads of one process) or a Ray cluster (``executor="ray"``: a local one is started
+unless ``RAY_ADDRESS`` points at one). Each scene's draws depend only on ``(seed, scene index)`` and every problem is solved cold from
 its own guess, so the dataset is the same for any worker count and executor.
 """
 
@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ocp_snam.parallel import check_executor, run_tasks
 from ocp_snam.scene import Scene
 
 from .dataset import (SCHEMA_VERSION, DatasetWriter, done_scenes, file_sha256, parts_dir, read_shard,
@@ -20,7 +21,6 @@ from .dataset import (SCHEMA_VERSION, DatasetWriter, done_scenes, file_sha256, p
 from .problems import sample_scene, scene_files
 from .solve import ReferenceConfig, solve_problem
 
-EXECUTORS = ("process", "ray")
 
 
 def scene_task(path: str, scene_index: int, cfg: ReferenceConfig) -> list[dict]:
@@ -48,10 +48,7 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
     from tqdm import tqdm
 
     cfg = cfg or ReferenceConfig()
-    if executor not in EXECUTORS:
-        raise ValueError(f"executor: expected one of {EXECUTORS}, got {executor!r}")
-    if int(workers) < 1:
-        raise ValueError(f"workers: must be >= 1, got {workers}")
+    check_executor(executor, workers)
     files = scene_files(scenes_dir)
     out = Path(out)
     if out.exists():
@@ -89,13 +86,7 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
             on_scene(i, recs)
 
     try:
-        if executor == "ray":
-            _run_ray(files, todo, cfg, workers, record)
-        elif workers == 1:
-            for i in todo:
-                record(i, scene_task(str(files[i]), i, cfg))
-        else:
-            _run_pool(files, todo, cfg, workers, record)
+        run_tasks(scene_task, {i: (str(files[i]), i, cfg) for i in todo}, workers, executor, record)
     except BaseException:
         writer.abort()
         raise
@@ -103,38 +94,3 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
         bar.close()
     summary = writer.commit()
     return dict(summary, n_scenes=len(files), solved_now=len(todo))
-
-
-def _run_pool(files, todo, cfg, workers, record) -> None:
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futs = {ex.submit(scene_task, str(files[i]), i, cfg): i for i in todo}
-        pending = set(futs)
-        while pending:
-            fin, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in fin:
-                record(futs[f], f.result())
-
-
-def _run_ray(files, todo, cfg, workers, record) -> None:
-    import os
-
-    import ray
-
-    started = not ray.is_initialized()
-    if started:
-        kw = dict(address=os.environ["RAY_ADDRESS"]) if os.environ.get("RAY_ADDRESS") else dict(num_cpus=workers)
-        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **kw)
-    try:
-        task = ray.remote(num_cpus=1)(scene_task)
-        refs = {task.remote(str(files[i]), i, cfg): i for i in todo}
-        pending = list(refs)
-        while pending:
-            fin, pending = ray.wait(pending, num_returns=1)
-            for r in fin:
-                record(refs[r], ray.get(r))
-    finally:
-        if started:
-            ray.shutdown()
