@@ -14,9 +14,6 @@ import numpy as np
 
 from .errors import InputError
 
-METHODS = ("fixed", "grl-snam")
-
-
 def _settings(args):
     from .config import build
 
@@ -35,26 +32,20 @@ def run_episode(scene, method: str, settings, out: Path | None = None, title: st
     observables, correction events, stage signal and exits) and ``rollout.png``. ``adapt`` (``grl-snam``
     only) overrides ``online.adapt``."""
     from .io import atomic_path, write_json
-    from .metrics import episode_metrics, reference_lengths
+    from .methods import method_metrics
     from .plotting import plot_rollout
-    from .simulate import make_model, simulate
+    from .simulate import make_model
 
-    if method not in METHODS:
-        raise InputError("--method", f"unknown method {method!r} (available: {', '.join(METHODS)})")
+    from .methods import available, runner
+
+    if method not in available():
+        raise InputError("--method", f"unknown method {method!r} (available: {', '.join(available())})")
     model = make_model(scene, settings)
+    fn = runner(method)
+    episode = fn(scene, settings, model, adapt=adapt) if method == "grl-snam" else fn(scene, settings, model)
+    metrics = method_metrics(method, episode, scene, settings)
     if method == "grl-snam":
-        from .online import navigate
-
-        episode = navigate(scene, settings=settings, model=model, adapt=adapt)
-    else:
-        episode = simulate(scene, settings=settings, model=model)
-    L_ref, L_rigid = reference_lengths(scene, settings.ring.s_min)
-    metrics = episode_metrics(episode, scene, L_ref, L_rigid, settings.sim.d_safe, settings.sim.window_half)
-    metrics["method"] = method
-    if method == "grl-snam":
-        metrics.update(adapt=bool(settings.online.adapt if adapt is None else adapt),
-                       correction_events=int(np.sum(episode.extras["events"])), replans=int(episode.extras["replans"]),
-                       sensed_obstacles=int(len(episode.extras["sensed"])))
+        metrics["adapt"] = bool(settings.online.adapt if adapt is None else adapt)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "metrics.json", metrics)
@@ -74,8 +65,10 @@ def cmd_navigate(args) -> int:
         raise InputError("scene", "dungeon maps are not supported yet; give a scene JSON file")
     scene = Scene.load(args.scene)
     settings = _settings(args)
-    if args.method not in METHODS:
-        raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(METHODS)})")
+    from .methods import available
+
+    if args.method not in available():
+        raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(available())})")
     if args.no_adapt and args.method != "grl-snam":
         raise InputError("--no-adapt", "applies to --method grl-snam only")
     m = run_episode(scene, args.method, settings, Path(args.out), adapt=False if args.no_adapt else None)
@@ -187,6 +180,33 @@ def cmd_ocp_solve(args) -> int:
     return 0
 
 
+def cmd_evaluate(args) -> int:
+    """Methods x split x environments x pairs: episodes.csv, summary.csv/.md, dashboard.png, paths.png."""
+    from .evaluate import evaluate
+    from .methods import available
+    from .scenegen import split_settings
+
+    try:
+        split_settings(args.split)
+    except ValueError as exc:
+        raise InputError("--split", str(exc)) from None
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in available()]
+    if not methods or bad:
+        raise InputError("--methods", f"unknown {bad or 'empty list'} (available: {', '.join(available())})")
+    for name, v in (("--n", args.n), ("--pairs", args.pairs), ("--workers", args.workers)):
+        if v < 1:
+            raise InputError(name, f"must be >= 1, got {v}")
+    if not (math.isfinite(args.d_thr) and args.d_thr >= 0):
+        raise InputError("--d-thr", f"must be a finite number >= 0, got {args.d_thr}")
+    settings = _settings(args)
+    rows = evaluate(args.split, args.n, methods, args.out, pairs=args.pairs, seed=args.seed, workers=args.workers,
+                    executor=args.executor, settings=settings, d_thr=args.d_thr)
+    print(Path(args.out, "summary.md").read_text())
+    print(f"wrote {len(rows)} episodes to {args.out}")
+    return 0
+
+
 def cmd_references_generate(args) -> int:
     from references.cli import generate_command
 
@@ -235,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("navigate", help="run one episode on a scene")
     p.add_argument("scene", help="scene JSON file")
-    p.add_argument("--method", default="fixed", help=f"one of: {', '.join(METHODS)}")
+    p.add_argument("--method", default="fixed", help="fixed, grl-snam or a baseline (astar-rigid, pf, cbf, ...)")
     p.add_argument("--no-adapt", action="store_true", help="grl-snam: keep the initial weights (no online adaptation)")
     p.add_argument("--out", required=True)
     _add_settings_args(p)
@@ -252,6 +272,19 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--horizon", type=float, default=None, help="horizon T in s (default: path length / 0.6 m/s)")
     o.add_argument("--out", required=True)
     o.set_defaults(func=cmd_ocp_solve)
+
+    p = sub.add_parser("evaluate", help="methods x split x environments x start-goal pairs")
+    p.add_argument("--split", required=True, help="train, test-id or test-ood")
+    p.add_argument("--n", type=int, required=True, help="environments")
+    p.add_argument("--pairs", type=int, default=50, help="start-goal pairs per environment (paper: 50)")
+    p.add_argument("--methods", required=True, help="comma-separated, e.g. grl-snam,astar-rigid,cbf")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--executor", choices=("process", "ray"), default="process")
+    p.add_argument("--d-thr", type=float, default=0.05, help="grazing threshold on clr_min, m")
+    p.add_argument("--out", required=True)
+    _add_settings_args(p)
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("references", help="PMP-consistent reference data sets")
     rsub = p.add_subparsers(dest="references_command", required=True)

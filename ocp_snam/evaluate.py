@@ -1,0 +1,188 @@
+"""The evaluation harness (subsec:metrics_protocol): methods x split x environments x start-goal pairs.
+
+``evaluate(split, n_envs, methods, out, pairs=50, seed=0, workers=2, executor="process")``:
+
+* scenes: ``scenegen.generate_scenes(split, n_envs * pairs, seed, pairs_per_env=pairs)`` (environment e, pair
+  k depend only on (split, seed, e)), so every method meets the same scenes;
+* one episode per (method, scene), in parallel processes (ocp_snam.parallel); each episode's row is written to
+  ``out/episodes/<method>/<scene id>.json`` atomically, and a rerun skips the rows that exist (resume);
+* ``episodes.csv``: one row per episode with every metric of ``methods.method_metrics`` plus ``grazing``
+  (``min_clearance <= d_thr``) and ``compute_time_s`` (wall seconds of the episode);
+* ``summary.csv`` / ``summary.md``: per method, mean and std of every metric over all episodes, and the same
+  over successful episodes only (the paper's success-only tables);
+* ``dashboard.png`` (fig:exp1_comparison): success rate, SPL distribution, mean path length, the distribution of
+  per-episode minimum clearance, grazing rate, mean compute time per episode;
+* ``paths.png`` (fig:exp1_paths): every method's rollout on one scene (the first with a rigid-infeasible
+  bottleneck, else the first).
+
+``d_thr``: the paper's grazing threshold is 1.5 in its own units; in metres that would flag every episode, so
+the default is 0.05 m (documented in docs/evaluation.md).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .io import atomic_path, write_json
+
+D_THR = 0.05   # m, grazing threshold
+#: the metric columns of episodes.csv after the identifiers, in order
+COLUMNS = ("success", "status", "spl", "detour", "path_length", "L_ref", "L_rigid", "min_clearance",
+           "mean_clearance", "collisions", "barrier_violations", "grazing", "mapping_ratio", "smoothness",
+           "steps", "compute_time_s", "min_scale")
+#: summary columns (numeric means; success and grazing are rates)
+SUMMARY = ("success", "spl", "detour", "path_length", "min_clearance", "mean_clearance", "collisions",
+           "barrier_violations", "grazing", "mapping_ratio", "smoothness", "steps", "compute_time_s")
+
+
+def scene_id(scene) -> str:
+    return f"{scene.split}_env{scene.meta['env_index']:04d}_pair{scene.meta['pair_index']:02d}"
+
+
+def episode_task(method: str, scene_dict: dict, settings, d_thr: float) -> dict:
+    """Run one episode (a picklable task): its row of episodes.csv."""
+    from .methods import method_metrics, runner
+    from .scene import Scene
+    from .simulate import make_model
+
+    scene = Scene.from_dict(scene_dict)
+    model = make_model(scene, settings)
+    ep = runner(method)(scene, settings, model)
+    m = method_metrics(method, ep, scene, settings)
+    row = dict(method=method, scene=scene_id(scene), env=int(scene.meta["env_index"]),
+               pair=int(scene.meta["pair_index"]), split=scene.split)
+    for k in COLUMNS:
+        if k == "grazing":
+            row[k] = bool(m["min_clearance"] <= d_thr)
+        elif k == "compute_time_s":
+            row[k] = float(m["wall_time_s"])
+        else:
+            row[k] = m.get(k, math.nan)
+    return row
+
+
+def evaluate(split: str, n_envs: int, methods, out, pairs: int = 50, seed: int = 0, workers: int = 2,
+             executor: str = "process", settings=None, d_thr: float = D_THR, progress: bool = True,
+             figures: bool = True) -> list[dict]:
+    """Evaluate ``methods`` on ``n_envs`` environments x ``pairs`` start-goal pairs of ``split``; writes the files
+    of the module docstring under ``out`` and returns the episode rows (sorted by method, then scene)."""
+    from tqdm import tqdm
+
+    from .config import Settings
+    from .methods import available
+    from .parallel import check_executor, run_tasks
+    from .scenegen import generate_scenes
+
+    methods = list(methods)
+    unknown = [m for m in methods if m not in available()]
+    if unknown:
+        raise ValueError(f"--methods: unknown {unknown} (available: {', '.join(available())})")
+    if n_envs < 1 or pairs < 1:
+        raise ValueError(f"--n and --pairs must be >= 1, got {n_envs}, {pairs}")
+    check_executor(executor, workers)
+    settings = settings or Settings()
+    out = Path(out)
+    scenes = generate_scenes(split, n_envs * pairs, seed, pairs_per_env=pairs)
+    rows: dict[tuple, dict] = {}
+    todo = {}
+    for m in methods:
+        for sc in scenes:
+            f = out / "episodes" / m / f"{scene_id(sc)}.json"
+            if f.exists():   # written by write_json, which stores NaN as null
+                rows[(m, scene_id(sc))] = {k: math.nan if v is None else v for k, v in json.loads(f.read_text()).items()}
+            else:
+                todo[(m, scene_id(sc))] = (m, sc.to_dict(), settings, d_thr)
+    bar = tqdm(total=len(methods) * len(scenes), initial=len(rows), unit="episode", disable=not progress,
+               desc=f"evaluate {split}")
+
+    def record(key, row):
+        write_json(out / "episodes" / key[0] / f"{key[1]}.json", row)
+        rows[key] = row
+        bar.update(1)
+
+    try:
+        run_tasks(episode_task, todo, workers, executor, record)
+    finally:
+        bar.close()
+    table = [rows[k] for k in sorted(rows, key=lambda k: (methods.index(k[0]), k[1]))]
+    write_csv(out / "episodes.csv", table, ["method", "split", "scene", "env", "pair", *COLUMNS])
+    summ = summarize(table, methods)
+    write_csv(out / "summary.csv", summ, list(summ[0]))
+    with atomic_path(out / "summary.md") as tmp:
+        tmp.write_text(summary_markdown(summ, split, n_envs, pairs, seed, d_thr))
+    write_json(out / "config.json", dict(split=split, n_envs=n_envs, pairs=pairs, seed=seed, methods=methods,
+                                         d_thr=d_thr, workers=workers, executor=executor))
+    if figures:
+        from .plotting import plot_dashboard, plot_paths
+
+        plot_dashboard(table, methods, out / "dashboard.png", title=f"{split}: {n_envs} environments x {pairs} pairs",
+                       d_thr=d_thr)
+        show = next((sc for sc in scenes if not sc.meta.get("rigid_feasible", True)), scenes[0])
+        runs, models = showcase(show, methods, settings)
+        plot_paths(show, runs, out / "paths.png", models)
+    return table
+
+
+def showcase(scene, methods, settings) -> tuple[dict, dict]:
+    """Every method's episode on ``scene`` (in this process), for the qualitative figure: ``({method: (episode,
+    metrics)}, {method: model})``."""
+    from .methods import method_metrics, runner
+    from .simulate import make_model
+
+    runs, models = {}, {}
+    for m in methods:
+        models[m] = make_model(scene, settings)
+        ep = runner(m)(scene, settings, models[m])
+        runs[m] = (ep, method_metrics(m, ep, scene, settings))
+    return runs, models
+
+
+def write_csv(path, rows: list[dict], columns: list[str]) -> None:
+    """``rows`` as CSV with ``columns``, atomically."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+
+
+def summarize(rows: list[dict], methods) -> list[dict]:
+    """Per method, two rows: ``subset = all`` and ``subset = success``, with the mean and std of every
+    :data:`SUMMARY` column (NaN-aware; an empty subset gives NaN) and the episode count."""
+    out = []
+    for m in methods:
+        mine = [r for r in rows if r["method"] == m]
+        for subset, sel in (("all", mine), ("success", [r for r in mine if r["success"]])):
+            row = dict(method=m, subset=subset, n=len(sel))
+            for k in SUMMARY:
+                v = np.array([float(r[k]) for r in sel], float)
+                v = v[np.isfinite(v)]
+                row[f"{k}_mean"] = float(v.mean()) if len(v) else math.nan
+                row[f"{k}_std"] = float(v.std()) if len(v) else math.nan
+            out.append(row)
+    return out
+
+
+def summary_markdown(summ: list[dict], split: str, n_envs: int, pairs: int, seed: int, d_thr: float) -> str:
+    """The aggregate table: mean ± std per method, all episodes then successful ones only."""
+    cols = ("success", "spl", "detour", "path_length", "min_clearance", "collisions", "barrier_violations",
+            "grazing", "mapping_ratio", "compute_time_s")
+    lines = [f"# {split}: {n_envs} environments x {pairs} pairs (seed {seed}); grazing: clr_min <= {d_thr} m", ""]
+    for subset in ("all", "success"):
+        lines += [f"## {'all episodes' if subset == 'all' else 'successful episodes only'}", "",
+                  "| method | n | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]
+        for r in summ:
+            if r["subset"] != subset:
+                continue
+            cells = []
+            for k in cols:
+                mu, sd = r[f"{k}_mean"], r[f"{k}_std"]
+                cells.append("-" if not math.isfinite(mu) else f"{mu:.3g} ± {sd:.2g}")
+            lines.append(f"| {r['method']} | {r['n']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,73 @@
+"""The navigation methods users name (DESIGN.md §3), each a runner ``(scene, settings, model) -> Episode``.
+
+Runners live in the modules of their family and are imported on first use, so that naming a method costs
+nothing until it runs. Every runner drives the same robot model (``simulate.make_model``) through the same
+port-Hamiltonian step: GRL-SNAM and ``fixed`` through their weights, the baselines through the frame port.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+
+#: name -> "module:function" (all runners share one signature)
+RUNNERS = {
+    "fixed": "ocp_snam.methods:run_fixed",
+    "grl-snam": "ocp_snam.methods:run_grl_snam",
+    "astar-rigid": "ocp_snam.planners:run_astar_rigid",
+    "astar-deformable": "ocp_snam.planners:run_astar_deformable",
+    "astar-grid": "ocp_snam.planners:run_astar_grid",
+    "pf": "ocp_snam.local_control:run_pf",
+    "cbf": "ocp_snam.local_control:run_cbf",
+    "dwa": "ocp_snam.local_control:run_dwa",
+}
+
+
+def available() -> tuple[str, ...]:
+    """The methods whose module is present, in registry order."""
+    from importlib.util import find_spec
+
+    return tuple(name for name, ref in RUNNERS.items() if find_spec(ref.split(":")[0]) is not None)
+
+
+def runner(name: str):
+    """The runner of method ``name``; KeyError for an unknown or unavailable one."""
+    if name not in available():
+        raise KeyError(name)
+    mod, fn = RUNNERS[name].split(":")
+    return getattr(import_module(mod), fn)
+
+
+#: methods that read the whole map (their mapping ratio is 1 by definition, subsec:metrics_protocol)
+FULL_MAP = ("fixed", "astar-rigid", "astar-deformable", "astar-grid")
+
+
+def method_metrics(method: str, episode, scene, settings) -> dict:
+    """The metrics.json dictionary of one episode of ``method`` (ocp_snam.metrics.episode_metrics, SPL against
+    rigid A*; a full-map method's mapping ratio is 1)."""
+    from .metrics import episode_metrics, reference_lengths
+
+    L_ref, L_rigid = reference_lengths(scene, settings.ring.s_min)
+    m = episode_metrics(episode, scene, L_ref, L_rigid, settings.sim.d_safe, settings.sim.window_half)
+    m["method"] = method
+    if method in FULL_MAP:
+        m["mapping_ratio"] = 1.0
+    if method == "grl-snam":
+        import numpy as np
+
+        m.update(correction_events=int(np.sum(episode.extras["events"])), replans=int(episode.extras["replans"]),
+                 sensed_obstacles=int(len(episode.extras["sensed"])))
+    return m
+
+
+def run_fixed(scene, settings, model):
+    """Fixed weights, straight-line goal attraction, barriers on the true map (``simulate``)."""
+    from .simulate import simulate
+
+    return simulate(scene, settings=settings, model=model)
+
+
+def run_grl_snam(scene, settings, model, adapt=None):
+    """The online GRL-SNAM loop (fixed initial weights; ``adapt`` overrides ``online.adapt``)."""
+    from .online import navigate
+
+    return navigate(scene, settings=settings, model=model, adapt=adapt)
