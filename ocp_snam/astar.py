@@ -16,7 +16,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .gridmap import HALF_DIAG, clearance_field, free_mask, segment_clearance, segment_disc_clearance
+from .gridmap import HALF_DIAG, clearance_field, fan_clearance, free_mask, segment_clearance
 from .scene import Scene
 
 SQRT2 = math.sqrt(2.0)
@@ -198,12 +198,8 @@ def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "con
     def ok(a: np.ndarray, b: np.ndarray) -> bool:
         return segment_clearance(scene, a, b) >= thr
 
-    def many(a: np.ndarray, B: np.ndarray) -> np.ndarray:   # segment_clearance for a fan of segments
-        ws = scene.workspace
-        c = np.minimum(ws.boundary_distance(a), ws.boundary_distance(B))
-        if len(scene.obstacles):
-            c = np.minimum(c, segment_disc_clearance(np.broadcast_to(a, B.shape), B, scene.obstacles))
-        return c >= thr
+    def many(a: np.ndarray, B: np.ndarray) -> np.ndarray:
+        return fan_clearance(scene, a, B) >= thr
 
     if mode == "conservative" and not (ok(pts[0], pts[1]) and ok(pts[-2], pts[-1])):
         return None

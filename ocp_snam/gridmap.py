@@ -141,6 +141,17 @@ def segment_clearance(scene: Scene, a, b) -> float:
     return c
 
 
+def fan_clearance(scene: Scene, a, B) -> np.ndarray:
+    """(k,) exact clearance (m) of the segments from ``a`` (2,) to each row of ``B`` (k, 2): the
+    :func:`segment_clearance` of a fan of segments in one vectorised call."""
+    ws = scene.workspace
+    B = np.asarray(B, float)
+    c = np.minimum(ws.boundary_distance(np.asarray(a, float)), ws.boundary_distance(B))
+    if len(scene.obstacles):
+        c = np.minimum(c, segment_disc_clearance(np.broadcast_to(a, B.shape), B, scene.obstacles))
+    return c
+
+
 def segment_disc_clearance(a, b, discs: np.ndarray) -> np.ndarray:
     """(n,) exact minimum clearance (m) of each segment ``a_k -> b_k`` (``a, b``: (n, 2) or (2,)) to the discs
     (C, >= 3) rows ``(x, y, r, ...)``: the point-segment distance from each centre minus its radius."""

@@ -169,7 +169,7 @@ def test_vectorised_string_pulling_keeps_the_same_points():
     """``shortcut`` with the fan test ``segments_ok`` keeps exactly the points of the one-segment-at-a-time test,
     on the A* cells of a cluttered generated scene."""
     from ocp_snam.astar import shortcut
-    from ocp_snam.gridmap import segment_disc_clearance
+    from ocp_snam.gridmap import fan_clearance
     from ocp_snam.scenegen import generate_scenes
 
     sc = generate_scenes("train", 1, seed=3)[0]
@@ -182,10 +182,7 @@ def test_vectorised_string_pulling_keeps_the_same_points():
         return segment_clearance(sc, a, b) >= r
 
     def fan(a, B):
-        ws = sc.workspace
-        c = np.minimum(np.minimum(ws.boundary_distance(a), ws.boundary_distance(B)),
-                       segment_disc_clearance(np.broadcast_to(a, B.shape), B, sc.obstacles))
-        return c >= r
+        return fan_clearance(sc, a, B) >= r
 
     slow = shortcut(pts, one)
     assert 2 < len(slow) < len(pts) // 4
