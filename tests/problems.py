@@ -125,3 +125,26 @@ def ten_obstacle_stage_ocp(seed: int = 0):
     ref = OCPSolver(ocp, "hard").solve(p, xg, ug)
     assert ref.success, ref.stats
     return ocp, p, xg, ug, ref, obs, rr
+
+
+def box_distance(points: np.ndarray, centres: np.ndarray, half: float) -> np.ndarray:
+    """(n,) distance of each point to the union of the closed squares of half side ``half`` at ``centres``."""
+    out = np.full(len(points), np.inf)
+    for c in centres:
+        dx = np.maximum(np.abs(points[:, 0] - c[0]) - half, 0.0)
+        dy = np.maximum(np.abs(points[:, 1] - c[1]) - half, 0.0)
+        out = np.minimum(out, np.hypot(dx, dy))
+    return out
+
+
+def unseen_disc(scene: Scene, centres: np.ndarray, half: float, r: float = 0.3) -> np.ndarray:
+    """An obstacle row ``(x, y, r, 1)`` inside the workspace as far as possible from every sensing window
+    (squares of half side ``half`` at ``centres`` (n, 2)); asserts it is more than ``r + 0.5`` m away."""
+    ws = scene.workspace
+    g = np.arange(ws.xmin + r, ws.xmax - r + 1e-9, 0.05)
+    X, Y = np.meshgrid(g, g)
+    cand = np.c_[X.ravel(), Y.ravel()]
+    dist = box_distance(cand, centres, half)
+    k = int(np.argmax(dist))
+    assert dist[k] > r + 0.5, "no point lies far outside every window"
+    return np.array([cand[k, 0], cand[k, 1], r, 1.0])

@@ -9,7 +9,7 @@ from ocp_snam.online import navigate
 from ocp_snam.scene import Scene
 from ocp_snam.scenegen import generate_scenes
 from ocp_snam.sensing import WindowSensor, wall_discs, window_hits
-from tests.problems import open_scene, squeeze_scene, with_obstacles
+from tests.problems import open_scene, squeeze_scene, unseen_disc, with_obstacles
 
 SET = Settings()
 HALF = SET.sim.window_half
@@ -41,16 +41,6 @@ def assert_same_episode(a, b):
     assert a.extras["replans"] == b.extras["replans"]
 
 
-def box_distance(points: np.ndarray, centres: np.ndarray, half: float) -> np.ndarray:
-    """(n,) distance of each point to the union of the closed squares of half side ``half`` at ``centres``."""
-    out = np.full(len(points), np.inf)
-    for c in centres:
-        dx = np.maximum(np.abs(points[:, 0] - c[0]) - half, 0.0)
-        dy = np.maximum(np.abs(points[:, 1] - c[1]) - half, 0.0)
-        out = np.minimum(out, np.hypot(dx, dy))
-    return out
-
-
 def sensing_steps(ep, settings: Settings) -> list[int]:
     """The steps at which the navigator queried the sensor: every T_y steps, and whenever the robot was within
     eps_goal of the exit it was heading for (the exit of the previous step; the goal at n = 0)."""
@@ -67,15 +57,7 @@ def sensing_steps(ep, settings: Settings) -> list[int]:
 def test_the_navigator_never_reads_the_true_map_beyond_its_windows(scene, episode):
     """An obstacle that no sensing window ever reaches changes nothing, bit for bit."""
     centres = episode.q[:, :2]                    # every state's window: a superset of the ones sensed
-    ws = scene.workspace
-    r = 0.3
-    g = np.arange(ws.xmin + r, ws.xmax - r + 1e-9, 0.05)
-    X, Y = np.meshgrid(g, g)
-    cand = np.c_[X.ravel(), Y.ravel()]
-    dist = box_distance(cand, centres, HALF)
-    k = int(np.argmax(dist))
-    assert dist[k] > r + 0.5                      # far outside every window
-    extra = np.array([cand[k, 0], cand[k, 1], r, 1.0])
+    extra = unseen_disc(scene, centres, HALF)     # far outside every window
     assert not window_hits(extra[None], centres[0], HALF)[0]
     assert not np.any([window_hits(extra[None], c, HALF)[0] for c in centres])
     plus = with_obstacles(scene, [extra])

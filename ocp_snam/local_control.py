@@ -1,0 +1,404 @@
+"""Classical stagewise local controllers for the ring task: PF, CBF (OSQP) and DWA (subsubsec:baselines_ring).
+
+All three share :class:`StagewiseController`, which gives them the same information and the same robot as
+GRL-SNAM's online loop (:mod:`ocp_snam.online`):
+
+* **Sensing.** The true map lives only in a :class:`~ocp_snam.sensing.WindowSensor`. Every ``T_y`` steps (and
+  whenever the centre is within ``eps_goal`` of its exit) the window ``W(c)`` is sensed, the
+  :class:`~ocp_snam.sensing.SensedMap` grows (the known workspace walls, as large tangent discs, come first,
+  as in the online loop) and the :class:`~ocp_snam.stages.StageManager` updates the stage and its exit
+  ``g_t``, which is the controllers' local goal. The controllers read nothing else of the world.
+* **Robot.** Each controller is a :class:`~ocp_snam.policy.WeightPolicy` run by :func:`ocp_snam.simulate.simulate`
+  on the same port-Hamiltonian ring: it returns ``Weights(beta=0, alpha=0, lam=settings.weights.lam,
+  mu=settings.weights.mu, u_f)``. With ``beta = alpha = 0`` there are no goal or barrier forces; ``lam`` keeps
+  the ring's bulk energy, so its scale follows its own clearance-dependent target; the frame is driven by the
+  port force alone.
+* **Velocity to port force.** The frame's momentum obeys ``p+ = p - tau (grad_c R + mu M_o^-1 p - u_f)``, i.e.
+  ``M_o dv/dt = -mu v + u_f - grad_c R`` with ``v = p_c / M_o``. A controller produces a desired frame velocity
+  ``v_des`` (m/s); the base turns it into the acceleration command ``a = clip(k_v (v_des - v), a_max)`` (m/s^2,
+  norm-clipped) and the port force ``u_f = mu v + M_o a`` (N; the damping force is ``mu M_o^-1 p = mu v``, so
+  the feed-forward is ``mu v``, not ``mu M_o v``): the damping is cancelled feed-forward, so the
+  frame is a double integrator with bounded acceleration (up to the bulk energy's small frame coupling), and at
+  steady state ``u_f = mu v_des``. ``|u_f| <= mu v_max + M_o a_max`` follows (and is enforced by a clip).
+
+Runners :func:`run_pf`, :func:`run_cbf`, :func:`run_dwa` (``(scene, settings, model) -> Episode``) build a
+controller, call ``simulate`` with it and its ``known_obstacles`` callback, and put the controller's per-step
+records (exit, stage, v_des, acceleration; CBF statuses and fallbacks; DWA admissible counts) into
+``episode.extras``. Nothing here is random (DWA samples a deterministic grid).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from .cbf import CbfQP
+from .config import Settings
+from .policy import Context, Weights
+from .scene import Scene
+from .sensing import SensedMap, WindowSensor, wall_discs
+from .simulate import Episode, make_model, simulate
+from .stages import StageManager
+
+
+@dataclass(frozen=True)
+class LocalControlSettings:
+    """Gains and limits of the classical local controllers (ours; the paper gives none). Units: m, s, N."""
+
+    v_max: float = 0.8          # m/s, speed limit (OnlineSettings.v_max)
+    a_max: float = 2.0          # m/s^2, acceleration limit of the frame command
+    k_v: float = 8.0            # 1/s, velocity-tracking gain (tau k_v = 0.24 < 1: stable discrete tracking)
+    slow_radius: float = 0.6    # m, nominal speed ramps down linearly within this of the final goal
+    reach: float = 1.0          # m, obstacles with ring clearance above this are ignored (window half side)
+    # PF
+    k_att: float = 1.5          # 1/s, attraction gain (v = k_att e, saturated at v_max)
+    k_rep: float = 0.02         # m^3/s, repulsion gain of k_rep (1/d - 1/d0) / d^2
+    d0: float = 0.35            # m, repulsion influence distance
+    # CBF
+    gamma: float = 2.0          # 1/s, class-K gain of dh/dt + gamma h >= 0
+    d_safe: float = 0.02        # m, barrier offset h = d - d_safe (SimSettings.d_safe)
+    m_max: int = 12             # fixed number of barrier rows in the QP (nearest obstacles first)
+    # DWA
+    window_T: float = 0.25      # s, dynamic window: reachable velocities v0 +- a_max window_T
+    n_grid: int = 9             # samples per axis of the (v_x, v_y) window
+    horizon: float = 1.0        # s, constant-velocity rollout
+    n_roll: int = 10            # rollout points
+    w_goal: float = 1.0         # weight of progress to the exit (normalised by v_max horizon)
+    w_speed: float = 0.2        # weight of |v| / v_max
+    w_clear: float = 0.3        # weight of min(clearance, clear_cap) / clear_cap
+    clear_cap: float = 0.5      # m
+    w_stage: float = 2.0        # 1/m, penalty per metre the rollout end lies outside the active stage
+
+
+# ----------------------------------------------------------------------------- geometry
+
+def barrier_rows(model, q, obstacles: np.ndarray, reach: float):
+    """Per-obstacle clearance and its derivatives for the obstacles that may be within ``reach`` (m).
+
+    Returns ``(idx (m,), d (m,), n (m, 2), g_s (m,))``: indices into ``obstacles`` (C, 4), the clearance
+    ``d_i = min_j |X_j - c_i| - r_i`` (m), its gradient in the centre ``n_i`` (the unit vector from the obstacle
+    centre to the nearest boundary sample) and in the scale ``g_s,i = n_i . X0_j*`` (m), so that
+    ``dd_i/dt = n_i^T c_dot + g_s,i s_dot`` (a.e.). For a point agent ``g_s = 0``. Sorted by ``d``.
+    """
+    obs = np.asarray(obstacles, float).reshape(-1, 4)
+    if len(obs) == 0:
+        return np.zeros(0, int), np.zeros(0), np.zeros((0, 2)), np.zeros(0)
+    c = np.asarray(q[:2], float)
+    rel = c[None, :] - obs[:, :2]
+    dc = np.hypot(rel[:, 0], rel[:, 1])
+    if model.nq == 3:
+        s = float(q[2])
+        lower = dc - obs[:, 2] - s * model.geom.rho_max       # no sample is nearer than this
+        idx = np.flatnonzero(lower <= reach)
+        if len(idx) == 0:
+            return idx, np.zeros(0), np.zeros((0, 2)), np.zeros(0)
+        X0 = model.geom.X0                                     # (K, 2)
+        diff = (c + s * X0)[:, None, :] - obs[idx, None, :2].transpose(1, 0, 2)   # (K, m, 2)
+        dist = np.hypot(diff[..., 0], diff[..., 1])
+        j = dist.argmin(axis=0)
+        cols = np.arange(len(idx))
+        dj = dist[j, cols]
+        n = diff[j, cols] / np.maximum(dj, 1e-12)[:, None]
+        d = dj - obs[idx, 2]
+        g_s = np.einsum("ij,ij->i", n, X0[j])
+    else:
+        d_all = dc - obs[:, 2] - model.r_robot
+        idx = np.flatnonzero(d_all <= reach)
+        d = d_all[idx]
+        n = rel[idx] / np.maximum(dc[idx], 1e-12)[:, None]
+        g_s = np.zeros(len(idx))
+    order = np.argsort(d, kind="stable")
+    return idx[order], d[order], n[order], g_s[order]
+
+
+def _clip_norm(x: np.ndarray, r: float) -> np.ndarray:
+    nrm = math.hypot(float(x[0]), float(x[1]))
+    return x * (r / nrm) if nrm > r else x
+
+
+# ----------------------------------------------------------------------------- the shared base
+
+class StagewiseController:
+    """Stagewise sensing, stage exits and the velocity-to-port conversion shared by PF, CBF and DWA.
+
+    Use as ``simulate(scene, policy=ctrl, settings=settings, known_obstacles=ctrl.known_obstacles, model=model)``.
+    Subclasses implement :meth:`desired_velocity`. :attr:`log` holds one record per policy call (one per row
+    of the episode), :meth:`extras` turns them into arrays.
+    """
+
+    name = "stagewise"
+    clip_velocity = True    # clip v_des to |v| <= v_max (the CBF's QP already bounds it and must not be clipped)
+
+    def __init__(self, scene: Scene, settings: Settings, model, params: LocalControlSettings | None = None):
+        self.settings, self.model = settings, model
+        self.params = params or LocalControlSettings()
+        self.goal = np.asarray(scene.goal, float)
+        self.workspace = scene.workspace
+        self.sensor = WindowSensor(scene.obstacles, settings.sim.window_half)   # the only door to the map
+        self.known = SensedMap(wall_discs(scene.workspace) if settings.sim.wall_barrier else None)
+        r = model.r_robot if model.nq == 2 else model.geom.rho_max
+        r_pass = r if model.nq == 2 else settings.ring.s_min * r
+        self.r_rest, self.r_pass = r, r_pass
+        self.stages = StageManager(scene.workspace, self.goal, r_pass, r, settings.stages)
+        self.m_o = float(model.mass[0])
+        self.exit = self.goal.copy()
+        self.stage = -1
+        self.log: list[dict] = []
+
+    # ---- the environment-facing callback: the sensed map E_n
+    def known_obstacles(self, n: int, q: np.ndarray) -> np.ndarray:
+        """Sense (every ``T_y`` steps, or at the exit), update the stage exit, and return E_n (C, 4)."""
+        near_exit = math.hypot(float(q[0] - self.exit[0]), float(q[1] - self.exit[1])) < self.settings.sim.eps_goal
+        if n % self.settings.online.T_y == 0 or near_exit:
+            self.known.update(self.sensor.sense(q[:2]))
+            sig = self.stages.update(q[:2], self.known.revealed, self.known.version)
+            self.exit, self.stage = sig.exit, sig.index
+        return self.known.obstacles
+
+    # ---- the policy
+    def nominal_velocity(self, c: np.ndarray) -> np.ndarray:
+        """Straight to the exit at ``v_max`` (m/s), slowing linearly within ``slow_radius`` of the final goal."""
+        e = self.exit - c
+        dist = math.hypot(float(e[0]), float(e[1]))
+        if dist < 1e-9:
+            return np.zeros(2)
+        final = bool(np.array_equal(self.exit, self.goal))
+        speed = self.params.v_max * (min(1.0, dist / self.params.slow_radius) if final else 1.0)
+        return e * (speed / dist)
+
+    def desired_velocity(self, ctx: Context, v: np.ndarray, rec: dict) -> np.ndarray:
+        """The controller's desired frame velocity (2,) m/s; may add entries to ``rec``."""
+        raise NotImplementedError
+
+    def port_force(self, v: np.ndarray, v_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(u_f (2,) N, a (2,) m/s^2)``: ``a = clip(k_v (v_des - v), a_max)``, ``u_f = mu v + M_o a``."""
+        P = self.params
+        a = _clip_norm(P.k_v * (v_des - v), P.a_max)
+        mu = self.settings.weights.mu
+        u = _clip_norm(mu * v + self.m_o * a, mu * P.v_max + self.m_o * P.a_max)
+        return u, a
+
+    def __call__(self, ctx: Context) -> Weights:
+        v = np.asarray(ctx.p[:2], float) / self.m_o
+        rec: dict = {}
+        v_des = np.asarray(self.desired_velocity(ctx, v, rec), float)
+        if self.clip_velocity:
+            v_des = _clip_norm(v_des, self.params.v_max)
+        u_f, a = self.port_force(v, v_des)
+        rec.update(exit=self.exit.copy(), stage=self.stage, v_des=v_des, a=a)
+        self.log.append(rec)
+        w = self.settings.weights
+        return Weights(0.0, w.lam, np.zeros(len(ctx.obstacles)), w.mu, u_f)
+
+    def extras(self) -> dict:
+        """Per-row arrays (``exit`` (N+1, 2), ``stage``, ``v_des`` (N+1, 2), ``a``) and the sensing books."""
+        out = {k: np.array([r[k] for r in self.log]) for k in ("exit", "stage", "v_des", "a")}
+        out.update(method=self.name, replans=self.stages.replans, sensed=self.known.revealed.copy(),
+                   n_prior=self.known.n_prior, path=self.stages.path.copy())
+        return out
+
+
+# ----------------------------------------------------------------------------- PF
+
+class PotentialField(StagewiseController):
+    """Potential fields, staged: ``v_des = k_att e`` (saturated at ``v_max``, ``e`` = exit - centre) plus
+    ``sum_i k_rep (1/d_i - 1/d0) / d_i^2 n_i`` over sensed obstacles with ring clearance ``d_i < d0``.
+
+    The repulsion is the negative gradient of ``k_rep/2 (1/d - 1/d0)^2`` in the centre (``n_i`` = grad d_i).
+    The stage boundaries that repel are the workspace walls, which are in the sensed map as tangent discs
+    (:func:`~ocp_snam.sensing.wall_discs`); the edges between stages are not repulsive, since the exit lies on
+    them and the stage manager hands the robot over there."""
+
+    name = "pf"
+
+    def desired_velocity(self, ctx: Context, v: np.ndarray, rec: dict) -> np.ndarray:
+        P = self.params
+        c = np.asarray(ctx.q[:2], float)
+        e = self.exit - c
+        v_att = _clip_norm(P.k_att * e, P.v_max)
+        if np.array_equal(self.exit, self.goal):
+            v_att = _clip_norm(v_att, float(np.hypot(*self.nominal_velocity(c))))
+        _, d, n, _ = barrier_rows(self.model, ctx.q, ctx.obstacles, P.d0)
+        act = d < P.d0
+        dd = np.maximum(d[act], 1e-3)       # floor: a penetrating sample must not flip or blow up the push
+        v_rep = ((P.k_rep * (1.0 / dd - 1.0 / P.d0) / dd**2)[:, None] * n[act]).sum(axis=0)
+        rec["n_repel"] = int(act.sum())
+        return v_att + v_rep
+
+
+# ----------------------------------------------------------------------------- CBF
+
+class CbfFilter(StagewiseController):
+    """Nominal control to the exit filtered by the CBF QP of :mod:`ocp_snam.cbf`, solved with OSQP.
+
+    Barriers ``h_i = d_i - d_safe`` for the ``m_max`` nearest sensed obstacles with ``d_i <= reach``; the
+    constraint ``dh_i/dt + gamma h_i >= 0`` in the commanded frame velocity is
+    ``n_i^T v >= -gamma h_i - g_s,i s_dot`` (the ring's measured scale rate ``s_dot = p_s / M_s`` is drift the
+    controller does not command); the speed limit is the octagon of :mod:`ocp_snam.cbf`. The constraint holds
+    on the commanded velocity (applied unclipped); the frame tracks it within
+    ``a_max`` (one step lag), which ``d_safe`` absorbs.
+
+    **Fallback** when OSQP's status is not ``"solved"`` (infeasible when the robot is already inside ``d_safe``
+    of obstacles on opposite sides, inaccurate, iteration limit): brake, ``v_des = 0``. Stopping is the one
+    command whose safety does not depend on the QP; the ring's bulk dynamics keep shrinking it meanwhile.
+    The number of fallbacks and a count of OSQP statuses go to the episode's extras.
+    """
+
+    name = "cbf"
+    clip_velocity = False   # the QP's speed octagon keeps |v| <= v_max; a clip could break a barrier row
+
+    def __init__(self, scene, settings, model, params=None):
+        super().__init__(scene, settings, model, params)
+        self.qp = CbfQP(self.params.m_max, self.params.v_max)
+        self.statuses: Counter = Counter()
+        self.fallbacks = 0
+
+    def constraints(self, q, p, obstacles) -> tuple[np.ndarray, np.ndarray]:
+        """The barrier rows ``(N (m, 2), lb (m,))`` at state ``(q, p)`` for the sensed ``obstacles``."""
+        P = self.params
+        _, d, n, g_s = barrier_rows(self.model, q, obstacles, P.reach)
+        d, n, g_s = d[: P.m_max], n[: P.m_max], g_s[: P.m_max]
+        s_dot = float(p[2]) / float(self.model.mass[2]) if self.model.nq == 3 else 0.0
+        return n, -P.gamma * (d - P.d_safe) - g_s * s_dot
+
+    def desired_velocity(self, ctx: Context, v: np.ndarray, rec: dict) -> np.ndarray:
+        v_nom = self.nominal_velocity(np.asarray(ctx.q[:2], float))
+        N, lb = self.constraints(ctx.q, ctx.p, ctx.obstacles)
+        sol = self.qp.solve(v_nom, N, lb)
+        self.statuses[sol.status] += 1
+        rec.update(status=sol.status, solved=sol.solved, iters=sol.iters, n_rows=len(N),
+                   min_slack=float((N @ sol.v - lb).min()) if (sol.solved and len(N)) else math.nan)
+        if not sol.solved:
+            self.fallbacks += 1
+            return np.zeros(2)
+        return sol.v
+
+    def extras(self) -> dict:
+        out = super().extras()
+        out.update(qp_status=dict(self.statuses), fallbacks=self.fallbacks,
+                   qp_solved=np.array([r["solved"] for r in self.log]),
+                   qp_iters=np.array([r["iters"] for r in self.log]),
+                   qp_rows=np.array([r["n_rows"] for r in self.log]),
+                   qp_min_slack=np.array([r["min_slack"] for r in self.log]))
+        return out
+
+
+# ----------------------------------------------------------------------------- DWA
+
+class DynamicWindow(StagewiseController):
+    """Dynamic window approach, staged, for the holonomic frame (the paper's ``(v, omega)`` pairs become
+    ``(v_x, v_y)``: the ring's heading carries no energy and no constraint): sample on an ``n_grid^2`` grid of
+    the window ``v0 +- a_max window_T`` (scaled into ``|v| <= v_max``; the window's point nearest rest is
+    added as a braking sample), roll each out at constant velocity for ``horizon`` s, and score
+
+        J = w_goal progress / (v_max horizon) + w_speed |v| / v_max + w_clear min(clr, cap) / cap - w_stage out
+
+    ``progress``: decrease of the distance to the exit; ``clr``: the smallest clearance along the rollout of a
+    disc of the ring's current radius ``s rho_max`` to the sensed obstacles; ``out``: how far (m) the rollout's
+    end lies outside the active stage. A sample is admissible if the disc of the smallest admissible ring
+    (``s_min r``), ``clr_min``, keeps ``d_safe`` along the rollout and ``|v| <= sqrt(2 a_max (clr_min - d_safe))``
+    (it can still stop). With none admissible the robot brakes (counted in the extras).
+    """
+
+    name = "dwa"
+
+    def __init__(self, scene, settings, model, params=None):
+        super().__init__(scene, settings, model, params)
+        self.no_admissible = 0
+        g = np.linspace(-1.0, 1.0, self.params.n_grid)
+        self._grid = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)              # (n^2, 2) unit window
+        self._t = np.linspace(self.params.horizon / self.params.n_roll, self.params.horizon, self.params.n_roll)
+
+    def candidates(self, v0: np.ndarray) -> np.ndarray:
+        """(n, 2) velocity samples in the dynamic window around ``v0`` (m/s)."""
+        P = self.params
+        V = v0[None, :] + P.a_max * P.window_T * self._grid
+        sp = np.hypot(V[:, 0], V[:, 1])
+        V = V * np.minimum(1.0, P.v_max / np.maximum(sp, 1e-12))[:, None]
+        # the window's sample nearest rest (for braking); (0, 0) itself if it is reachable
+        brake = _clip_norm(-v0, P.a_max * P.window_T) + v0
+        return np.vstack([V, brake[None]])
+
+    def desired_velocity(self, ctx: Context, v: np.ndarray, rec: dict) -> np.ndarray:
+        P = self.params
+        q = ctx.q
+        c = np.asarray(q[:2], float)
+        V = self.candidates(v)
+        X = c[None, None, :] + V[:, None, :] * self._t[None, :, None]               # (n, T, 2)
+        s = float(q[2]) if self.model.nq == 3 else 1.0
+        r_now = s * self.r_rest
+        r_min = self.r_pass
+        obs = ctx.obstacles
+        if len(obs):
+            dc = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
+            o = obs[dc <= P.v_max * P.horizon + r_now + P.reach]
+        else:
+            o = obs
+        if len(o):
+            gap = np.hypot(X[..., None, 0] - o[:, 0], X[..., None, 1] - o[:, 1]) - o[:, 2]   # (n, T, m)
+            gap = np.minimum(gap.min(axis=2).min(axis=1),
+                             (np.hypot(c[0] - o[:, 0], c[1] - o[:, 1]) - o[:, 2]).min())
+        else:
+            gap = np.full(len(V), np.inf)
+        clr_now, clr_min = gap - r_now, gap - r_min
+        speed = np.hypot(V[:, 0], V[:, 1])
+        ok = (clr_min >= P.d_safe) & (speed <= np.sqrt(2.0 * P.a_max * np.maximum(clr_min - P.d_safe, 0.0)) + 1e-9)
+        d0 = math.hypot(*(self.exit - c))
+        end = X[:, -1]
+        progress = d0 - np.hypot(end[:, 0] - self.exit[0], end[:, 1] - self.exit[1])
+        if self.stage >= 0:
+            out = np.maximum(-tile_depth_many(self.stages.tiles[self.stage], end), 0.0)
+        else:
+            out = np.zeros(len(V))
+        J = (P.w_goal * progress / (P.v_max * P.horizon) + P.w_speed * speed / P.v_max
+             + P.w_clear * np.minimum(np.maximum(clr_now, 0.0), P.clear_cap) / P.clear_cap - P.w_stage * out)
+        rec["n_admissible"] = int(ok.sum())
+        if not ok.any():
+            self.no_admissible += 1
+            return np.zeros(2)
+        J = np.where(ok, J, -np.inf)
+        return V[int(np.argmax(J))]
+
+    def extras(self) -> dict:
+        out = super().extras()
+        out.update(no_admissible=self.no_admissible, n_admissible=np.array([r["n_admissible"] for r in self.log]))
+        return out
+
+
+def tile_depth_many(tile: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(n,) signed distance (m) of points ``pts`` (n, 2) to one tile's border ``(xmin, xmax, ymin, ymax)``."""
+    return np.minimum.reduce([pts[:, 0] - tile[0], tile[1] - pts[:, 0], pts[:, 1] - tile[2], tile[3] - pts[:, 1]])
+
+
+# ----------------------------------------------------------------------------- runners
+
+def run_controller(cls, scene: Scene, settings: Settings | None = None, model=None,
+                   params: LocalControlSettings | None = None) -> Episode:
+    """Run one episode of ``scene`` under controller class ``cls``; extras hold its records."""
+    settings = settings or Settings()
+    model = model or make_model(scene, settings)
+    ctrl = cls(scene, settings, model, params)
+    ep = simulate(scene, policy=ctrl, settings=settings, known_obstacles=ctrl.known_obstacles, model=model)
+    ep.extras.update(ctrl.extras())
+    return ep
+
+
+def run_pf(scene: Scene, settings: Settings | None = None, model=None, *, params: LocalControlSettings | None = None) -> Episode:
+    """Staged potential fields on ``scene`` (:class:`PotentialField`)."""
+    return run_controller(PotentialField, scene, settings, model, params)
+
+
+def run_cbf(scene: Scene, settings: Settings | None = None, model=None, *, params: LocalControlSettings | None = None) -> Episode:
+    """Staged CBF-QP safety filter on ``scene`` (:class:`CbfFilter`); extras: ``fallbacks``, ``qp_status``."""
+    return run_controller(CbfFilter, scene, settings, model, params)
+
+
+def run_dwa(scene: Scene, settings: Settings | None = None, model=None, *, params: LocalControlSettings | None = None) -> Episode:
+    """Staged dynamic window approach on ``scene`` (:class:`DynamicWindow`); extras: ``no_admissible``."""
+    return run_controller(DynamicWindow, scene, settings, model, params)
+
+
+RUNNERS = {"pf": run_pf, "cbf": run_cbf, "dwa": run_dwa}
