@@ -87,3 +87,18 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(argv, field, tmp_pat
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"error: {field}:")
     assert not out.exists()
+
+
+def test_ray_executor_gives_the_same_rows(run, tmp_path):
+    """The same episodes on a local Ray cluster (ocp_snam.parallel) give the same rows as one process."""
+    pytest.importorskip("ray")
+    from ocp_snam.evaluate import evaluate
+
+    rows = evaluate("test-id", 1, ["fixed", "grl-snam"], tmp_path, pairs=2, workers=2, executor="ray",
+                    progress=False, figures=False)
+    ref = {(r["method"], r["scene"]): r for r in _rows(run / "episodes.csv")}
+    assert len(rows) == len(ref) == 4
+    for r in rows:
+        old = ref[(r["method"], r["scene"])]
+        for k in ("status", "spl", "path_length", "min_clearance", "steps"):
+            assert str(r[k]) == old[k], k
