@@ -20,6 +20,13 @@ def _settings(args):
     return build(getattr(args, "config", None), getattr(args, "set", None) or [])
 
 
+def _add_parallel_args(p):
+    from .parallel import EXECUTORS
+
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--executor", choices=EXECUTORS, default="process", help="a spawn process pool, or Ray")
+
+
 def _add_settings_args(p):
     p.add_argument("--config", help="JSON/YAML settings file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a setting, e.g. sim.tau=0.02")
@@ -279,8 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pairs", type=int, default=50, help="start-goal pairs per environment (paper: 50)")
     p.add_argument("--methods", required=True, help="comma-separated, e.g. grl-snam,astar-rigid,cbf")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--executor", choices=("process", "ray"), default="process")
+    _add_parallel_args(p)
     p.add_argument("--d-thr", type=float, default=0.05, help="grazing threshold on clr_min, m")
     p.add_argument("--out", required=True)
     _add_settings_args(p)
@@ -291,8 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = rsub.add_parser("generate", help="sample stage problems from scenes, solve and certify them, store HDF5")
     r.add_argument("--scenes", required=True, help="directory of scene JSON files")
     r.add_argument("--out", required=True, help="output HDF5 file")
-    r.add_argument("--workers", type=int, default=2)
-    r.add_argument("--executor", choices=("process", "ray"), default="process")
+    _add_parallel_args(r)
     r.add_argument("--resume", action="store_true", help="keep the stages already in --out")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--per-scene", type=int, default=4, help="stage problems sampled per scene")

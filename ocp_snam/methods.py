@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from importlib import import_module
 
+import numpy as np
+
 #: name -> "module:function" (all runners share one signature)
 RUNNERS = {
     "fixed": "ocp_snam.methods:run_fixed",
@@ -52,8 +54,6 @@ def method_metrics(method: str, episode, scene, settings) -> dict:
     if method in FULL_MAP:
         m["mapping_ratio"] = 1.0
     if method == "grl-snam":
-        import numpy as np
-
         m.update(correction_events=int(np.sum(episode.extras["events"])), replans=int(episode.extras["replans"]),
                  sensed_obstacles=int(len(episode.extras["sensed"])))
     return m

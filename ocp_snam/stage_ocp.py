@@ -206,14 +206,25 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rad
     path = shortest_path(sc, rad, h)
     if path is None:
         raise ValueError(f"no detour for a disc of radius {rad} between {start[:2]} and {target}")
-    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(path.xy, axis=0), axis=1))]
-    s = np.linspace(0.0, arc[-1], N + 1)
-    x = np.c_[np.interp(s, arc, path.xy[:, 0]), np.interp(s, arc, path.xy[:, 1])]
+    arc = arc_lengths(path.xy)
+    x = resample(path.xy, arc, 0.0, arc[-1], N + 1)
     if is_ring:
         sc_ = scale_guess(np.minimum(sc.point_clearance(x), workspace.boundary_distance(x)), radius, g, margin)
         sc_[0] = start[2]
         x = np.c_[x, sc_]
     return x, np.diff(x, axis=0) / (T / N)
+
+
+def arc_lengths(xy: np.ndarray) -> np.ndarray:
+    """(n,) cumulative arc length (m) at the vertices of a polyline ``xy`` (n, 2), starting at 0."""
+    return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+
+
+def resample(xy: np.ndarray, arc: np.ndarray, a: float, b: float, n: int) -> np.ndarray:
+    """(n, 2) points equally spaced in arc length from ``a`` to ``b`` (m) along the polyline ``xy`` (m, 2)
+    whose vertex arc lengths are ``arc`` (:func:`arc_lengths`)."""
+    s = np.linspace(a, b, n)
+    return np.c_[np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1])]
 
 
 def scale_guess(clearance: np.ndarray, r_robot: float, ring: RingSettings, margin: float = 0.05) -> np.ndarray:

@@ -22,7 +22,7 @@ import numpy as np
 
 from ocp_snam.config import RingSettings
 from ocp_snam.scene import Scene, Workspace
-from ocp_snam.stage_ocp import GUESS_MARGINS, StageLayout, scale_guess, stage_params
+from ocp_snam.stage_ocp import GUESS_MARGINS, StageLayout, arc_lengths, resample, scale_guess, stage_params
 
 PAD = 50.0      # m, how far outside the stage box padding discs sit
 
@@ -55,11 +55,6 @@ class StageProblem:
         return stage_params(self.start, self.target, self.obstacles, self.r_robot, self.box)
 
 
-def _chunk(xy: np.ndarray, arc: np.ndarray, a: float, b: float, n: int) -> np.ndarray:
-    s = np.linspace(a, b, n)
-    return np.c_[np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1])]
-
-
 def _path_distance(points: np.ndarray, discs: np.ndarray) -> np.ndarray:
     """(C,) distance from each disc's surface to a dense polyline ``points`` (n, 2)."""
     d = np.linalg.norm(points[:, None, :] - discs[None, :, :2], axis=2) - discs[None, :, 2]
@@ -87,16 +82,16 @@ def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: 
     else:
         return [], f"no A* path for a disc of radius {base + GUESS_MARGINS[-1][0]:.3f} m"
     xy = path.xy
-    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+    arc = arc_lengths(xy)
     rng = np.random.default_rng([int(seed), int(scene_index)])
     obs_all = np.asarray(scene.obstacles, float)[:, :3]
+    ws = scene.workspace
     out = []
     for k in range(n):
         ell = min(rng.uniform(*stage_length), arc[-1])
         a = rng.uniform(0.0, arc[-1] - ell)
-        x = _chunk(xy, arc, a, a + ell, N + 1)
-        dense = _chunk(xy, arc, a, a + ell, 4 * N + 1)
-        ws = scene.workspace
+        x = resample(xy, arc, a, a + ell, N + 1)
+        dense = resample(xy, arc, a, a + ell, 4 * N + 1)
         lo, hi = dense.min(axis=0) - box_margin, dense.max(axis=0) + box_margin
         box = Workspace(max(lo[0], ws.xmin), min(hi[0], ws.xmax), max(lo[1], ws.ymin), min(hi[1], ws.ymax))
         if len(obs_all):
