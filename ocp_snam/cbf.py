@@ -49,7 +49,9 @@ class CbfQP:
     ``direct=True`` (default) calls the same C entry points as ``OSQP.update``/``OSQP.solve``
     (``update_data_vec``, ``update_data_mat``, ``solve`` of the pybind11 solver object) without the Python
     wrapper's per-call bookkeeping (a module import to look up OSQP_INFTY, a derivative cache, a
-    ``SimpleNamespace`` of the whole info struct), which is most of the cost of a 2-variable QP;
+    ``SimpleNamespace`` of the whole info struct), which is most of the cost of a 2-variable QP; it also
+    passes arguments by position (pybind11's keyword matching costs about 1 us a call) and reads the info
+    struct through a reference taken once;
     ``direct=False`` goes through the public ``update(q=, l=, Ax=)`` and ``solve()``. Both give the same
     iterates (``bench/cbf_step.py`` times both). If the installed osqp lacks the private solver object, the
     public path is used.
@@ -85,6 +87,8 @@ class CbfQP:
         ext = getattr(self.solver, "_solver", None)
         self._ext = ext if (direct and hasattr(ext, "update_data_vec") and hasattr(ext, "update_data_mat")) else None
         self.direct = self._ext is not None
+        # the C info struct, by reference: its fields are rewritten by every solve
+        self._info = self._ext.info if self.direct else None
 
     def load(self, v_nom, N: np.ndarray, lb: np.ndarray) -> None:
         """Write ``q = -v_nom``, the barrier rows ``N`` (m, 2) and bounds ``lb`` (m,) into the fixed-size data;
@@ -107,20 +111,19 @@ class CbfQP:
         """Filter ``v_nom`` (2,) m/s through the barrier rows ``N v >= lb`` (N (m, 2), lb (m,)); warm-started
         from the previous step's primal and dual solution."""
         self.load(v_nom, N, lb)
-        if self._ext is not None:
-            ext = self._ext
-            ext.update_data_vec(q=self._q, l=self._l, u=None)
-            ext.update_data_mat(P_x=None, P_i=None, A_x=self._ax, A_i=None)
+        ext = self._ext
+        if ext is not None:
+            # positional arguments: pybind11's keyword matching costs ~1 us per call at this size
+            ext.update_data_vec(self._q, self._l, None)
+            ext.update_data_mat(None, None, self._ax, None)
             ext.solve()
-            info = ext.info
-            solved = info.status_val == _SOLVED
-            if solved:
-                return CbfSolution(np.array(ext.solution.x, float), "solved", True, int(info.iter))
+            info = self._info
+            if info.status_val == _SOLVED:
+                return CbfSolution(ext.solution.x, "solved", True, info.iter)   # .x is a fresh copy
         else:
             self.solver.update(q=self._q, l=self._l, Ax=self._ax)
             res = self.solver.solve(raise_error=False)
             info = res.info
-            solved = info.status_val == _SOLVED
-            if solved:
+            if info.status_val == _SOLVED:
                 return CbfSolution(np.array(res.x, float), "solved", True, int(info.iter))
         return CbfSolution(np.full(2, np.nan), str(info.status), False, int(info.iter))

@@ -121,6 +121,31 @@ def test_long_random_sequence_solved_steps_are_feasible():
     assert n_solved > 1500
 
 
+def test_direct_and_public_osqp_paths_give_the_same_iterates():
+    """The controller's direct calls into OSQP's solver object and the public ``update``/``solve`` wrapper,
+    fed the same 300 random QPs (infeasible ones included), give bit-identical commands, statuses and
+    iteration counts, and the returned command is not overwritten by the next solve."""
+    rng = np.random.default_rng(11)
+    model = make_model(open_scene(), SET)
+    fast, public = CbfQP(PAR.m_max, PAR.v_max), CbfQP(PAR.m_max, PAR.v_max, direct=False)
+    assert fast.direct and not public.direct
+    statuses, kept = set(), []
+    for k in range(300):
+        q = np.r_[rng.uniform(2, 4, 2), rng.uniform(0.6, 1.0)]
+        obs = random_obstacles_near(rng, q[:2], q[2] * model.geom.rho_max, int(rng.integers(1, 8)), 0.3)
+        _, d, n, g_s = barrier_rows(model, q, obs, PAR.reach)
+        lb = -PAR.gamma * (d - PAR.d_safe) - g_s * rng.normal(0, 0.2)
+        N, lb, v_nom = n[: PAR.m_max], lb[: PAR.m_max], rng.uniform(-1, 1, 2)
+        a, b = fast.solve(v_nom, N, lb), public.solve(v_nom, N, lb)
+        np.testing.assert_array_equal(a.v, b.v)
+        assert (a.status, a.solved, a.iters) == (b.status, b.solved, b.iters)
+        statuses.add(a.status)
+        kept.append((a.v, a.v.copy()))
+    assert "solved" in statuses and len(statuses) >= 2          # both branches were exercised
+    for v, v0 in kept:
+        np.testing.assert_array_equal(v, v0)
+
+
 def test_osqp_matches_cvxpy_and_kkt(bottleneck_run):
     cp = pytest.importorskip("cvxpy")
     _, log = bottleneck_run
