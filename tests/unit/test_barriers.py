@@ -42,6 +42,14 @@ def fd_tolerance(fvals, h, slope):
     return 1e-6 * np.abs(slope) + 50 * EPS * np.abs(fvals) / h + 1e-14
 
 
+def assert_slope_matches_fd(f, slope, d):
+    """``slope`` (values at ``d``) is the central-difference derivative of ``f`` at ``d`` within fd_tolerance."""
+    fd, h = central_fd(f, d)
+    err = np.abs(fd - slope)
+    tol = fd_tolerance(f(d), h, slope)
+    assert np.all(err <= tol), f"worst at d={d[np.argmax(err / tol)]}: {np.max(err / tol)} x tol"
+
+
 def grid_without_kinks(lo, hi, kinks, n=4000, gap=1e-4):
     d = np.geomspace(lo, hi, n)
     keep = np.ones_like(d, bool)
@@ -54,11 +62,7 @@ def grid_without_kinks(lo, hi, kinks, n=4000, gap=1e-4):
 def test_raw_slope_matches_central_differences(dhat):
     """ipc_raw_slope is the derivative of ipc_raw on (0, 1.5 dhat), dhat excluded."""
     d = grid_without_kinks(1e-5 * dhat, 1.5 * dhat, [dhat])
-    fd, h = central_fd(lambda x: raw(x, dhat), d)
-    slope = ipc_raw_slope(d, dhat)
-    err = np.abs(fd - slope)
-    tol = fd_tolerance(raw(d, dhat), h, slope)
-    assert np.all(err <= tol), f"worst at d={d[np.argmax(err / tol)]}: {np.max(err / tol)} x tol"
+    assert_slope_matches_fd(lambda x: raw(x, dhat), ipc_raw_slope(d, dhat), d)
 
 
 @pytest.mark.parametrize("dhat", DHATS)
@@ -68,11 +72,7 @@ def test_clamped_slope_matches_central_differences(dhat):
     d_c, _ = ipc_knee(bs.dhat, bs.g_max)
     d = grid_without_kinks(1e-3 * d_c, 1.5 * dhat, [d_c, dhat])
     assert np.any(d < d_c) and np.any((d > d_c) & (d < dhat)) and np.any(d > dhat)
-    fd, h = central_fd(lambda x: clamped(x, bs), d)
-    slope = ipc_barrier_slope(d, bs)
-    err = np.abs(fd - slope)
-    tol = fd_tolerance(clamped(d, bs), h, slope)
-    assert np.all(err <= tol), f"worst at d={d[np.argmax(err / tol)]}: {np.max(err / tol)} x tol"
+    assert_slope_matches_fd(lambda x: clamped(x, bs), ipc_barrier_slope(d, bs), d)
 
 
 @pytest.mark.parametrize("dhat", DHATS)

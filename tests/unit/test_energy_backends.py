@@ -194,12 +194,16 @@ def test_random_configurations_cover_the_interesting_regimes():
     assert min(seen.values()) >= 5, seen
 
 
+def case_setup(case):
+    """``(kind, r, model, cfg)`` of a ``CASES`` entry ``(kind, r, k)``: its model and seeded random config."""
+    kind, r, k = case
+    return kind, r, model_for(kind, r), random_config(kind, r, k)
+
+
 @pytest.mark.parametrize("case", CASES, ids=case_id)
 def test_backends_agree_on_value_and_gradient(case):
     """value_grad == terms(numpy).total == CasADi == torch (values), value_grad == ca.gradient == autograd (grads)."""
-    kind, r, k = case
-    model = model_for(kind, r)
-    cfg = random_config(kind, r, k)
+    kind, r, model, cfg = case_setup(case)
     q, obs = cfg[0], cfg[1]
     v, g, _ = model.value_grad(q, obs, **args_of(cfg))
     v_np = float(model.terms(NP, q, obs, **args_of(cfg)).total)
@@ -215,9 +219,7 @@ def test_backends_agree_on_value_and_gradient(case):
 @pytest.mark.parametrize("case", CASES, ids=case_id)
 def test_value_grad_gradient_matches_central_differences(case):
     """value_grad's hand-written gradient matches central differences (step 1e-6) of its value, rel. 1e-6."""
-    kind, r, k = case
-    model = model_for(kind, r)
-    cfg = random_config(kind, r, k)
+    kind, r, model, cfg = case_setup(case)
     q, obs = cfg[0], cfg[1]
     kw = args_of(cfg)
     _, g, _ = model.value_grad(q, obs, **kw)
@@ -228,9 +230,7 @@ def test_value_grad_gradient_matches_central_differences(case):
 @pytest.mark.parametrize("case", CASES, ids=case_id)
 def test_value_grad_min_clearance_is_the_min_of_clearances(case):
     """value_grad's d_min equals min over clearances(numpy) and min_clearance (to rounding, 1e-14)."""
-    kind, r, k = case
-    model = model_for(kind, r)
-    cfg = random_config(kind, r, k)
+    kind, r, model, cfg = case_setup(case)
     q, obs = cfg[0], cfg[1]
     _, _, d_min = model.value_grad(q, obs, **args_of(cfg))
     ref = float(np.min(model.clearances(NP, q, obs)))
@@ -290,20 +290,11 @@ def test_empty_obstacles_numpy_and_casadi(kind, r):
     assert_grad_close(fd, g, "central differences", tol=FD_TOL)
 
 
-def test_empty_obstacles_torch_point():
-    """The point agent without obstacles agrees on torch."""
-    model = point_model(0.2)
-    cfg = empty_config("point", 0.2)
-    v, g, _ = model.value_grad(cfg[0], EMPTY, **args_of(cfg))
-    v_t, g_t = torch_value_grad(model, cfg)
-    assert_value_close(v_t, v, "torch value")
-    assert_grad_close(g_t, g, "torch gradient")
-
-
-def test_empty_obstacles_torch_ring():
-    """The ring without obstacles agrees on torch (s_target = 1)."""
-    model = ring_model(0.4)
-    cfg = empty_config("ring", 0.4)
+@pytest.mark.parametrize("kind,r", [("point", 0.2), ("ring", 0.4)])
+def test_empty_obstacles_torch(kind, r):
+    """Without obstacles torch agrees with value_grad (the ring at s_target = 1)."""
+    model = model_for(kind, r)
+    cfg = empty_config(kind, r)
     v, g, _ = model.value_grad(cfg[0], EMPTY, **args_of(cfg))
     v_t, g_t = torch_value_grad(model, cfg)
     assert_value_close(v_t, v, "torch value")
@@ -316,12 +307,10 @@ def test_empty_obstacles_torch_ring():
 def test_far_obstacles_change_nothing(case):
     """Appending obstacles far beyond dhat (that cannot hold the minimum) leaves value, gradient and d_min
     bit-for-bit unchanged."""
-    kind, r, k = case
-    model = model_for(kind, r)
-    cfg = random_config(kind, r, k)
+    kind, r, model, cfg = case_setup(case)
     q, obs = cfg[0], cfg[1]
     kw = args_of(cfg)
-    rng = np.random.default_rng([k, 99])
+    rng = np.random.default_rng([case[2], 99])
     centre, reach = agent_reach(model, q)
     far = place(rng, centre, reach, rng.uniform(1.0, 5.0, 6))
     assert model.clearances(NP, q, far).min() > max(1.0, model.clearances(NP, q, obs).min()) - 1e-9
