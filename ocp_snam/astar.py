@@ -171,6 +171,18 @@ def polyline_length(xy: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
 
 
+def refine_grid(attempt: Callable[[float], object], h: float, refinements: int) -> tuple[object, float]:
+    """``(attempt(h_k), h_k)`` for the first cell ``h_k = h / 2**k`` (k = 0..refinements) where ``attempt``
+    returns something other than None, else ``(None, h / 2**refinements)``: a passage that falls between the
+    cell centres of one grid is found on a finer one."""
+    for k in range(refinements + 1):
+        hk = h / 2**k
+        out = attempt(hk)
+        if out is not None:
+            return out, hk
+    return None, hk
+
+
 def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "conservative",
                   field: tuple | None = None) -> PlannedPath | None:
     """Shortest path (m) for a disc of ``radius`` (m) from ``scene.start`` to ``scene.goal``.

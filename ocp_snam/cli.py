@@ -38,21 +38,21 @@ def run_episode(scene, method: str, settings, out: Path | None = None, title: st
     ``metrics.json``, ``trajectory.npz`` (states, energies, parameter history; for ``grl-snam`` also the
     observables, correction events, stage signal and exits) and ``rollout.png``. ``adapt`` (``grl-snam``
     only) overrides ``online.adapt``."""
+    from .config import replace
     from .io import atomic_path, write_json
-    from .methods import method_metrics
+    from .methods import available, method_metrics, runner
     from .plotting import plot_rollout
     from .simulate import make_model
 
-    from .methods import available, runner
-
     if method not in available():
         raise InputError("--method", f"unknown method {method!r} (available: {', '.join(available())})")
+    if adapt is not None:   # an override of the settings, so every runner keeps the registry's one signature
+        settings = replace(settings, {"online.adapt": bool(adapt)})
     model = make_model(scene, settings)
-    fn = runner(method)
-    episode = fn(scene, settings, model, adapt=adapt) if method == "grl-snam" else fn(scene, settings, model)
+    episode = runner(method)(scene, settings, model)
     metrics = method_metrics(method, episode, scene, settings)
     if method == "grl-snam":
-        metrics["adapt"] = bool(settings.online.adapt if adapt is None else adapt)
+        metrics["adapt"] = bool(settings.online.adapt)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         write_json(out / "metrics.json", metrics)

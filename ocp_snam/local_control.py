@@ -39,9 +39,9 @@ from .cbf import CbfQP
 from .config import Settings
 from .policy import Context, Weights
 from .scene import Scene
-from .sensing import SensedMap, WindowSensor, wall_discs
+from .sensing import SensedMap, WindowSensor
 from .simulate import Episode, make_model, simulate
-from .stages import StageManager
+from .stages import navigator_stages, tile_depth
 
 
 @dataclass(frozen=True)
@@ -138,11 +138,8 @@ class StagewiseController:
         self.goal = np.asarray(scene.goal, float)
         self.workspace = scene.workspace
         self.sensor = WindowSensor(scene.obstacles, settings.sim.window_half)   # the only door to the map
-        self.known = SensedMap(wall_discs(scene.workspace) if settings.sim.wall_barrier else None)
-        r = model.r_robot if model.nq == 2 else model.geom.rho_max
-        r_pass = r if model.nq == 2 else settings.ring.s_min * r
-        self.r_rest, self.r_pass = r, r_pass
-        self.stages = StageManager(scene.workspace, self.goal, r_pass, r, settings.stages)
+        self.known = SensedMap.initial(scene.workspace, settings.sim.wall_barrier)
+        self.stages = navigator_stages(model, scene.workspace, self.goal, settings)   # GRL-SNAM's radii
         self.m_o = float(model.mass[0])
         self.exit = self.goal.copy()
         self.stage = -1
@@ -329,8 +326,8 @@ class DynamicWindow(StagewiseController):
         V = self.candidates(v)
         X = c[None, None, :] + V[:, None, :] * self._t[None, :, None]               # (n, T, 2)
         s = float(q[2]) if self.model.nq == 3 else 1.0
-        r_now = s * self.r_rest
-        r_min = self.r_pass
+        r_now = s * self.stages.r_rest
+        r_min = self.stages.r_pass
         obs = ctx.obstacles
         if len(obs):
             dc = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
@@ -350,7 +347,7 @@ class DynamicWindow(StagewiseController):
         end = X[:, -1]
         progress = d0 - np.hypot(end[:, 0] - self.exit[0], end[:, 1] - self.exit[1])
         if self.stage >= 0:
-            out = np.maximum(-tile_depth_many(self.stages.tiles[self.stage], end), 0.0)
+            out = np.maximum(-tile_depth(self.stages.tiles[self.stage], end), 0.0)
         else:
             out = np.zeros(len(V))
         J = (P.w_goal * progress / (P.v_max * P.horizon) + P.w_speed * speed / P.v_max
@@ -366,11 +363,6 @@ class DynamicWindow(StagewiseController):
         out = super().extras()
         out.update(no_admissible=self.no_admissible, n_admissible=np.array([r["n_admissible"] for r in self.log]))
         return out
-
-
-def tile_depth_many(tile: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """(n,) signed distance (m) of points ``pts`` (n, 2) to one tile's border ``(xmin, xmax, ymin, ymax)``."""
-    return np.minimum.reduce([pts[:, 0] - tile[0], tile[1] - pts[:, 0], pts[:, 1] - tile[2], tile[3] - pts[:, 1]])
 
 
 # ----------------------------------------------------------------------------- runners
@@ -399,6 +391,3 @@ def run_cbf(scene: Scene, settings: Settings | None = None, model=None, *, param
 def run_dwa(scene: Scene, settings: Settings | None = None, model=None, *, params: LocalControlSettings | None = None) -> Episode:
     """Staged dynamic window approach on ``scene`` (:class:`DynamicWindow`); extras: ``no_admissible``."""
     return run_controller(DynamicWindow, scene, settings, model, params)
-
-
-RUNNERS = {"pf": run_pf, "cbf": run_cbf, "dwa": run_dwa}

@@ -84,13 +84,10 @@ def reference_lengths(scene: Scene, s_min: float, h: float = 0.05) -> tuple[floa
 
 def _length(scene: Scene, radius: float, h: float, refinements: int = 2) -> float:
     """Conservative shortest-path length (m); the grid is halved when a passage falls between cell centres."""
-    from .astar import shortest_path
+    from .astar import refine_grid, shortest_path
 
-    for k in range(refinements + 1):
-        path = shortest_path(scene, radius, h / 2**k, "conservative")
-        if path is not None:
-            return path.length
-    return math.nan
+    path, _ = refine_grid(lambda hk: shortest_path(scene, radius, hk, "conservative"), h, refinements)
+    return path.length if path is not None else math.nan
 
 
 def episode_metrics(episode, scene: Scene, L_ref: float, L_rigid: float = math.nan, d_safe: float = 0.02,

@@ -33,9 +33,9 @@ from .dynamics import PortParams, integrator, kinetic, symplectic_euler
 from .energy import PreparedObstacles
 from .policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
 from .scene import Scene, Workspace
-from .sensing import SensedMap, WindowSensor, wall_discs
+from .sensing import SensedMap, WindowSensor
 from .simulate import Episode, initial_state, make_model, terminal_status
-from .stages import StageManager
+from .stages import navigator_stages
 
 PHASES = ("sense", "modules", "policy", "step", "adapt")
 
@@ -52,10 +52,8 @@ class OnlineNavigator:
         self.model, self.settings, self.policy, self.sensor = model, settings, policy, sensor
         self.s = settings.online
         self.goal = np.asarray(goal, float)
-        self.known = SensedMap(wall_discs(workspace) if settings.sim.wall_barrier else None)
-        r = model.r_robot if model.nq == 2 else model.geom.rho_max
-        r_pass = r if model.nq == 2 else settings.ring.s_min * r
-        self.stages = StageManager(workspace, self.goal, r_pass, r, settings.stages)
+        self.known = SensedMap.initial(workspace, settings.sim.wall_barrier)
+        self.stages = navigator_stages(model, workspace, self.goal, settings)
         self.m_inv = 1.0 / model.mass
         self.step_fn = integrator(settings.sim.integrator)
         self.timed = timed

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from .astar import PlannedPath, astar, move_graph, polyline_length, shortest_path
+from .astar import PlannedPath, astar, move_graph, polyline_length, refine_grid, shortest_path
 from .config import Settings
 from .gridmap import clearance_field, fan_clearance, free_mask, segment_clearance
 from .policy import Context, Weights
@@ -80,13 +80,8 @@ def _rest_and_min_radius(scene: Scene, s_min: float, margin: float = 0.0) -> tup
 def plan_rigid(scene: Scene, s_min: float = 0.6, ps: PlannerSettings | None = None) -> tuple[PlannedPath | None, float]:
     """Rigid A*: shortest path for a rigid disc of the rest radius; ``(path or None, h used)``."""
     ps = ps or PlannerSettings()
-    h = ps.h
-    for k in range(ps.refinements + 1):
-        h = ps.h / 2**k
-        path = shortest_path(scene, float(scene.robot_radius) + ps.margin, h, "conservative")
-        if path is not None:
-            return path, h
-    return None, h
+    r = float(scene.robot_radius) + ps.margin
+    return refine_grid(lambda h: shortest_path(scene, r, h, "conservative"), ps.h, ps.refinements)
 
 
 def plan_grid(scene: Scene, ps: PlannerSettings | None = None) -> tuple[PlannedPath | None, float]:
@@ -95,20 +90,20 @@ def plan_grid(scene: Scene, ps: PlannerSettings | None = None) -> tuple[PlannedP
     ``xy`` is the start, the cell centres and the goal (no string pulling); ``grid_length`` the octile length (m)."""
     ps = ps or PlannerSettings()
     rho = (float(scene.robot_radius) if scene.robot_kind == "point" else 0.0) + ps.margin
-    h = ps.h
-    for k in range(ps.refinements + 1):
-        h = ps.h / 2**k
+
+    def attempt(h: float) -> PlannedPath | None:
         grid, clr = clearance_field(scene, h)
         free = free_mask(clr, rho, h, "conservative")
         s, t = grid.cell_of(scene.start), grid.cell_of(scene.goal)
         if not (free[s] and free[t]):
-            continue
+            return None
         gp = astar(free, s, t)
         if gp is None:
-            continue
+            return None
         xy = np.vstack([scene.start, grid.center_of(gp.cells), scene.goal])
-        return PlannedPath(xy, polyline_length(xy), gp.length * h), h
-    return None, h
+        return PlannedPath(xy, polyline_length(xy), gp.length * h)
+
+    return refine_grid(attempt, ps.h, ps.refinements)
 
 
 def squeeze_penalty(clr: np.ndarray, r: float, r_min: float) -> np.ndarray:
@@ -215,20 +210,20 @@ def plan_deformable(scene: Scene, s_min: float = 0.6, ps: PlannerSettings | None
     with clearance ``>= r_min``."""
     ps = ps or PlannerSettings()
     r, r_min = _rest_and_min_radius(scene, s_min, ps.margin)
-    h = ps.h
     start, goal = np.asarray(scene.start, float), np.asarray(scene.goal, float)
-    for k in range(ps.refinements + 1):
-        h = ps.h / 2**k
+
+    def attempt(h: float) -> PlannedPath | None:
         out = deformable_grid_path(scene, s_min, h, ps.squeeze_weight, ps.margin)
         if out is None:
-            continue
+            return None
         grid, clr, cells, _, octile = out
         pts = np.vstack([start, grid.center_of(cells), goal])
         if min(segment_clearance(scene, pts[0], pts[1]), segment_clearance(scene, pts[-2], pts[-1])) < r_min:
-            continue
+            return None
         xy = penalised_shortcut(scene, grid, clr, pts, r, r_min, ps.squeeze_weight)
-        return PlannedPath(xy, polyline_length(xy), octile), h
-    return None, h
+        return PlannedPath(xy, polyline_length(xy), octile)
+
+    return refine_grid(attempt, ps.h, ps.refinements)
 
 
 # --------------------------------------------------------------------------- tracker

@@ -164,6 +164,20 @@ def active_alphas(episode, model, dhat: float, k: int = 2, obstacles=None) -> tu
     return amax, near
 
 
+def known_rows(episode, n: int, workspace) -> tuple[np.ndarray, np.ndarray]:
+    """What the navigator knew at row ``n`` of ``episode``: ``(obstacles (C, 4), alpha (C,))``, the
+    ``extras['n_prior']`` known wall discs (:func:`ocp_snam.sensing.wall_discs` of ``workspace``) and then the
+    sensed obstacles in discovery order, paired with that row's barrier weights."""
+    from .sensing import wall_discs
+
+    a = np.asarray(episode.alpha[n], float)
+    n_prior = int(episode.extras.get("n_prior", 0))
+    walls = wall_discs(workspace)[:n_prior] if n_prior else np.zeros((0, 4))
+    sensed = np.asarray(episode.extras["sensed"], float).reshape(-1, 4)[: max(len(a) - n_prior, 0)]
+    obs = np.vstack([walls, sensed])
+    return obs, a[: len(obs)]
+
+
 def _field(model, q, obs, beta, lam, alpha, goal, u_f, goal_saturation, xs, ys) -> tuple[np.ndarray, np.ndarray]:
     """The frame force ``-grad_c R(c, s; eta) + u_f`` (N) on the grid ``xs x ys`` at the scale of ``q``, as unit
     directions (U, V); NaN where the robot would penetrate an obstacle there."""
@@ -373,9 +387,9 @@ def _draw_field_zoom(ax, az, scene, ep_adapt, ep_frozen, model, settings, k, ban
         if a <= t[k] < b:
             j = max(k, min(int(np.searchsorted(t, b)) - 1, len(t) - 1))
             break
-    sensed = np.asarray(ep_adapt.extras["sensed"], float).reshape(-1, 4)
-    m = min(len(ep_adapt.alpha[j]), len(sensed))
-    obs = sensed[:m]
+    # the force the navigator felt: its known walls and sensed obstacles with the row's own weights
+    obs, a_ad = known_rows(ep_adapt, j, scene.workspace)
+    m = len(obs)
     q = np.asarray(ep_adapt.q[k], float)
     goal = np.asarray(ep_adapt.extras["exit"][k], float)
     r = model.geom.rho_max * q[2] if model.nq == 3 else model.r_robot
@@ -392,8 +406,8 @@ def _draw_field_zoom(ax, az, scene, ep_adapt, ep_frozen, model, settings, k, ban
     a_fr = np.full(m, float(np.median(af)) if len(af) else settings.weights.alpha)
     Ub, Vb = _field(model, q, obs, float(ep_frozen.beta[kf]), float(ep_frozen.lam[kf]), a_fr, goal,
                     ep_frozen.u_f[kf], gsat, xs, ys)
-    Ua, Va = _field(model, q, obs, float(ep_adapt.beta[j]), float(ep_adapt.lam[j]),
-                    np.asarray(ep_adapt.alpha[j], float)[:m], goal, ep_adapt.u_f[j], gsat, xs, ys)
+    Ua, Va = _field(model, q, obs, float(ep_adapt.beta[j]), float(ep_adapt.lam[j]), a_ad, goal, ep_adapt.u_f[j],
+                    gsat, xs, ys)
     _draw_obstacles(az, scene.obstacles, fc="0.9", ec="0.72", lw=0.5)
     _draw_obstacles(az, obstacles, fc="0.5", ec="0.25", lw=0.6, zorder=2)
     az.plot(ep_frozen.q[:, 0], ep_frozen.q[:, 1], "--", c=c_fr, lw=1.3, zorder=4)

@@ -75,6 +75,12 @@ class SensedMap:
         self.prepared = PreparedObstacles.of(self.obstacles)
         self.version = 0   # bumped by every non-empty update
 
+    @classmethod
+    def initial(cls, workspace, wall_barrier: bool) -> "SensedMap":
+        """E_0 of a navigator in ``workspace``: the walls as known discs (:func:`wall_discs`) when
+        ``wall_barrier`` (``SimSettings.wall_barrier``), else nothing."""
+        return cls(wall_discs(workspace) if wall_barrier else None)
+
     def __len__(self) -> int:
         return len(self.obstacles)
 

@@ -47,8 +47,20 @@ def stage_tiling(ws: Workspace, width: float, height: float, overlap: float) -> 
 
 
 def tile_depth(tiles: np.ndarray, p) -> np.ndarray:
-    """(n,) signed distance (m) of point ``p`` to each tile's border, positive inside."""
-    return np.minimum.reduce([p[0] - tiles[:, 0], tiles[:, 1] - p[0], p[1] - tiles[:, 2], tiles[:, 3] - p[1]])
+    """Signed distance (m) of points ``p`` to tile borders ``(xmin, xmax, ymin, ymax)``, positive inside; the
+    shapes broadcast: tiles (n, 4) and one point (2,) give (n,), one tile (4,) and points (n, 2) give (n,)."""
+    t, p = np.asarray(tiles), np.asarray(p)
+    x, y = p[..., 0], p[..., 1]
+    return np.minimum.reduce([x - t[..., 0], t[..., 1] - x, y - t[..., 2], t[..., 3] - y])
+
+
+def navigator_stages(model, workspace: Workspace, goal, settings) -> "StageManager":
+    """The stage manager of a navigator driving ``model`` (GRL-SNAM's loop and the staged baselines alike):
+    routes for the smallest admissible radius (``s_min r`` for the ring, ``r`` for a point agent), exits for
+    the rest radius ``r`` (m); ``settings`` is the full :class:`~ocp_snam.config.Settings`."""
+    r = model.r_robot if model.nq == 2 else model.geom.rho_max
+    r_pass = r if model.nq == 2 else settings.ring.s_min * r
+    return StageManager(workspace, goal, r_pass, r, settings.stages)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,6 @@ import pytest
 from ocp_snam.config import Settings
 from ocp_snam.dynamics import PortParams, symplectic_euler
 from ocp_snam.local_control import (
-    RUNNERS,
     DynamicWindow,
     LocalControlSettings,
     PotentialField,
@@ -19,6 +18,7 @@ from ocp_snam.local_control import (
     run_dwa,
     run_pf,
 )
+from ocp_snam.methods import runner
 from ocp_snam.scenegen import generate_scenes
 from ocp_snam.sensing import window_hits
 from ocp_snam.simulate import make_model
@@ -26,6 +26,7 @@ from tests.problems import open_scene, squeeze_scene, unseen_disc, with_obstacle
 
 SET = Settings()
 PAR = LocalControlSettings()
+RUNNERS = {name: runner(name) for name in ("pf", "cbf", "dwa")}   # the registry's staged controllers
 HALF = SET.sim.window_half
 
 

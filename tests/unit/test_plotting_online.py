@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ocp_snam.config import Settings
-from ocp_snam.plotting import active_alphas, event_bands, plot_online_correction
+from ocp_snam.plotting import active_alphas, event_bands, known_rows, plot_online_correction
 from ocp_snam.simulate import make_model
 from tests.problems import open_scene
 
@@ -66,6 +66,24 @@ def test_active_alphas_skip_the_known_walls(pair):
             assert near[n, 0] == a[int(np.argmin(d))]
             checked += 1
     assert checked > 0
+
+
+def test_known_rows_pair_each_weight_with_its_obstacle(pair):
+    """Row n's alpha belongs to the wall discs first, then to the sensed obstacles in discovery order: the
+    obstacles known_rows returns line up with the whole row (the field zoom draws the force from them)."""
+    from ocp_snam.sensing import wall_discs
+
+    scene, _settings, _model, ad, _fr = pair
+    k0 = int(ad.extras["n_prior"])
+    sensed = np.asarray(ad.extras["sensed"], float)
+    grew = set()
+    for n in range(len(ad.t)):
+        obs, a = known_rows(ad, n, scene.workspace)
+        assert len(obs) == len(a) == len(ad.alpha[n])
+        np.testing.assert_array_equal(obs[:k0], wall_discs(scene.workspace))
+        np.testing.assert_array_equal(obs[k0:], sensed[: len(obs) - k0])
+        grew.add(len(obs) - k0)
+    assert len(grew) >= 2 and max(grew) == len(sensed)     # the sensed part grew during the run
 
 
 def test_plot_online_correction_writes_png(pair, tmp_path):
