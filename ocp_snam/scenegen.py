@@ -371,11 +371,12 @@ def sample_pairs(env: Environment, n_pairs: int, rng: np.random.Generator) -> li
         if min(_clearance(ws, env.obstacles, start), _clearance(ws, env.obstacles, goal)) < need:
             continue  # cannot happen by the margin above; kept as the exact statement of the requirement
         scene = Scene(ws, env.obstacles, start, goal, "ring", r, env.split, env.seed)
-        path = shortest_path(scene, r_cert, h, "conservative")
+        # the clearance field depends on the workspace and obstacles only: the template's serves every pair
+        path = shortest_path(scene, r_cert, h, "conservative", field=(grid, clr))
         if path is None:
             continue
-        rigid_feasible = shortest_path(scene, r, h, "liberal") is not None
-        rigid = shortest_path(scene, r, h, "conservative") if rigid_feasible else None
+        rigid_feasible = shortest_path(scene, r, h, "liberal", field=(grid, clr)) is not None
+        rigid = shortest_path(scene, r, h, "conservative", field=(grid, clr)) if rigid_feasible else None
         meta = {
             "generator": GENERATOR_VERSION,
             "layout": env.layout,

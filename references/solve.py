@@ -38,10 +38,10 @@ from ocp_snam.ocp import OCPSolver, hard_warm_start, ipopt_options
 from ocp_snam.stage_ocp import (feature_columns, segment_clearances, solve_without_tunnelling, stage_diagnostics,
                                 stage_mass, stage_ocp)
 
+from .dataset import SCHEMA_VERSION
 from .identify import fit_nnls
 from .problems import StageProblem
 
-SCHEMA_VERSION = 1
 EXCITED_SHARE = 1e-2     # a PMP weight is checked when its column carries >= 1 % of |y| ...
 EXCITED_FLOOR = 1e-6     # ... and at least this much (N): a straight, unsqueezed path excites nothing
 
@@ -107,15 +107,12 @@ def _solution_arrays(prefix: str, sol) -> dict:
     return {f"{prefix}/{k}": np.asarray(getattr(sol, k)) for k in ("x", "u", "lam_dyn", "nu", "c")}
 
 
-def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray | None = None) -> tuple[dict, dict]:
+def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray) -> tuple[dict, dict]:
     """The surrogate identification and the PMP certificate of a relaxed solution (module docstring, step 4):
-    ``(arrays, attrs)``. ``A``: its feature columns at ``x_1..x_{N-1}`` (:func:`feature_columns`), when
-    already computed."""
+    ``(arrays, attrs)``. ``A``: its feature columns at ``x_1..x_{N-1}`` (:func:`feature_columns`)."""
     L, h = prob.layout, cfg.T / cfg.N
     M = stage_mass(prob.kind)
     P = sol.u * M                                  # (N, nx): p_k = M u_k
-    if A is None:
-        A = feature_columns(prob.kind, L.C, sol.x[1:-1], prob.params, cfg.relax, cfg.dhat, cfg.lam)
     ring = prob.kind == "ring"
     # forward surrogate: beta, (lambda), alpha_1..C, damping mu
     cols = [0] + ([1] if ring else []) + list(range(2, 2 + L.C))
@@ -179,6 +176,9 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     if not hard.success:
         return _fail(prob, "hard solve failed", status_hard=str(hard.stats["status"]),
                      iterations_hard=hard.stats["iterations"], status_relax=str(rel.stats["status"]))
+    if S > 1:   # sub-steps put barrier terms between knots: the node-wise regression no longer applies
+        return _fail(prob, f"tunnelling needed {S} sub-steps; identification is defined on knots", substeps=S,
+                     status_hard=str(hard.stats["status"]))
     M = stage_mass(prob.kind)
 
     A_hard = feature_columns(prob.kind, L.C, hard.x[1:-1], p, cfg.relax, cfg.dhat, cfg.lam)
@@ -195,13 +195,9 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
                  cost_hard=hard.cost, cost_relax=rel.cost, segment_clearance=seg,
                  tunnelling=json.dumps(hard.stats["tunnelling"]),
                  **{f"hard_{k}": v for k, v in dh.items()}, **{f"relax_{k}": v for k, v in dr.items()})
-    if S == 1:
-        ida, idt = identification(prob, cfg, rel, A_rel)
-        arrays.update(ida)
-        attrs.update(idt)
-    else:       # sub-steps put barrier terms between knots: the node-wise regression no longer applies
-        return _fail(prob, f"tunnelling needed {S} sub-steps; identification is defined on knots", substeps=S,
-                     status_hard=str(hard.stats["status"]))
+    ida, idt = identification(prob, cfg, rel, A_rel)
+    arrays.update(ida)
+    attrs.update(idt)
     t3 = time.perf_counter()
     failed = [name for name, ok in certificate_checks(attrs, cfg).items() if not ok]
     if failed:
