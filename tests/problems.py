@@ -3,10 +3,35 @@
 from __future__ import annotations
 
 import copy
+import json
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
 from ocp_snam.scene import Scene, squeeze_scene  # noqa: F401  (re-exported for tests)
+
+
+def write_scene(folder: Path, d: dict, name: str = "scene.json") -> Path:
+    """``d`` written as ``folder / name`` (json writes NaN as the literal NaN, which json.loads accepts)."""
+    path = Path(folder) / name
+    path.write_text(json.dumps(d))
+    return path
+
+
+@lru_cache(maxsize=None)
+def _bottleneck() -> Scene:
+    from ocp_snam.scenegen import generate_scenes
+
+    sc = generate_scenes("test-id", 3, 0)[2]
+    assert sc.meta["layout"] == "bottleneck"
+    return sc
+
+
+def bottleneck_scene() -> Scene:
+    """The seed-0 test-id scene 2: a generated bottleneck (8 m square, ~20 obstacles) that the online loop and
+    the staged baselines cross in ~500 steps. Generated once per process; callers get their own copy."""
+    return copy.deepcopy(_bottleneck())
 
 
 def base_scene_dict() -> dict:
@@ -141,8 +166,8 @@ def unseen_disc(scene: Scene, centres: np.ndarray, half: float, r: float = 0.3) 
     """An obstacle row ``(x, y, r, 1)`` inside the workspace as far as possible from every sensing window
     (squares of half side ``half`` at ``centres`` (n, 2)); asserts it is more than ``r + 0.5`` m away."""
     ws = scene.workspace
-    g = np.arange(ws.xmin + r, ws.xmax - r + 1e-9, 0.05)
-    X, Y = np.meshgrid(g, g)
+    X, Y = np.meshgrid(np.arange(ws.xmin + r, ws.xmax - r + 1e-9, 0.05),
+                       np.arange(ws.ymin + r, ws.ymax - r + 1e-9, 0.05))
     cand = np.c_[X.ravel(), Y.ravel()]
     dist = box_distance(cand, centres, half)
     k = int(np.argmax(dist))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ocp_snam.cli import main
-from tests.problems import base_scene_dict, edited
+from tests.problems import base_scene_dict, edited, write_scene
 
 BAD_CASES = {
     "missing field": (edited(base_scene_dict(), "goal", delete=True), "goal"),
@@ -21,16 +21,11 @@ BAD_CASES = {
 }
 
 
-def _write(tmp_path, d, name="scene.json"):
-    path = tmp_path / name
-    path.write_text(json.dumps(d))  # json writes NaN as the literal NaN, which json.loads accepts
-    return path
-
 
 @pytest.mark.parametrize("case", sorted(BAD_CASES))
 def test_bad_scene_exits_2_naming_the_field_and_writes_nothing(tmp_path, capsys, case):
     d, field = BAD_CASES[case]
-    scene = _write(tmp_path, d)
+    scene = write_scene(tmp_path, d)
     out = tmp_path / "out"
     rc = main(["navigate", str(scene), "--method", "fixed", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
@@ -41,7 +36,7 @@ def test_bad_scene_exits_2_naming_the_field_and_writes_nothing(tmp_path, capsys,
 
 def test_bad_input_through_the_console_script(tmp_path):
     """The installed entry point itself returns status 2 with one stderr line."""
-    scene = _write(tmp_path, BAD_CASES["NaN"][0])
+    scene = write_scene(tmp_path, BAD_CASES["NaN"][0])
     out = tmp_path / "out"
     r = subprocess.run([sys.executable, "-m", "ocp_snam.cli", "navigate", str(scene), "--out", str(out)],
                        capture_output=True, text=True)
@@ -56,7 +51,7 @@ def test_bad_input_through_the_console_script(tmp_path):
     (["--set", "nosuch.key=1"], "nosuch"),
 ])
 def test_bad_options_exit_2(tmp_path, capsys, args, field):
-    scene = _write(tmp_path, base_scene_dict())
+    scene = write_scene(tmp_path, base_scene_dict())
     out = tmp_path / "out"
     assert main(["navigate", str(scene), "--out", str(out), *args]) == 2
     assert capsys.readouterr().err.startswith(f"error: {field}:")
@@ -64,7 +59,7 @@ def test_bad_options_exit_2(tmp_path, capsys, args, field):
 
 
 def test_navigate_fixed_writes_metrics_trajectory_and_figure(tmp_path):
-    scene = _write(tmp_path, base_scene_dict())
+    scene = write_scene(tmp_path, base_scene_dict())
     out = tmp_path / "out"
     assert main(["navigate", str(scene), "--method", "fixed", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
@@ -109,7 +104,7 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
 
 @pytest.mark.parametrize("flags", [[], ["--no-adapt"]])
 def test_navigate_grl_snam_writes_the_online_history(tmp_path, flags):
-    scene = _write(tmp_path, base_scene_dict())
+    scene = write_scene(tmp_path, base_scene_dict())
     out = tmp_path / "out"
     assert main(["navigate", str(scene), "--method", "grl-snam", *flags, "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
@@ -126,7 +121,7 @@ def test_navigate_grl_snam_writes_the_online_history(tmp_path, flags):
 
 
 def test_no_adapt_is_for_grl_snam_only(tmp_path, capsys):
-    scene = _write(tmp_path, base_scene_dict())
+    scene = write_scene(tmp_path, base_scene_dict())
     out = tmp_path / "out"
     assert main(["navigate", str(scene), "--method", "fixed", "--no-adapt", "--out", str(out)]) == 2
     assert capsys.readouterr().err.startswith("error: --no-adapt:")

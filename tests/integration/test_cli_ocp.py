@@ -14,7 +14,7 @@ from ocp_snam.cli import (
     main,
 )
 from ocp_snam.ocp import OCPSolution
-from tests.problems import base_scene_dict, edited
+from tests.problems import base_scene_dict, edited, write_scene
 
 NODES = {"point": 30, "ring": 30}
 SEG_TOL = {"point": 1e-4, "ring": 5e-3}   # the ring's segment check samples the chord: sagitta of a few mm
@@ -34,14 +34,9 @@ def point_scene_dict() -> dict:
 SCENES = {"point": point_scene_dict, "ring": base_scene_dict}
 
 
-def _write(tmp_path, d, name="scene.json"):
-    path = tmp_path / name
-    path.write_text(json.dumps(d))
-    return path
-
 
 def _solve(tmp_path, kind, *flags, d=None):
-    scene = _write(tmp_path, d or SCENES[kind]())
+    scene = write_scene(tmp_path, d or SCENES[kind]())
     out = tmp_path / "out"
     rc = main(["ocp", "solve", str(scene), "--nodes", str(NODES[kind]), *flags, "--out", str(out)])
     return rc, out
@@ -151,7 +146,7 @@ BAD = {
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, case):
     d, flags, field = BAD[case]
-    scene = _write(tmp_path, d)
+    scene = write_scene(tmp_path, d)
     out = tmp_path / "out"
     assert main(["ocp", "solve", str(scene), *flags, "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -90,8 +90,6 @@ def test_sigkill_then_resume_gives_the_same_content(scenes, reference, tmp_path)
 def test_resume_refuses_shards_of_another_configuration(scenes, tmp_path):
     from references.dataset import write_shard
 
-    out = tmp_path / "other.h5"
-    generate(scenes, out, CFG, workers=1, progress=False)
     out2 = tmp_path / "half.h5"
     parts_dir(out2).mkdir()
     (parts_dir(out2) / "manifest.json").write_text(json.dumps({"config_hash": "something else"}))

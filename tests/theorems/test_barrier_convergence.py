@@ -310,7 +310,7 @@ def test_multipliers_converge_weakly_star(bd, bd_log, stage, stage_log, record_p
     _report(record_property, "bd_total_mass", mass.tolist())
     _report(record_property, "bd_costate_L1", cost_l1.tolist())
     # the stage, per constraint
-    socp, _, _, _, sref, _, _, _ = stage
+    socp, _, _, _, sref, sobs, _, _ = stage
     ts = np.arange(1, socp.N + 1) * socp.h / socp.T
     Gs = np.array([g(ts) for g in TEST_FUNCTIONS.values()])
     serr = np.array([np.abs(Gs @ (s.solution.nu - sref.nu)).max() for s in stage_log])
@@ -318,7 +318,7 @@ def test_multipliers_converge_weakly_star(bd, bd_log, stage, stage_log, record_p
     r_s = _slope(MUS, serr)
     assert r_s >= 0.8
     touched = sref.nu.sum(axis=0) > 1e-3 * sref.nu.sum()
-    assert touched.any()
+    assert sref.nu[:, : len(sobs)].sum(axis=0).max() > 0.1    # an obstacle carries a real contact mass
     mass_s = stage_log[-1].solution.nu.sum(axis=0)[touched]
     np.testing.assert_allclose(mass_s, sref.nu.sum(axis=0)[touched], rtol=1e-3)
     _report(record_property, "stage_weak_err_vs_hard", (serr.tolist(), r_s))

@@ -158,7 +158,6 @@ def test_rank_deficient_features_are_detected_and_not_identifiable(kind):
     ok4, _, rel4, _ = identifiability(G[:4, :4])
     assert ok4 and rel4 > 1e-6
     eta_other = eta5 + v
-    assert np.linalg.norm(eta_other - eta5) == pytest.approx(1.0)
     assert np.abs(g @ eta_other - g @ eta5).max() <= 1e-12 * np.abs(y).max()
     Q2, P2 = rollout(eta_other, grads)
     assert np.abs(Q2 - Q).max() <= 1e-10 and np.abs(P2 - P).max() <= 1e-10

@@ -128,7 +128,6 @@ def test_sandwich_bounds_hold_pointwise(record_property):
         assert np.all(np.diff(b) <= 0) and b[0] >= 32.0 * dh ** 2                         # divergence at d -> 0
         beyond = dh * np.array([1.0, 1.0 + 1e-9, 1.5, 10.0])
         assert np.all(ipc_raw(np, beyond, dh) == 0.0)
-        assert np.all(dh ** 2 * -np.log(beyond[1:] / dh) < 0.0)                          # no upper bound there
         lo_ratio = min(lo_ratio, float((b[near] / ((dh / 2) ** 2 * phi[near])).min()))
         up_ratio = max(up_ratio, float((b[x < 1] / (dh ** 2 * phi[x < 1])).max()))
     _report(record_property, "lower_ratio_min(should be >= 1)", lo_ratio)

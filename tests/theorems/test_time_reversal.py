@@ -61,7 +61,7 @@ def _flow(step, q, p, grad, m_inv, tau, n, port=None):
 
 def _defect(Qf, Pf, Qb, Pb):
     """|iota(Phi^n x) - Phi^{-n}(iota x)| relative to |x_n|, for every n (the backward run started at iota x)."""
-    return np.linalg.norm(np.c_[Qf - Qb, -Pf - Pb], axis=1) / np.linalg.norm(np.c_[Qf, Pf], axis=1)
+    return np.linalg.norm(np.c_[Qf - Qb, -Pf - Pb], axis=1) / _state_norm(Qf, Pf)
 
 
 def _state_norm(Q, P):
@@ -83,7 +83,7 @@ def test_leapfrog_flow_commutes_with_the_momentum_flip_over_a_long_barrier_rollo
     assert np.ptp(Qf[:, 0]) > 0.5 and np.ptp(Qf[:, 2]) > 0.3
     # (b) Phi^{-k tau} applied to iota(x0) is iota of the forward orbit, for every k
     Qb, Pb = _flow(leapfrog, *iota(q0, p0), grad, m_inv, -TAU, n)
-    assert (np.linalg.norm(np.c_[Qf - Qb, -Pf - Pb], axis=1) / _state_norm(Qf, Pf)).max() <= 1e-12   # measured 0
+    assert _defect(Qf, Pf, Qb, Pb).max() <= 1e-12   # measured 0
     # (a) Phi_{-h}(x_{k+1}) = x_k along the orbit
     inv = max(np.linalg.norm(np.subtract(leapfrog(Qf[k + 1], Pf[k + 1], grad, m_inv, -TAU)[:2], (Qf[k], Pf[k])))
               / np.linalg.norm(np.r_[Qf[k], Pf[k]]) for k in range(n))
@@ -156,7 +156,7 @@ def test_damping_breaks_time_reversal_linearly_in_the_damping(which):
     Qf, Pf = _flow(leapfrog, q0, p0, grad, m_inv, TAU, n, port(G))
     anti = PortParams(-port(G).damping, port(G).force)
     Qb, Pb = _flow(leapfrog, *iota(q0, p0), grad, m_inv, -TAU, n, anti)
-    assert (np.linalg.norm(np.c_[Qf - Qb, -Pf - Pb], axis=1) / _state_norm(Qf, Pf)).max() <= 1e-12
+    assert _defect(Qf, Pf, Qb, Pb).max() <= 1e-12
 
 
 def test_constant_port_force_is_conservative_and_keeps_the_symmetry():

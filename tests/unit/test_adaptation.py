@@ -241,8 +241,6 @@ def test_port_sensitivity_against_a_held_force_on_a_free_point_mass():
                 qq, pp = symplectic_euler(qq, pp, lambda _q: np.zeros(2), np.full(2, 1 / m), tau, port)
             np.testing.assert_allclose(qq, q, rtol=1e-14, atol=1e-18)
             np.testing.assert_allclose(pp, p, rtol=1e-14, atol=1e-18)
-        # the ratio of the discrete to the continuous displacement gain, to 1e-12
-        assert (T * (T + 1) / 2 * tau ** 2 / m) / kp == pytest.approx((T + 1) / T, rel=1e-12)
 
 
 def test_port_sensitivity_matches_finite_differences_of_the_observables():

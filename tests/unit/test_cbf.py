@@ -12,9 +12,8 @@ from ocp_snam.cbf import SPEED_ROWS, CbfQP
 from ocp_snam.config import Settings
 from ocp_snam.local_control import CbfFilter, LocalControlSettings, barrier_rows
 from ocp_snam.policy import Context
-from ocp_snam.scenegen import generate_scenes
 from ocp_snam.simulate import make_model, simulate
-from tests.problems import open_scene, random_obstacles_near, squeeze_scene
+from tests.problems import bottleneck_scene, open_scene, random_obstacles_near, squeeze_scene
 
 SET = Settings()
 PAR = LocalControlSettings()
@@ -43,7 +42,7 @@ def squeeze_run():
 
 @pytest.fixture(scope="module")
 def bottleneck_run():
-    sc = generate_scenes("test-id", 3, 0)[2]
+    sc = bottleneck_scene()
     model = make_model(sc, SET)
     ctrl = Recording(sc, SET, model)
     ep = simulate(sc, policy=ctrl, settings=SET, known_obstacles=ctrl.known_obstacles, model=model)

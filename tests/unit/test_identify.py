@@ -43,8 +43,8 @@ def test_noiseless_rollout_identifies_its_weights_exactly():
     eta, mu = np.array([1.3, 7.0, 4.0]), 3.5
     Q, P, model, m_inv = _rollout(eta, mu)
     # the rollout does pass both obstacles' barrier zones (the PE assumption holds)
-    d = np.linalg.norm(Q[:, None, :] - OBS[None, :, :2], axis=2) - OBS[None, :, 2] - 0.1
-    assert (d < 0.3).any(axis=0).all()
+    d = np.array([model.obstacle_clearances(q, OBS) for q in Q])
+    assert (d < model.barrier.dhat).any(axis=0).all()
     ident = identify(Q, P, TAU, _features(model), ("beta", "alpha_1", "alpha_2"), m_inv)
     np.testing.assert_allclose(ident.eta, np.r_[eta, mu], rtol=1e-9)
     assert ident.gram_min_eig > 0 and np.isfinite(ident.gram_cond)

@@ -19,10 +19,9 @@ from ocp_snam.local_control import (
     run_pf,
 )
 from ocp_snam.methods import runner
-from ocp_snam.scenegen import generate_scenes
 from ocp_snam.sensing import window_hits
 from ocp_snam.simulate import make_model
-from tests.problems import open_scene, squeeze_scene, unseen_disc, with_obstacles
+from tests.problems import bottleneck_scene, open_scene, squeeze_scene, unseen_disc, with_obstacles
 
 SET = Settings()
 PAR = LocalControlSettings()
@@ -37,9 +36,7 @@ def easy_scene():
 
 @pytest.fixture(scope="module")
 def bottleneck():
-    sc = generate_scenes("test-id", 3, 0)[2]
-    assert sc.meta["layout"] == "bottleneck"
-    return sc
+    return bottleneck_scene()
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,8 @@ import pytest
 from ocp_snam.config import Settings, build
 from ocp_snam.online import navigate
 from ocp_snam.scene import Scene
-from ocp_snam.scenegen import generate_scenes
 from ocp_snam.sensing import WindowSensor, wall_discs, window_hits
-from tests.problems import open_scene, squeeze_scene, unseen_disc, with_obstacles
+from tests.problems import bottleneck_scene, open_scene, squeeze_scene, unseen_disc, with_obstacles
 
 SET = Settings()
 HALF = SET.sim.window_half
@@ -18,9 +17,7 @@ HALF = SET.sim.window_half
 @pytest.fixture(scope="module")
 def scene() -> Scene:
     """A generated test-id bottleneck scene (8 m square, ~20 obstacles, ~500 steps)."""
-    sc = generate_scenes("test-id", 3, 0)[2]
-    assert sc.meta["layout"] == "bottleneck"
-    return sc
+    return bottleneck_scene()
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +55,6 @@ def test_the_navigator_never_reads_the_true_map_beyond_its_windows(scene, episod
     """An obstacle that no sensing window ever reaches changes nothing, bit for bit."""
     centres = episode.q[:, :2]                    # every state's window: a superset of the ones sensed
     extra = unseen_disc(scene, centres, HALF)     # far outside every window
-    assert not window_hits(extra[None], centres[0], HALF)[0]
     assert not np.any([window_hits(extra[None], c, HALF)[0] for c in centres])
     plus = with_obstacles(scene, [extra])
     assert len(plus.obstacles) == len(scene.obstacles) + 1

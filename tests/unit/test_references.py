@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from ocp_snam.stage_ocp import segment_clearances
+from ocp_snam.stage_ocp import segment_clearances, stage_mass
 from references.problems import sample_scene
 from references.solve import ReferenceConfig, certificate_checks, solve_problem
 
@@ -72,7 +72,7 @@ def test_the_surrogate_residual_is_the_port(records):
     names = json.loads(a["identify_names"])
     assert names[0] == "beta" and names[1] == "lambda" and names[-1] == "mu" and len(names) == CFG.C + 3
     h = CFG.T / CFG.N
-    M = np.array([1.5, 1.5, 1.0])
+    M = stage_mass("ring")
     P = x["relax/u"] * M
     A = feature_columns("ring", CFG.C, x["relax/x"][1:-1], x["p"], "ipc", CFG.dhat, CFG.lam)
     eta = x["identify/eta"]

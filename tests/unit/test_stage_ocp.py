@@ -15,24 +15,23 @@ MUS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
 
 @pytest.fixture(scope="module")
 def stage():
-    ocp, p, xg, ug, ref, _, _ = ten_obstacle_stage_ocp()
-    return ocp, p, xg, ug, OCPSolver(ocp, "hard"), ref
+    ocp, p, xg, ug, ref, obs, rr = ten_obstacle_stage_ocp()
+    return ocp, p, xg, ug, OCPSolver(ocp, "hard"), ref, obs, rr
 
 
 def test_the_guess_is_strictly_feasible_and_the_hard_problem_solves(stage):
-    ocp, p, xg, ug, hard, ref = stage
-    obs = p[9:].reshape(-1, 3)
-    d = np.linalg.norm(xg[:, None, :] - obs[None, :, :2], axis=2) - obs[None, :, 2] - 0.15
+    ocp, p, xg, ug, hard, ref, obs, rr = stage
+    d = np.linalg.norm(xg[:, None, :] - obs[None, :, :2], axis=2) - obs[None, :, 2] - rr
     assert d.min() > 0
     assert ref.success and hard.kkt_residual(ref, p) < 1e-8
-    assert (ref.nu > 1e-3 * ref.nu.max()).sum() >= 1        # some obstacle is touched
+    assert ref.nu[:, : len(obs)].sum(axis=0).max() > 0.1      # some obstacle is touched (a real contact mass)
     assert ref.c.min() > -1e-8
     np.testing.assert_allclose(ref.x[0], p[:2], atol=1e-12)
     np.testing.assert_allclose(ref.x[-1], p[2:4], atol=1e-9)
 
 
 def test_log_barrier_homotopy_on_a_ten_obstacle_stage(stage):
-    ocp, p, xg, ug, hard, ref = stage
+    ocp, p, xg, ug, hard, ref, _, _ = stage
     C = ocp.n_c      # 10 obstacles and 4 walls
     steps = barrier_homotopy(OCPSolver(ocp, "log"), p, xg, ug, mus=MUS, alpha=np.ones(C), reference=ref)
     assert all(s.solution.success for s in steps)
@@ -68,7 +67,7 @@ def test_a_path_that_tunnels_between_knots_is_refined():
 def test_stage_diagnostics_certify_the_hard_and_log_solutions(stage):
     from ocp_snam.stage_ocp import stage_diagnostics
 
-    ocp, p, xg, ug, hard, ref = stage
+    ocp, p, xg, ug, hard, ref, _, _ = stage
     d = stage_diagnostics(hard, ref, p, 1.5)
     assert d["kkt"] < 1e-8 and abs(d["complementarity"]) < 1e-8
     assert d["max_condition"] < 1e-8                     # p = M u is exact for qdot = u
@@ -106,4 +105,4 @@ def test_log_barrier_homotopy_on_a_ring_stage_that_squeezes():
         assert s.row["complementarity"] == pytest.approx(s.mu * ocp.n_c * ocp.T, rel=1e-8)
     mass_h, mass_r = ref.nu.sum(axis=0), steps[-1].solution.nu.sum(axis=0)
     touched = mass_h > 1e-3 * mass_h.max()
-    assert touched.any() and np.all(np.abs(mass_r - mass_h)[touched] / mass_h[touched] <= 1e-2)
+    assert mass_h[: pr.layout.C].max() > 0.1 and np.all(np.abs(mass_r - mass_h)[touched] / mass_h[touched] <= 1e-2)
