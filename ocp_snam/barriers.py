@@ -95,3 +95,13 @@ def log_barrier(xp, d):
 def log_barrier_slope(d: np.ndarray) -> np.ndarray:
     """Derivative ``-1/d`` of :func:`log_barrier`."""
     return -1.0 / np.asarray(d, float)
+
+
+def relaxation_barrier(relax: str):
+    """``(phi(xp, d, dhat), phi'(d, dhat))`` of an OCP relaxation: ``"log"``, :func:`log_barrier` (``dhat``
+    unused), or ``"ipc"``, the unclamped :func:`ipc_raw`; ``phi'`` is the hand-written numpy derivative."""
+    if relax == "log":
+        return (lambda xp, d, dhat: log_barrier(xp, d)), (lambda d, dhat: log_barrier_slope(d))
+    if relax == "ipc":
+        return ipc_raw, ipc_raw_slope
+    raise ValueError(f"no barrier for relaxation {relax!r}; expected 'log' or 'ipc'")

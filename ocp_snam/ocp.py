@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from .barriers import ipc_raw, log_barrier
+from .barriers import relaxation_barrier
 from .xp import CasadiOps
 
 RELAXATIONS = ("hard", "log", "ipc")
@@ -177,27 +177,20 @@ class OCPSolver:
         # constraints at x_k + (j/S)(x_{k+1} - x_k), j = 1..S, on every interval (S = 1: the nodes 1..N); the
         # intermediate points catch a path that tunnels through an obstacle between knots
         C = [cf(X[:, k] + (j / S) * (X[:, k + 1] - X[:, k]), p) for k in range(o.N) for j in range(1, S + 1)] if m else []
-        xp = CasadiOps()
-
-        def phi(c):   # the log barrier, or the unclamped IPC barrier (the OCP keeps the path strictly feasible)
-            return log_barrier(xp, c) if relax == "log" else ipc_raw(xp, c, dhat)
-
         if m and relax == "hard":
             g += C
         elif m:
+            # the log barrier, or the unclamped IPC barrier (the OCP keeps the path strictly feasible)
+            phi, self._dphi = relaxation_barrier(relax)
+            xp = CasadiOps()
             for ck in C:
-                J += mu * (h / S) * ca.dot(alpha, phi(ck))
+                J += mu * (h / S) * ca.dot(alpha, phi(xp, ck, dhat))
         w = ca.veccat(X, U)
         par = ca.vertcat(p, mu, alpha, dhat)
         self._n_eq = o.nx * (o.N + 1) + n_eq_tail
         self._g = ca.vertcat(*g)
         self.solver = ca.nlpsol("ocp", "ipopt", {"x": w, "p": par, "f": J, "g": self._g}, options or ipopt_options())
         self._Cf = ca.Function("C", [w, par], [ca.horzcat(*C).T if m else ca.DM.zeros(0, 1)])
-        # the relaxed problems' barrier-induced multipliers: nu = -(h/S) mu alpha phi'(c)
-        if m and relax != "hard":
-            cs = ca.SX.sym("cs", m)
-            dphi = ca.diag(ca.jacobian(phi(cs), cs))     # phi acts elementwise: its Jacobian is diagonal
-            self._nu_rel = ca.Function("nu", [cs, mu, alpha, dhat], [-(h / S) * mu * alpha * dphi])
         self._grad = ca.Function("grad", [w, par], [ca.gradient(J, w), ca.jacobian(self._g, w)])
         self.ng = self._g.shape[0]
 
@@ -208,13 +201,26 @@ class OCPSolver:
         U = wv[nX:].reshape(o.N, o.nu)
         return X, U
 
+    def _par(self, p, mu: float, alpha, dhat: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(alpha (m,), par)``: the NLP's parameter vector ``[p, mu, alpha, dhat]`` (alpha defaults to ones)."""
+        m = self.ocp.n_c
+        alpha = np.ones(m) if alpha is None else np.asarray(alpha, float).reshape(m)
+        return alpha, np.r_[np.asarray(p, float).reshape(self.ocp.n_p), mu, alpha, dhat]
+
+    def constraint_values(self, x, u, p) -> np.ndarray:
+        """(N S, m) constraint values at the constraint points ``x_k + (j/S)(x_{k+1} - x_k)`` of a trajectory
+        ``x`` (N+1, nx), ``u`` (N, nu), in the order of :attr:`OCPSolution.c`."""
+        o = self.ocp
+        _, par = self._par(p, 0.0, None, 1.0)
+        w = np.r_[np.asarray(x, float).ravel(), np.asarray(u, float).ravel()]
+        return np.asarray(self._Cf(w, par)).reshape(o.N * self.substeps, o.n_c)
+
     def solve(self, p, x_guess, u_guess=None, mu: float = 0.0, alpha=None, dhat: float = 1.0,
               warm: OCPSolution | None = None) -> OCPSolution:
         """Solve with data ``p`` (n_p,) from a primal guess (``x_guess`` (N+1, nx), ``u_guess`` (N, nu)) or a
         previous solution ``warm`` (primal and dual); ``mu``, ``alpha`` (m,), ``dhat`` set the relaxation."""
         o, m = self.ocp, self.ocp.n_c
-        alpha = np.ones(m) if alpha is None else np.asarray(alpha, float).reshape(m)
-        par = np.r_[np.asarray(p, float).reshape(o.n_p), mu, alpha, dhat]
+        alpha, par = self._par(p, mu, alpha, dhat)
         lbg = np.zeros(self.ng)
         ubg = np.zeros(self.ng)
         if m and self.relax == "hard":
@@ -238,7 +244,8 @@ class OCPSolver:
         if m and self.relax == "hard":
             nu = -lam_g[self._n_eq :].reshape(nC, m)
         elif m:
-            nu = np.asarray(self._nu_rel(C.T, mu, alpha, dhat)).T.reshape(nC, m) if np.all(C > 0) else np.full((nC, m), np.nan)
+            # the barrier-induced multipliers nu = -(h/S) mu alpha phi'(c)
+            nu = -(o.h / self.substeps) * mu * alpha * self._dphi(C, dhat) if np.all(C > 0) else np.full((nC, m), np.nan)
         else:
             nu = np.zeros((nC, 0))
         stats = dict(status=st.get("return_status"), success=bool(st.get("success")), iterations=int(st.get("iter_count", -1)),
@@ -247,9 +254,7 @@ class OCPSolver:
 
     def kkt_residual(self, sol: OCPSolution, p, mu: float = 0.0, alpha=None, dhat: float = 1.0) -> float:
         """``|grad f + J_g^T lam_g + lam_x|_inf`` at ``sol``: stationarity of the NLP Lagrangian."""
-        m = self.ocp.n_c
-        alpha = np.ones(m) if alpha is None else np.asarray(alpha, float)
-        par = np.r_[np.asarray(p, float), mu, alpha, dhat]
+        _, par = self._par(p, mu, alpha, dhat)
         gf, Jg = self._grad(sol.w, par)
         r = np.asarray(gf).ravel() + np.asarray(Jg.T @ sol.lam_g).ravel() + sol.lam_x
         return float(np.abs(r).max())

@@ -23,6 +23,7 @@ from .scene import Scene
 from .stage_ocp import (
     GUESS_MARGINS,
     StageLayout,
+    constraint_values,
     detour_guess,
     segment_clearances,
     solve_without_tunnelling,
@@ -119,15 +120,6 @@ def auto_horizon(length: float, N: int | None = None, T: float | None = None) ->
     return int(N), float(T)
 
 
-def _constraint_values(ocp, p, x) -> np.ndarray:
-    """(len(x), m) constraint values of ``ocp`` at the states ``x`` (rows)."""
-    import casadi as ca
-
-    xs, ps = ca.SX.sym("x", ocp.nx), ca.SX.sym("p", ocp.n_p)
-    f = ca.Function("c", [xs, ps], [ca.vertcat(ocp.constraints(xs, ps))])
-    return np.asarray(f.map(len(x))(np.asarray(x, float).T, np.asarray(p, float))).T
-
-
 def _shape_grad(layout: StageLayout, x, p, ring: RingSettings) -> np.ndarray | None:
     """(N-1, nx) gradient of the running potential (the ring's shape energy) at ``x_1..x_{N-1}``, for the
     adjoint check of :func:`~ocp_snam.stage_ocp.stage_diagnostics`; None for the point agent (no potential)."""
@@ -143,22 +135,16 @@ def _solve(ocp, p, xg, ug, scene, relax, first_substeps: int = 1, **kw) -> tuple
     r = float(scene.robot_radius)
     sol, solver, _ = solve_without_tunnelling(
         ocp, p, xg, ug, scene.obstacles[:, :3], r, relax=relax, tol=TUNNEL_TOL[scene.robot_kind],
-        max_substeps=max(1, MAX_SUBSTEPS // first_substeps),
-        build=lambda S: OCPSolver(ocp, relax, ipopt_options(fast=True), substeps=S * first_substeps), **kw)
+        max_substeps=max(first_substeps, MAX_SUBSTEPS), substeps=first_substeps,
+        build=lambda S: OCPSolver(ocp, relax, ipopt_options(fast=True), substeps=S), **kw)
     return sol, solver
 
 
-def _substep_states(x: np.ndarray, S: int) -> np.ndarray:
-    """(N S, nx) the constraint points ``x_k + (j/S)(x_{k+1} - x_k)``, j = 1..S, of a trajectory ``x``."""
-    j = (np.arange(1, S + 1) / S)[None, :, None]
-    return (x[:-1, None, :] + j * np.diff(x, axis=0)[:, None, :]).reshape(-1, x.shape[1])
-
-
-def _record(sol: OCPSolution, S: int, scene: Scene) -> dict:
+def _record(sol: OCPSolution, scene: Scene) -> dict:
     seg = segment_clearances(sol.x, scene.obstacles[:, :3], float(scene.robot_radius))
     c = sol.c
     return dict(status=sol.stats.get("status"), success=sol.success, iterations=sol.stats.get("iterations"),
-                wall_s=sol.stats.get("wall_s"), cost=sol.cost, substeps=S,
+                wall_s=sol.stats.get("wall_s"), cost=sol.cost, substeps=sol.stats["substeps"],
                 tunnelling=sol.stats.get("tunnelling", []), tunnelling_left=sol.stats.get("tunnelling_left", []),
                 min_segment_clearance=float(seg.min()) if len(seg) and np.isfinite(seg.min()) else None,
                 min_constraint=float(np.nanmin(c)) if c.size else None)
@@ -193,13 +179,12 @@ def solve_scene(scene: Scene, relax: str = "hard", mu: float = 1e-3, N: int | No
             except ValueError as exc:
                 errors.append(str(exc))
                 continue
-            if _constraint_values(shape_ocp, p, xg[1:]).min() > 0:
+            if constraint_values(kind, C, xg[1:], p, g).min() > 0:
                 return xg, ug, margin
             errors.append(f"the detour guess with margin {margin:g} m is not strictly feasible")
         raise InfeasibleSceneError(errors[-1] + f" (tried margins {', '.join(f'{m:g}' for m, _ in GUESS_MARGINS)} m)")
 
     p = stage_params(q0, goal, scene.obstacles, r, scene.workspace)
-    shape_ocp = stage_ocp(kind, C, ring=g)     # its constraints, which do not depend on N and T
     if N is None or T is None:
         xg, _, margin = guess(N_RANGE[1], T or 1.0)
         N, T = auto_horizon(float(np.linalg.norm(np.diff(xg[:, :2], axis=0), axis=1).sum()), N, T)
@@ -219,22 +204,21 @@ def solve_scene(scene: Scene, relax: str = "hard", mu: float = 1e-3, N: int | No
         sol, solver = _solve(ocp, p, xg, ug, scene, relax, first_substeps=S_h, mu=float(mu), alpha=alpha,
                              dhat=float(dhat))
         ref, ref_solver, mu_used = hard, hard_solver, float(mu)
-    S = solver.substeps
     diag = stage_diagnostics(solver, sol, p, mass, reference=ref, mu=mu_used, alpha=alpha, dhat=float(dhat),
                              grad_v=_shape_grad(layout, sol.x, p, g))
-    diag.update(_record(sol, S, scene))
+    diag.update(_record(sol, scene))
     diag.update(relax=relax, mu=mu_used if relax != "hard" else None, dhat=float(dhat) if relax == "ipc" else None,
                 N=int(N), T=float(T), kind=kind, guess_margin=margin, n_obstacles=C, start_scale=float(q0[2]) if kind == "ring" else None,
                 guess_length=float(np.linalg.norm(np.diff(xg[:, :2], axis=0), axis=1).sum()),
                 path_length=float(np.linalg.norm(np.diff(sol.x[:, :2], axis=0), axis=1).sum()))
     if relax != "hard":   # the barrier needs the guess strictly feasible at every constraint point
-        diag["guess_min_constraint"] = float(_constraint_values(ocp, p, _substep_states(xg, S_h)).min())
+        diag["guess_min_constraint"] = float(hard_solver.constraint_values(xg, ug, p).min())
     if kind == "ring":
         diag["min_scale"] = float(sol.x[:, 2].min())
     if ref is not None:
         rd = stage_diagnostics(ref_solver, ref, p, mass, dhat=float(dhat), alpha=alpha,
                                grad_v=_shape_grad(layout, ref.x, p, g))
-        rr = _record(ref, S_h, scene)
+        rr = _record(ref, scene)
         diag["hard"] = dict(status=rr["status"], success=rr["success"], iterations=rr["iterations"], cost=rr["cost"],
                             substeps=S_h, kkt=rd["kkt"], complementarity=rd["complementarity"], adjoint=rd["adjoint"],
                             min_segment_clearance=rr["min_segment_clearance"])

@@ -133,14 +133,13 @@ def stage_feature_jacobian(kind: str, n_obstacles: int, N: int, relax: str = "ip
     barrier (``-log c`` or the IPC barrier); column block k is state k. Identification regresses on these."""
     import casadi as ca
 
-    from .barriers import ipc_raw, log_barrier
+    from .barriers import relaxation_barrier
     from .xp import CasadiOps
 
     L = StageLayout(kind, int(n_obstacles))
     constraints, shape = _terms(kind, L.C, ring or RingSettings(), lam)
     x, p, dhat = ca.SX.sym("x", L.nx), ca.SX.sym("p", L.n_p), ca.SX.sym("dhat")
-    c, xp = constraints(x, p), CasadiOps()
-    phi = log_barrier(xp, c) if relax == "log" else ipc_raw(xp, c, dhat)
+    phi = relaxation_barrier(relax)[0](CasadiOps(), constraints(x, p), dhat)
     goal = (x[0] - p[L.nx]) ** 2 + (x[1] - p[L.nx + 1]) ** 2
     feats = ca.vertcat(goal, shape(x, p), phi)
     f = ca.Function("dphi", [x, p, dhat], [ca.jacobian(feats, x)])
@@ -159,6 +158,23 @@ def feature_columns(kind: str, C: int, X: np.ndarray, p: np.ndarray, relax: str 
     n, nx = X.shape
     J = np.asarray(_feature_fn(kind, C, n, relax, ring, float(lam))(np.asarray(X, float).T, p, dhat))  # (n_f, nx n)
     return J.reshape(-1, n, nx).transpose(1, 2, 0)
+
+
+@lru_cache(maxsize=64)
+def _constraint_fn(kind: str, C: int, ring: RingSettings):
+    import casadi as ca
+
+    L = StageLayout(kind, C)
+    constraints, _ = _terms(kind, C, ring, 1.0)        # the constraints do not depend on lam
+    x, p = ca.SX.sym("x", L.nx), ca.SX.sym("p", L.n_p)
+    return ca.Function("c", [x, p], [constraints(x, p)])
+
+
+def constraint_values(kind: str, C: int, X: np.ndarray, p: np.ndarray, ring: RingSettings | None = None) -> np.ndarray:
+    """(n, n_c) values of the stage constraints (obstacles, walls, the ring's ``s - s_min``; > 0 is strictly
+    feasible) at the states ``X`` (n, nx); the CasADi function is built once per ``(kind, C, ring)``."""
+    f = _constraint_fn(kind, int(C), ring or RingSettings())
+    return np.asarray(f(np.asarray(X, float).T, np.asarray(p, float))).T
 
 
 def point_stage_ocp(n_obstacles: int, N: int = 60, T: float = 6.0, mass: float = 1.5) -> OCP:
@@ -253,16 +269,16 @@ def segment_clearances(x: np.ndarray, obstacles: np.ndarray, r_robot: float = 0.
 
 
 def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, r_robot: float, relax: str = "hard",
-                             tol: float = 1e-4, max_substeps: int = 16, build=None, **kw):
+                             tol: float = 1e-4, max_substeps: int = 16, build=None, substeps: int = 1, **kw):
     """Solve the stage OCP and check every segment between knots exactly; where a segment penetrates (clearance
     below ``-tol``) although the constraint points are feasible, re-solve with twice the constraint sub-steps,
-    from the last solution as the primal guess (a new NLP shape: its multipliers do not carry over). ``build(S)``
-    returns the solver with S sub-steps (default: a new ``OCPSolver``; pass a cached one for batches). Returns
-    ``(solution, solver, substeps)``; the solution's ``stats["tunnelling"]`` lists the offending intervals of the
-    first solve."""
+    from the last solution as the primal guess (a new NLP shape: its multipliers do not carry over), starting
+    at ``substeps`` and up to ``max_substeps``. ``build(S)`` returns the solver with S sub-steps (default: a new
+    ``OCPSolver``; pass a cached one for batches). Returns ``(solution, solver, substeps)``; the solution's
+    ``stats["tunnelling"]`` lists the offending intervals of the first solve, ``stats["substeps"]`` the last S."""
     from .ocp import OCPSolver
 
-    S, first = 1, None
+    S, first = int(substeps), None
     while True:
         solver = build(S) if build is not None else OCPSolver(ocp, relax, substeps=S)
         sol = solver.solve(p, x_guess, u_guess, **kw)
