@@ -16,13 +16,11 @@ import math
 
 import numpy as np
 
+from .astar import polyline_length, refine_grid, shortest_path
+from .gridmap import clearance_field
 from .scene import Scene, Workspace
 
-
-def path_length(xy: np.ndarray) -> float:
-    """Polyline length (m) of an (N, 2) path."""
-    xy = np.asarray(xy, float)
-    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+path_length = polyline_length   # the polyline length (m) of an (N, 2) path, under the metrics' name
 
 
 def smoothness(xy: np.ndarray, min_step: float = 1e-6) -> float:
@@ -69,24 +67,31 @@ def reference_lengths(scene: Scene, s_min: float, h: float = 0.05) -> tuple[floa
 
     Uses the lengths the scene generator recorded in ``scene.meta`` when present (same definition)."""
     meta = scene.meta or {}
+    fields: dict = {}    # clearance fields by cell size, shared by the two radii
     r = scene.robot_radius
     r_min = s_min * r if scene.robot_kind == "ring" else r
     if "L_ref" in meta and meta.get("certified_radius") is not None and abs(meta["certified_radius"] - r_min) < 1e-12:
         l_ref = meta["L_ref"]
     else:
-        l_ref = _length(scene, r_min, h)
+        l_ref = _length(scene, r_min, h, fields=fields)
     if "L_rigid" in meta:
         l_rigid = meta["L_rigid"] if meta["L_rigid"] is not None else math.nan
     else:
-        l_rigid = _length(scene, r, h)
+        l_rigid = _length(scene, r, h, fields=fields)
     return float(l_ref), float(l_rigid)
 
 
-def _length(scene: Scene, radius: float, h: float, refinements: int = 2) -> float:
-    """Conservative shortest-path length (m); the grid is halved when a passage falls between cell centres."""
-    from .astar import refine_grid, shortest_path
+def _length(scene: Scene, radius: float, h: float, refinements: int = 2, fields: dict | None = None) -> float:
+    """Conservative shortest-path length (m); the grid is halved when a passage falls between cell centres.
+    ``fields``: a cache ``{h: clearance_field(scene, h)}`` to share between radii (filled here)."""
+    fields = {} if fields is None else fields
 
-    path, _ = refine_grid(lambda hk: shortest_path(scene, radius, hk, "conservative"), h, refinements)
+    def attempt(hk: float):
+        if hk not in fields:
+            fields[hk] = clearance_field(scene, hk)
+        return shortest_path(scene, radius, hk, "conservative", field=fields[hk])
+
+    path, _ = refine_grid(attempt, h, refinements)
     return path.length if path is not None else math.nan
 
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .astar import polyline_length
 from .config import RingSettings
 from .ocp import RELAXATIONS, OCPSolution, OCPSolver, ipopt_options
 from .scene import Scene
@@ -187,7 +188,7 @@ def solve_scene(scene: Scene, relax: str = "hard", mu: float = 1e-3, N: int | No
     p = stage_params(q0, goal, scene.obstacles, r, scene.workspace)
     if N is None or T is None:
         xg, _, margin = guess(N_RANGE[1], T or 1.0)
-        N, T = auto_horizon(float(np.linalg.norm(np.diff(xg[:, :2], axis=0), axis=1).sum()), N, T)
+        N, T = auto_horizon(polyline_length(xg[:, :2]), N, T)
         first = [m for m, _ in GUESS_MARGINS].index(margin)     # the larger margins failed already
     else:
         first = 0
@@ -209,8 +210,8 @@ def solve_scene(scene: Scene, relax: str = "hard", mu: float = 1e-3, N: int | No
     diag.update(_record(sol, scene))
     diag.update(relax=relax, mu=mu_used if relax != "hard" else None, dhat=float(dhat) if relax == "ipc" else None,
                 N=int(N), T=float(T), kind=kind, guess_margin=margin, n_obstacles=C, start_scale=float(q0[2]) if kind == "ring" else None,
-                guess_length=float(np.linalg.norm(np.diff(xg[:, :2], axis=0), axis=1).sum()),
-                path_length=float(np.linalg.norm(np.diff(sol.x[:, :2], axis=0), axis=1).sum()))
+                guess_length=polyline_length(xg[:, :2]),
+                path_length=polyline_length(sol.x[:, :2]))
     if relax != "hard":   # the barrier needs the guess strictly feasible at every constraint point
         diag["guess_min_constraint"] = float(hard_solver.constraint_values(xg, ug, p).min())
     if kind == "ring":

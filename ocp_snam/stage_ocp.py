@@ -126,11 +126,13 @@ def stage_ocp(kind: str, n_obstacles: int, N: int = 60, T: float = 6.0, ring: Ri
                terminal_eq=lambda x, p: x[0:2] - p[nx : nx + 2])
 
 
+@lru_cache(maxsize=64)
 def stage_feature_jacobian(kind: str, n_obstacles: int, N: int, relax: str = "ipc", ring: RingSettings | None = None,
                            lam: float = 10.0):
     """A CasADi function ``(X (nx, N), p, dhat) -> J (n_f, nx N)``: the gradients, at N states, of the stage's
     potential features ``[|c - c_target|^2, shape, phi(c_1), ..., phi(c_m)]`` with ``phi`` the relaxation's
-    barrier (``-log c`` or the IPC barrier); column block k is state k. Identification regresses on these."""
+    barrier (``-log c`` or the IPC barrier); column block k is state k. Identification regresses on these.
+    Built once per argument set (cached)."""
     import casadi as ca
 
     from .barriers import relaxation_barrier
@@ -146,17 +148,12 @@ def stage_feature_jacobian(kind: str, n_obstacles: int, N: int, relax: str = "ip
     return f.map(N)
 
 
-@lru_cache(maxsize=64)
-def _feature_fn(kind: str, C: int, n: int, relax: str, ring: RingSettings | None, lam: float):
-    return stage_feature_jacobian(kind, C, n, relax, ring, lam)
-
-
 def feature_columns(kind: str, C: int, X: np.ndarray, p: np.ndarray, relax: str = "ipc", dhat: float = 0.3,
                     lam: float = 10.0, ring: RingSettings | None = None) -> np.ndarray:
     """(n, nx, n_f) gradients of the stage features (:func:`stage_feature_jacobian`; column 1 is the shape
     energy, the running potential) at the states ``X`` (n, nx); the mapped function is built once per shape."""
     n, nx = X.shape
-    J = np.asarray(_feature_fn(kind, C, n, relax, ring, float(lam))(np.asarray(X, float).T, p, dhat))  # (n_f, nx n)
+    J = np.asarray(stage_feature_jacobian(kind, C, n, relax, ring, float(lam))(np.asarray(X, float).T, p, dhat))  # (n_f, nx n)
     return J.reshape(-1, n, nx).transpose(1, 2, 0)
 
 

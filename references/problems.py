@@ -55,10 +55,14 @@ class StageProblem:
         return stage_params(self.start, self.target, self.obstacles, self.r_robot, self.box)
 
 
+def _surface_distances(points: np.ndarray, discs: np.ndarray) -> np.ndarray:
+    """(n, C) distance from the points (n, >= 2) to each disc's surface (discs (C, >= 3))."""
+    return np.linalg.norm(points[:, None, :2] - discs[None, :, :2], axis=2) - discs[None, :, 2]
+
+
 def _path_distance(points: np.ndarray, discs: np.ndarray) -> np.ndarray:
     """(C,) distance from each disc's surface to a dense polyline ``points`` (n, 2)."""
-    d = np.linalg.norm(points[:, None, :] - discs[None, :, :2], axis=2) - discs[None, :, 2]
-    return d.min(axis=0)
+    return _surface_distances(points, discs).min(axis=0)
 
 
 def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: int, N: int, T: float, C: int,
@@ -110,7 +114,7 @@ def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: 
 
 def _clearance(x: np.ndarray, discs: np.ndarray) -> np.ndarray:
     """(n,) distance from the points ``x`` (n, >= 2) to the nearest disc surface."""
-    return (np.linalg.norm(x[:, None, :2] - discs[None, :, :2], axis=2) - discs[None, :, 2]).min(axis=1)
+    return _surface_distances(x, discs).min(axis=1)
 
 
 def scene_files(scenes_dir) -> list[Path]:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ocp_snam.ocp import OCPSolver, barrier_homotopy
-from ocp_snam.stage_ocp import point_stage_ocp, stage_params
+from ocp_snam.stage_ocp import StageLayout, constraint_values, point_stage_ocp, stage_params
 from ocp_snam.scene import Workspace
 from tests.problems import ten_obstacle_stage_ocp
 
@@ -28,6 +28,29 @@ def test_the_guess_is_strictly_feasible_and_the_hard_problem_solves(stage):
     assert ref.c.min() > -1e-8
     np.testing.assert_allclose(ref.x[0], p[:2], atol=1e-12)
     np.testing.assert_allclose(ref.x[-1], p[2:4], atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["point", "ring"])
+def test_layout_reads_back_what_stage_params_writes(kind):
+    """StageLayout's accessors invert stage_params, and constraint_values gives the disc, wall and scale
+    constraints in the layout's order."""
+    rng = np.random.default_rng(3)
+    obs = np.c_[rng.uniform(1, 4, (5, 2)), rng.uniform(0.1, 0.4, 5), np.ones(5)]
+    ws = Workspace(0.0, 5.0, -1.0, 4.0)
+    start = np.array([0.5, 0.5, 0.9]) if kind == "ring" else np.array([0.5, 0.5])
+    L = StageLayout(kind, 5)
+    p = stage_params(start, [4.5, 3.0], obs, 0.3, ws)
+    assert len(p) == L.n_p
+    np.testing.assert_array_equal(L.obstacles(p), obs[:, :3])
+    assert L.r_robot(p) == 0.3 and L.workspace(p) == ws
+    X = np.array([start, np.r_[2.0, 1.0, start[2:]]])
+    c = constraint_values(kind, 5, X, p)
+    assert c.shape == (2, L.n_c)
+    s = X[:, 2:3] if kind == "ring" else np.ones((2, 1))
+    d = np.linalg.norm(X[:, None, :2] - obs[None, :, :2], axis=2) - obs[None, :, 2] - s * 0.3
+    np.testing.assert_allclose(c[:, :5], d, atol=1e-12)
+    walls = np.c_[X[:, 0] - ws.xmin, ws.xmax - X[:, 0], X[:, 1] - ws.ymin, ws.ymax - X[:, 1]] - s * 0.3
+    np.testing.assert_allclose(np.sort(c[:, 5:9], axis=1), np.sort(walls, axis=1), atol=1e-12)
 
 
 def test_log_barrier_homotopy_on_a_ten_obstacle_stage(stage):
