@@ -134,11 +134,7 @@ def segment_clearance(scene: Scene, a, b) -> float:
     Obstacles: point-segment distance from each centre minus its radius. Walls: the distance to the
     box is concave along the segment, so its minimum sits at an endpoint.
     """
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    c = float(min(scene.workspace.boundary_distance(a), scene.workspace.boundary_distance(b)))
-    if len(scene.obstacles):
-        c = min(c, float(segment_disc_clearance(a, b, scene.obstacles)[0]))
-    return c
+    return float(fan_clearance(scene, a, np.asarray(b, float)[None])[0])
 
 
 def fan_clearance(scene: Scene, a, B) -> np.ndarray:
@@ -148,7 +144,7 @@ def fan_clearance(scene: Scene, a, B) -> np.ndarray:
     B = np.asarray(B, float)
     c = np.minimum(ws.boundary_distance(np.asarray(a, float)), ws.boundary_distance(B))
     if len(scene.obstacles):
-        c = np.minimum(c, segment_disc_clearance(np.broadcast_to(a, B.shape), B, scene.obstacles))
+        c = np.minimum(c, segment_disc_clearance(a, B, scene.obstacles))    # a (2,) broadcasts against B
     return c
 
 

@@ -95,6 +95,12 @@ def _length(scene: Scene, radius: float, h: float, refinements: int = 2, fields:
     return path.length if path is not None else math.nan
 
 
+def barrier_violations(clearance, d_safe: float = 0.02) -> float:
+    """Fraction of steps whose true clearance (m, (N+1,)) is below ``d_safe`` (m); 0 for an empty episode."""
+    clr = np.asarray(clearance, float)
+    return float(np.mean(clr < d_safe)) if len(clr) else 0.0
+
+
 def episode_metrics(episode, scene: Scene, L_ref: float, L_rigid: float = math.nan, d_safe: float = 0.02,
                     window_half: float = 1.0) -> dict:
     """The metrics.json dictionary of one episode (lengths in m, angles in rad, times in s)."""
@@ -117,7 +123,7 @@ def episode_metrics(episode, scene: Scene, L_ref: float, L_rigid: float = math.n
         "min_clearance": float(clr[finite].min()) if finite.any() else math.inf,
         "mean_clearance": float(clr[finite].mean()) if finite.any() else math.inf,
         "collisions": collisions,
-        "barrier_violations": float(np.mean(clr < d_safe)) if len(clr) else 0.0,
+        "barrier_violations": barrier_violations(clr, d_safe),
         "mapping_ratio": mapping_ratio(xy, window_half, scene.workspace),
         "smoothness": smoothness(xy),
         "steps": int(episode.steps),

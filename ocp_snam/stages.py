@@ -88,6 +88,8 @@ class StageManager:
         self.r_pass, self.r_rest = float(r_pass), float(r_rest)
         self.tiles = stage_tiling(workspace, s.width, s.height, s.overlap)
         self.grid = workspace_grid(workspace, s.h)
+        # routes keep the centre at least r_pass + r_inflate from the walls (fixed: the walls are known)
+        self._near_wall = wall_clearance(self.grid, workspace) < self.r_pass + s.r_inflate
         self.path = np.zeros((0, 2))   # current plan, world points from the robot to the goal
         self.width = math.nan           # its widest-path threshold t (m)
         self._k = 0                     # index of the path point the robot has progressed to
@@ -151,7 +153,7 @@ class StageManager:
         a = pts[0]
         d_a = float((np.hypot(obs[:, 0] - a[0], obs[:, 1] - a[1]) - obs[:, 2]).min()) - self.settings.r_inflate
         thr = min(self.width - self.settings.h * HALF_DIAG, d_a) - 1e-9
-        clr = segment_disc_clearance(np.broadcast_to(a, pts[1:].shape), pts[1:], obs) - self.settings.r_inflate
+        clr = segment_disc_clearance(a, pts[1:], obs) - self.settings.r_inflate
         ok = np.flatnonzero(clr >= thr)
         # the farthest visible point before the first hidden one (a path point behind a wall may be "visible"
         # again past its end)
@@ -163,8 +165,7 @@ class StageManager:
     def _plan(self, c, obs: np.ndarray) -> None:
         s, grid = self.settings, self.grid
         clr = clearance_on(grid, self.workspace, obs, s.r_inflate)
-        # routes keep the centre at least r_pass + r_inflate from the walls
-        clr[wall_clearance(grid, self.workspace) < self.r_pass + s.r_inflate] = -1e9
+        clr[self._near_wall] = -1e9
         start, goal = grid.cell_of(c), grid.cell_of(self.goal)
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         t = self._widest(clr, start, goal)

@@ -29,12 +29,6 @@ def run_pair(scene, settings):
     return navigate(scene, settings=settings, adapt=False), navigate(scene, settings=settings, adapt=True)
 
 
-def violations(ep, d_safe: float) -> float:
-    """Fraction of steps with true clearance below ``d_safe`` (metrics' barrier_violations)."""
-    clr = np.asarray(ep.clearance, float)
-    return float(np.mean(clr < d_safe)) if len(clr) else 0.0
-
-
 def choose(rows: list[dict]) -> tuple[int, str]:
     """The index into ``rows`` (dicts with frozen_success, adapt_success, frozen_violations, events) to plot,
     and the rule that chose it."""
@@ -65,7 +59,8 @@ def main(argv=None) -> int:
 
     from ocp_snam.config import build
     from ocp_snam.io import write_json
-    from ocp_snam.metrics import episode_metrics, reference_lengths
+    from ocp_snam.methods import method_metrics
+    from ocp_snam.metrics import barrier_violations
     from ocp_snam.plotting import plot_online_correction
     from ocp_snam.scenegen import generate_scenes
     from ocp_snam.simulate import make_model
@@ -79,8 +74,8 @@ def main(argv=None) -> int:
         fr, ad = run_pair(scenes[i], settings)
         pairs[i] = (fr, ad)
         rows.append(dict(scene=i, frozen_status=fr.status, adapt_status=ad.status, frozen_success=fr.success,
-                         adapt_success=ad.success, frozen_violations=violations(fr, d_safe),
-                         adapt_violations=violations(ad, d_safe), events=int(np.sum(ad.extras["events"]))))
+                         adapt_success=ad.success, frozen_violations=barrier_violations(fr.clearance, d_safe),
+                         adapt_violations=barrier_violations(ad.clearance, d_safe), events=int(np.sum(ad.extras["events"]))))
     if args.scene_index is None:
         j, rule = choose(rows)
     else:
@@ -91,12 +86,10 @@ def main(argv=None) -> int:
     out = Path(args.out)
     shown = plot_online_correction(scene, ad, fr, model, out / f"{NAME}.png", settings=settings,
                                    title=f"{args.split} scene {k} (seed {args.seed})")
-    L_ref, L_rigid = reference_lengths(scene, settings.ring.s_min)
-    metrics = {name: episode_metrics(ep, scene, L_ref, L_rigid, d_safe, settings.sim.window_half)
-               for name, ep in (("frozen", fr), ("grl-snam", ad))}
-    for name, ep in (("frozen", fr), ("grl-snam", ad)):
-        metrics[name].update(correction_events=int(np.sum(ep.extras["events"])),
-                             event_fraction=float(np.mean(ep.extras["events"])))
+    metrics = {}
+    for name, ep in (("frozen", fr), ("grl-snam", ad)):     # both arms are the grl-snam loop (adapt off / on)
+        metrics[name] = method_metrics("grl-snam", ep, scene, settings)
+        metrics[name].update(adapt=name == "grl-snam", event_fraction=float(np.mean(ep.extras["events"])))
     write_json(out / f"{NAME}.json", dict(
         split=args.split, seed=args.seed, n=args.n, scene_index=k, chosen_by=rule,
         status={"frozen": fr.status, "grl-snam": ad.status}, metrics=metrics, figure=shown,
