@@ -90,10 +90,8 @@ def cmd_scenes_generate(args) -> int:
         split_settings(args.split)  # validates the split name before anything is written
     except ValueError as exc:
         raise InputError("--split", str(exc)) from None
-    if args.n < 1:
-        raise InputError("--n", f"must be >= 1, got {args.n}")
-    if args.pairs < 1:
-        raise InputError("--pairs", f"must be >= 1, got {args.pairs}")
+    _positive(args.n, "--n", integer=True, minimum=1)
+    _positive(args.pairs, "--pairs", integer=True, minimum=1)
     out = Path(args.out)
     scenes = generate_scenes(args.split, args.n * args.pairs, args.seed, pairs_per_env=args.pairs)
     out.mkdir(parents=True, exist_ok=True)
@@ -202,8 +200,7 @@ def cmd_evaluate(args) -> int:
     if not methods or bad:
         raise InputError("--methods", f"unknown {bad or 'empty list'} (available: {', '.join(available())})")
     for name, v in (("--n", args.n), ("--pairs", args.pairs), ("--workers", args.workers)):
-        if v < 1:
-            raise InputError(name, f"must be >= 1, got {v}")
+        _positive(v, name, integer=True, minimum=1)
     if not (math.isfinite(args.d_thr) and args.d_thr >= 0):
         raise InputError("--d-thr", f"must be a finite number >= 0, got {args.d_thr}")
     settings = _settings(args)
