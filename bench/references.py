@@ -37,12 +37,15 @@ def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
     import casadi as ca
 
     from references.identify import fit_nnls
-    from ocp_snam.stage_ocp import feature_columns
+    from ocp_snam.config import RingSettings
+    from ocp_snam.stage_ocp import _area_ratio, feature_columns, stage_mass
 
     t0 = time.perf_counter()
     N, h, C = cfg.N, cfg.T / cfg.N, len(prob.obstacles)
     r, box, obs = prob.r_robot, prob.box, prob.obstacles
-    A_ref = np.pi * r ** 2 * 0.999        # B-spline ring area ratio ~ 1 (documented in ocp_snam.stage_ocp)
+    g = RingSettings()                    # the same ring as the pipeline's OCP: masses, k_bulk, s_min, area
+    M = stage_mass("ring", g)
+    A_ref = np.pi * r ** 2 * _area_ratio(g.n_ctrl, g.K)
     straight = np.linspace(np.r_[prob.start[:2], 1.0], np.r_[prob.target, 1.0], N + 1)
     straight[0, 2] = prob.start[2]
 
@@ -55,13 +58,13 @@ def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
             u = U[:, k]
             k1 = k2 = k3 = k4 = u             # RK4 of qdot = u, written out as one would
             opti.subject_to(X[:, k + 1] == X[:, k] + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
-            J += h * (0.5 * (1.5 * u[0] ** 2 + 1.5 * u[1] ** 2 + 1.0 * u[2] ** 2)
-                      + cfg.lam * 0.5 * 1.5 * (A_ref * (X[2, k] ** 2 - 1)) ** 2)
+            J += h * (0.5 * (M[0] * u[0] ** 2 + M[1] * u[1] ** 2 + M[2] * u[2] ** 2)
+                      + cfg.lam * 0.5 * g.k_bulk * (A_ref * (X[2, k] ** 2 - 1)) ** 2)
             x = X[:, k + 1]
             rho = x[2] * r
             d = [ca.sqrt((x[0] - o[0]) ** 2 + (x[1] - o[1]) ** 2) - o[2] - rho for o in obs]
             d += [x[0] - box.xmin - rho, box.xmax - x[0] - rho, x[1] - box.ymin - rho, box.ymax - x[1] - rho,
-                  x[2] - 0.6]
+                  x[2] - g.s_min]
             for di in d:
                 if relax == "hard":
                     opti.subject_to(di >= 0)
@@ -89,7 +92,6 @@ def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
     ok = status["hard"] == "Solve_Succeeded" and status["ipc"] == "Solve_Succeeded"
     if sol_r is not None:
         x, u = sol_r
-        M = np.array([1.5, 1.5, 1.0])
         A = feature_columns("ring", C, x[1:-1], prob.params, "ipc", cfg.dhat, cfg.lam)
         fit_nnls(A, (u[:-1] * M - u[1:] * M) / h, [str(j) for j in range(A.shape[2])])
     return dict(ok=ok, status_hard=status["hard"], status_relax=status["ipc"], seconds=time.perf_counter() - t0)
