@@ -6,6 +6,7 @@ import copy
 import json
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,6 +33,21 @@ def bottleneck_scene() -> Scene:
     """The seed-0 test-id scene 2: a generated bottleneck (8 m square, ~20 obstacles) that the online loop and
     the staged baselines cross in ~500 steps. Generated once per process; callers get their own copy."""
     return copy.deepcopy(_bottleneck())
+
+
+def central_fd(f, x, eps: float = 1e-6) -> np.ndarray:
+    """Central-difference Jacobian of ``f`` at ``x`` (n,): shape ``f(x).shape + (n,)`` (a scalar f gives its
+    gradient (n,); a CasADi column (m, 1) counts as (m,))."""
+    x = np.asarray(x, float)
+    cols = []
+    for j in range(x.size):
+        e = np.zeros_like(x)
+        e.flat[j] = eps
+        a, b = np.asarray(f(x + e), float), np.asarray(f(x - e), float)
+        if a.ndim == 2 and a.shape[1] == 1:
+            a, b = a[:, 0], b[:, 0]
+        cols.append((a - b) / (2 * eps))
+    return np.stack(cols, axis=-1)
 
 
 def base_scene_dict() -> dict:
@@ -120,6 +136,49 @@ def bryson_denham(l: float = 1.0 / 9.0, N: int = 300):
     t = np.linspace(0.0, 1.0, N + 1)
     x_guess = np.c_[0.5 * l * np.sin(np.pi * t), np.zeros(N + 1)]
     return ocp, x_guess
+
+
+class BrysonDenhamSolution(NamedTuple):
+    """The closed-form solution of :func:`bryson_denham` for ``l <= 1/6``: ``cost`` 4/(9 l), each junction
+    atom's mass ``atom`` 2/(9 l^2) at t = 3l and 1 - 3l, and ``x_star(t)``, ``u_star(t)`` on [0, 1]."""
+
+    l: float
+    cost: float
+    atom: float
+
+    def x_star(self, t):
+        s, l = np.minimum(t, 1.0 - t), self.l
+        return np.where(s < 3 * l, l * (1.0 - (1.0 - s / (3 * l)) ** 3), l)
+
+    def u_star(self, t):
+        s, l = np.minimum(t, 1.0 - t), self.l
+        return np.where(s < 3 * l, -2.0 / (3 * l) * (1.0 - s / (3 * l)), 0.0)
+
+    def atom_integrals(self, test_functions) -> np.ndarray:
+        """``int g dnu*`` of the closed-form multiplier measure (two atoms) for each test function g."""
+        l = self.l
+        return np.array([self.atom * (g(np.array([3 * l]))[0] + g(np.array([1 - 3 * l]))[0])
+                         for g in test_functions])
+
+
+def bryson_denham_solution(l: float = 1.0 / 9.0) -> BrysonDenhamSolution:
+    """:class:`BrysonDenhamSolution` of the bound ``x <= l``."""
+    return BrysonDenhamSolution(l, 4.0 / (9.0 * l), 2.0 / (9.0 * l * l))
+
+
+def loglog_slope(xs, err) -> float:
+    """Least-squares slope of log(err) against log(xs): err ~ C xs^slope."""
+    return float(np.polyfit(np.log(np.asarray(xs, float)), np.log(np.asarray(err, float)), 1)[0])
+
+
+def reporter(tag: str):
+    """``report(record_property, key, value)``: records a measured number and prints it as ``[tag] key = value``
+    (seen with ``pytest -s``)."""
+    def report(record_property, key: str, value) -> None:
+        record_property(key, value)
+        print(f"[{tag}] {key} = {value}")
+
+    return report
 
 
 def ten_obstacle_stage(seed: int = 0):

@@ -26,11 +26,11 @@ import numpy as np
 import pytest
 
 from ocp_snam.ocp import OCPSolver, barrier_homotopy
-from tests.problems import bryson_denham, ten_obstacle_stage_ocp
+from tests.problems import bryson_denham, bryson_denham_solution, loglog_slope, reporter, ten_obstacle_stage_ocp
 
 L = 1.0 / 9.0                                   # Bryson-Denham's bound x <= l
-J_STAR = 4.0 / (9.0 * L)                        # closed-form optimal cost
-ATOM = 2.0 / (9.0 * L * L)                      # mass of each of the two junction atoms
+BD = bryson_denham_solution(L)                  # closed form: cost, junction atom mass, x*, u*
+J_STAR, ATOM, _x_star, _u_star = BD.cost, BD.atom, BD.x_star, BD.u_star
 MUS = tuple(10.0 ** -np.arange(1.0, 5.01, 0.5))  # 1e-1 .. 1e-5, half decades (9 levels)
 
 # smooth test functions on [0, 1] for the weak-* convergence of the multiplier measures
@@ -55,25 +55,7 @@ TEST_FUNCTIONS = {
 }
 
 
-def _slope(mus, err) -> float:
-    """Least-squares slope of log(err) against log(mu): err ~ C mu^slope."""
-    return float(np.polyfit(np.log(np.asarray(mus, float)), np.log(np.asarray(err, float)), 1)[0])
-
-
-def _report(record_property, key: str, value) -> None:
-    record_property(key, value)
-    print(f"[barrier_convergence] {key} = {value}")
-
-
-def _x_star(t):
-    """Closed-form Bryson-Denham position x*(t)."""
-    s = np.minimum(t, 1.0 - t)
-    return np.where(s < 3 * L, L * (1.0 - (1.0 - s / (3 * L)) ** 3), L)
-
-
-def _u_star(t):
-    s = np.minimum(t, 1.0 - t)
-    return np.where(s < 3 * L, -2.0 / (3 * L) * (1.0 - s / (3 * L)), 0.0)
+_report = reporter("barrier_convergence")
 
 
 def _bd_between_knots(sol, h: float) -> float:
@@ -174,7 +156,7 @@ def test_primal_converges_with_a_measured_rate(bd, bd_log, stage_log, record_pro
     ocp, _, _, ref, _ = bd
     dist = np.array([s.row["dist"] for s in bd_log])
     assert np.all(np.diff(dist) < 0)
-    r_bd = _slope(MUS, dist)
+    r_bd = loglog_slope(MUS, dist)
     assert 0.4 <= r_bd <= 0.6
     assert dist[-1] <= 3e-4
     tt = np.arange(ocp.N + 1) * ocp.h
@@ -189,11 +171,11 @@ def test_primal_converges_with_a_measured_rate(bd, bd_log, stage_log, record_pro
     uerr = np.array([np.abs([np.trapezoid(g(tq) * s.solution.u[idx, 0], tq) for g in gs] - exact).max()
                      for s in bd_log])
     assert np.all(np.diff(uerr) < 0) and uerr[-1] <= 3e-4
-    r_u = _slope(MUS, uerr)
+    r_u = loglog_slope(MUS, uerr)
     assert r_u >= 0.4
     sdist = np.array([s.row["dist"] for s in stage_log])
     assert np.all(np.diff(sdist) < 0) and sdist[-1] <= 2e-4
-    r_st = _slope(MUS, sdist)
+    r_st = loglog_slope(MUS, sdist)
     assert 0.75 <= r_st <= 1.05
     _report(record_property, "bd_dist_per_mu", dist.tolist())
     _report(record_property, "bd_primal_rate", r_bd)
@@ -240,8 +222,8 @@ def test_values_converge_to_the_hard_optimum(bd, bd_log, stage, stage_log, recor
         rec.append(best)
     rec = np.array(rec)
     gap_low, gap_up = Ju - J_hard, rec - J_hard
-    r_low = _slope(MUS, gap_low)
-    r_up = _slope(MUS, gap_up)
+    r_low = loglog_slope(MUS, gap_low)
+    r_up = loglog_slope(MUS, gap_up)
     _report(record_property, "bd_J_hard_vs_closed_form", (J_hard, J_STAR))
     _report(record_property, "bd_J(u_mu)-J_hard", gap_low.tolist())
     _report(record_property, "bd_infJmu-J_hard", (Jmu - J_hard).tolist())
@@ -287,8 +269,7 @@ def test_multipliers_converge_weakly_star(bd, bd_log, stage, stage_log, record_p
     ocp, _, _, ref, _ = bd
     t = np.arange(1, ocp.N + 1) * ocp.h
     G = np.array([g(t) for g in TEST_FUNCTIONS.values()])                  # (n_g, N)
-    closed = np.array([ATOM * (g(np.array([3 * L]))[0] + g(np.array([1 - 3 * L]))[0])
-                       for g in TEST_FUNCTIONS.values()])
+    closed = BD.atom_integrals(TEST_FUNCTIONS.values())
     hard_int = G @ ref.nu[:, 0]
     assert np.abs(hard_int - closed).max() <= 2e-3                          # the grid's own error
     ints = np.array([G @ s.solution.nu[:, 0] for s in bd_log])             # (n_mu, n_g)
@@ -298,7 +279,7 @@ def test_multipliers_converge_weakly_star(bd, bd_log, stage, stage_log, record_p
     assert np.all(np.diff(err_h) < 0) and np.all(np.diff(err_c) < 0) and np.all(np.diff(bump) < 0)
     assert err_h[-1] <= 0.03 and err_c[-1] <= 0.03 and bump[-1] <= 0.03
     assert err_c[-1] <= 0.01 * err_c[0]
-    r_h, r_c = _slope(MUS, err_h), _slope(MUS, err_c)
+    r_h, r_c = loglog_slope(MUS, err_h), loglog_slope(MUS, err_c)
     assert r_h >= 0.45 and r_c >= 0.45
     mass = ints[:, 0]
     assert mass.max() <= 1.05 * 4 * ATOM and abs(mass[-1] - 2 * ATOM) <= 1e-3 * 2 * ATOM
@@ -315,7 +296,7 @@ def test_multipliers_converge_weakly_star(bd, bd_log, stage, stage_log, record_p
     Gs = np.array([g(ts) for g in TEST_FUNCTIONS.values()])
     serr = np.array([np.abs(Gs @ (s.solution.nu - sref.nu)).max() for s in stage_log])
     assert np.all(np.diff(serr) < 0) and serr[-1] <= 1e-3
-    r_s = _slope(MUS, serr)
+    r_s = loglog_slope(MUS, serr)
     assert r_s >= 0.8
     touched = sref.nu.sum(axis=0) > 1e-3 * sref.nu.sum()
     assert sref.nu[:, : len(sobs)].sum(axis=0).max() > 0.1    # an obstacle carries a real contact mass
@@ -387,14 +368,13 @@ def test_finer_sweep_and_grid_refinement(record_property):
         t = np.arange(1, N + 1) * ocp.h
         tt = np.arange(N + 1) * ocp.h
         G = np.array([g(t) for g in TEST_FUNCTIONS.values()])
-        closed = np.array([ATOM * (g(np.array([3 * L]))[0] + g(np.array([1 - 3 * L]))[0])
-                           for g in TEST_FUNCTIONS.values()])
+        closed = BD.atom_integrals(TEST_FUNCTIONS.values())
         werr = np.array([np.abs(G @ s.solution.nu[:, 0] - G @ ref.nu[:, 0]).max() for s in steps])[ok]
         Ju = np.array([ocp.h * np.sum(0.5 * s.solution.u[:, 0] ** 2) for s in steps])[ok]
         rows[N] = {
             "stalled_levels": [float(s.mu) for s in steps if not s.solution.success],
             "stalled_kkt": stalled, "max_kkt": max(s.row["kkt"] for s in steps),
-            "rate": _slope(m, dist), "weak_rate": _slope(m, werr), "dist_last": float(dist[-1]),
+            "rate": loglog_slope(m, dist), "weak_rate": loglog_slope(m, werr), "dist_last": float(dist[-1]),
             "weak_err_last": float(werr[-1]), "Ju_gap_last": float(Ju[-1] - ref.cost),
             "hard_cost_err": float(ref.cost - J_STAR), "relaxed_cost_err": float(last.cost - J_STAR),
             "hard_atoms_err": float(np.abs(G @ ref.nu[:, 0] - closed).max()),

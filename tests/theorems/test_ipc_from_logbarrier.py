@@ -23,11 +23,11 @@ import pytest
 
 from ocp_snam.barriers import ipc_raw, ipc_raw_slope
 from ocp_snam.ocp import OCPSolver, barrier_homotopy
-from tests.problems import bryson_denham, ten_obstacle_stage_ocp
+from tests.problems import bryson_denham, bryson_denham_solution, loglog_slope, reporter, ten_obstacle_stage_ocp
 
 L = 1.0 / 9.0
-J_STAR = 4.0 / (9.0 * L)
-ATOM = 2.0 / (9.0 * L * L)
+BD = bryson_denham_solution(L)
+J_STAR, ATOM, _x_star = BD.cost, BD.atom, BD.x_star
 BOUND = 1.0 + 2.0 / math.e                       # Step 3's constant
 DHATS = (1e-3, 0.05, 0.3, 1.0, 7.5)              # activation distances for the pointwise checks
 DHAT_OCP = 0.3                                   # > every clearance of Bryson-Denham (d <= l = 0.111)
@@ -41,25 +41,13 @@ TEST_FUNCTIONS = {
 }
 
 
-def _slope(mus, err) -> float:
-    """Least-squares slope of log(err) against log(mu)."""
-    return float(np.polyfit(np.log(np.asarray(mus, float)), np.log(np.asarray(err, float)), 1)[0])
-
-
-def _report(record_property, key: str, value) -> None:
-    record_property(key, value)
-    print(f"[ipc_from_logbarrier] {key} = {value}")
+_report = reporter("ipc_from_logbarrier")
 
 
 def _x_grid() -> np.ndarray:
     """x = d / dhat on (0, 1): log-spaced down to 1e-14 and uniform, plus x = 1/2 exactly."""
     x = np.r_[np.geomspace(1e-14, 1.0, 20001)[:-1], np.linspace(0.0, 1.0, 20001)[1:-1], 0.5]
     return np.unique(x)
-
-
-def _x_star(t):
-    s = np.minimum(t, 1.0 - t)
-    return np.where(s < 3 * L, L * (1.0 - (1.0 - s / (3 * L)) ** 3), L)
 
 
 # ----------------------------------------------------------------------------------------------------- fixtures
@@ -240,7 +228,7 @@ def test_ipc_primal_and_value_limit(bd, bd_ipc, stage, record_property):
     steps = bd_ipc[DHAT_OCP]
     h, dh = ocp.h, DHAT_OCP
     dist = np.array([s.row["dist"] for s in steps])
-    r_bd = _slope(MUS, dist)
+    r_bd = loglog_slope(MUS, dist)
     tt = np.arange(ocp.N + 1) * h
     x_cf = float(np.abs(steps[-1].solution.x[:, 0] - _x_star(tt)).max())
     # values: the Step 2 sandwich
@@ -251,8 +239,7 @@ def test_ipc_primal_and_value_limit(bd, bd_ipc, stage, record_property):
     # measures
     t = np.arange(1, ocp.N + 1) * h
     G = np.array([g(t) for g in TEST_FUNCTIONS.values()])
-    closed = np.array([ATOM * (g(np.array([3 * L]))[0] + g(np.array([1 - 3 * L]))[0])
-                       for g in TEST_FUNCTIONS.values()])
+    closed = BD.atom_integrals(TEST_FUNCTIONS.values())
     werr = np.array([np.abs(G @ s.solution.nu[:, 0] - closed).max() for s in steps])
     mass = np.array([s.solution.nu.sum() for s in steps])
     _report(record_property, "bd_dist_per_mu", dist.tolist())
@@ -269,12 +256,12 @@ def test_ipc_primal_and_value_limit(bd, bd_ipc, stage, record_property):
     assert np.all(Ju >= ref.cost - 1e-7) and np.all(Jipc >= Ju) and np.all(Jipc <= JlogU + 1e-9)
     assert np.all(np.diff(Jipc) < 0) and np.all(np.diff(JlogU) < 0)
     assert JlogU[-1] - ref.cost <= 1e-4 and abs(Jipc[-1] - J_STAR) <= 1e-4 * J_STAR
-    assert np.all(np.diff(werr) < 0) and werr[-1] <= 0.03 and _slope(MUS, werr) >= 0.5
+    assert np.all(np.diff(werr) < 0) and werr[-1] <= 0.03 and loglog_slope(MUS, werr) >= 0.5
     assert mass.max() <= 1.05 * 2 * ATOM and abs(mass[-1] - 2 * ATOM) <= 1e-3 * 2 * ATOM
     # the stage
     socp, sref, alpha, ssteps = stage
     sdist = np.array([s.row["dist"] for s in ssteps])
-    r_st = _slope(MUS, sdist)
+    r_st = loglog_slope(MUS, sdist)
     sJu = np.array([socp.h * np.sum(0.75 * np.sum(s.solution.u ** 2, axis=1)) for s in ssteps])    # M = 1.5 I
     sJipc = np.array([s.solution.cost for s in ssteps])
     phi = [-np.log(s.solution.c / dh) for s in ssteps]
@@ -332,7 +319,7 @@ def test_finer_sweep_over_activation_distances(bd, record_property):
         Ju = np.array([ocp.h * np.sum(0.5 * s.solution.u[:, 0] ** 2) for s in steps])[ok]
         rows[dh] = {
             "stalled": [(float(s.mu), s.row["status"], s.row["kkt"]) for s in steps if not s.solution.success],
-            "n_ok": int(ok.sum()), "rate": _slope(m, dist), "dist_last": float(dist[-1]),
+            "n_ok": int(ok.sum()), "rate": loglog_slope(m, dist), "dist_last": float(dist[-1]),
             "kappa": (float(kappa.min()), float(kappa.max())), "Ju_gap_last": float(Ju[-1] - ref.cost),
             "cost_gap_last": float(steps[-1].solution.cost - ref.cost),
         }

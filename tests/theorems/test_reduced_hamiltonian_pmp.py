@@ -41,7 +41,7 @@ from ocp_snam.stage_ocp import (
     stage_mass,
     stage_params,
 )
-from tests.problems import ten_obstacle_stage_ocp
+from tests.problems import central_fd, ten_obstacle_stage_ocp
 
 KKT_TOL = 1e-8        # IPOPT runs with tol = 1e-10; the KKT identities below hold to ~1e-11
 FREE_TOL = 1e-8       # a node is "free" (no constraint mass) when every nu_{k,i} <= FREE_TOL
@@ -72,17 +72,6 @@ def running_potential(ocp: OCP):
     x, p = ca.SX.sym("x", ocp.nx), ca.SX.sym("p", ocp.n_p)
     V = ocp.running(x, ca.DM.zeros(ocp.nu), p)
     return ca.Function("V", [x, p], [V]), ca.Function("gV", [x, p], [ca.gradient(V, x)])
-
-
-def fd_gradient(fun, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
-    """Central finite differences of a vector function ``fun(x) -> (m,)``: ``(m, nx)``."""
-    x = np.asarray(x, float)
-    cols = []
-    for j in range(len(x)):
-        e = np.zeros_like(x)
-        e[j] = eps
-        cols.append((np.asarray(fun(x + e), float).ravel() - np.asarray(fun(x - e), float).ravel()) / (2 * eps))
-    return np.stack(cols, axis=1)
 
 
 def adjoint_parts(ocp: OCP, sol, p):
@@ -222,7 +211,7 @@ def test_adjoint_on_interior_arcs_and_across_the_contact_non_identity_A(quadrati
     Hf = ca.Function("H", [q, pp], [H])
     k0 = ocp.N // 3
     np.testing.assert_allclose(np.asarray(dHdq(sol.x[k0], sol.lam_dyn[k0])).ravel(),
-                               fd_gradient(lambda z: Hf(z, sol.lam_dyn[k0]), sol.x[k0]).ravel(), atol=1e-8)
+                               central_fd(lambda z: Hf(z, sol.lam_dyn[k0]), sol.x[k0]).ravel(), atol=1e-8)
     dp = np.diff(sol.lam_dyn, axis=0)
     flow = np.array([-ocp.h * np.asarray(dHdq(sol.x[k], sol.lam_dyn[k])).ravel() for k in range(1, ocp.N)])
     free = free_nodes(sol)
@@ -293,7 +282,7 @@ def test_ring_interior_arcs_follow_the_reduced_flow_with_the_shape_energy(ring_s
     V, gV = running_potential(ocp)
     k0 = int(np.argmin(sol.x[:, 2]))
     np.testing.assert_allclose(np.asarray(gV(sol.x[k0], p)).ravel(),
-                               fd_gradient(lambda z: V(z, p), sol.x[k0]).ravel(), rtol=1e-7, atol=1e-9)
+                               central_fd(lambda z: V(z, p), sol.x[k0]).ravel(), rtol=1e-7, atol=1e-9)
     M = stage_mass("ring")
     assert np.abs(sol.u - sol.lam_dyn / M).max() <= 1e-9
     dp, pot, _meas = adjoint_parts(ocp, sol, p)
@@ -313,7 +302,7 @@ def test_point_stage_momentum_jump_is_the_contact_measure(point_stage):
     ocp, p, obs, _rr, _solver, sol = point_stage
     d, Jd = constraint_functions(ocp)
     k0 = int(np.argmax(sol.nu.max(axis=1))) + 1                          # the heaviest contact node
-    np.testing.assert_allclose(np.asarray(Jd(sol.x[k0], p)), fd_gradient(lambda z: d(z, p), sol.x[k0]),
+    np.testing.assert_allclose(np.asarray(Jd(sol.x[k0], p)), central_fd(lambda z: d(z, p), sol.x[k0]),
                                atol=1e-8)
     dp, pot, meas = adjoint_parts(ocp, sol, p)
     assert np.abs(pot).max() == 0.0                                      # the point agent has no potential

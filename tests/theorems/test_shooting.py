@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from ocp_snam.shooting import casadi_hessian, flow_map, shoot, shooting_map
+from tests.problems import central_fd
 
 RNG_SEED = 20240611
 
@@ -128,16 +129,6 @@ def solved(name: str, integrator: str = "leapfrog"):
 def S(pb, p0, integrator="leapfrog", q0=None, steps=None):
     return shooting_map(pb.q0 if q0 is None else q0, p0, pb.T, steps or pb.steps, pb.grad_U, pb.m_inv, integrator,
                         hess_U=pb.hess_U)
-
-
-def central_fd(f, x, eps):
-    """Central finite-difference Jacobian of ``f`` at ``x`` (columns per entry of x)."""
-    cols = []
-    for j in range(x.size):
-        e = np.zeros_like(x)
-        e[j] = eps
-        cols.append((np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * eps))
-    return np.stack(cols, axis=-1)
 
 
 def fmt(a) -> str:

@@ -17,6 +17,7 @@ from ocp_snam.barriers import ipc_knee
 from ocp_snam.config import BarrierSettings, RingSettings
 from ocp_snam.energy import PointModel, RingModel, bulk_energy, goal_energy, scale_target, sensor_energy
 from ocp_snam.xp import CasadiOps, NumpyOps, TorchOps
+from tests.problems import central_fd
 
 ca = pytest.importorskip("casadi")
 torch = pytest.importorskip("torch")
@@ -147,15 +148,6 @@ def torch_value_grad(model, cfg):
     return float(total.detach()), g.numpy()
 
 
-def central_fd_grad(f, q, h=FD_STEP):
-    g = np.zeros_like(q)
-    for i in range(q.size):
-        e = np.zeros_like(q)
-        e[i] = h
-        g[i] = (f(q + e) - f(q - e)) / (2 * h)
-    return g
-
-
 def assert_value_close(a, b, what, tol=TOL):
     assert abs(a - b) <= tol * max(1.0, abs(b)), f"{what}: {a!r} vs {b!r}"
 
@@ -223,7 +215,7 @@ def test_value_grad_gradient_matches_central_differences(case):
     q, obs = cfg[0], cfg[1]
     kw = args_of(cfg)
     _, g, _ = model.value_grad(q, obs, **kw)
-    fd = central_fd_grad(lambda x: model.value_grad(x, obs, **kw)[0], q)
+    fd = central_fd(lambda x: model.value_grad(x, obs, **kw)[0], q, FD_STEP)
     assert_grad_close(fd, g, "central differences vs value_grad", tol=FD_TOL)
 
 
@@ -286,7 +278,7 @@ def test_empty_obstacles_numpy_and_casadi(kind, r):
     v_ca, g_ca = ca.Function("R", [Q], [tot, ca.gradient(tot, Q)])(q)
     assert_value_close(float(v_ca), v, "casadi value")
     assert_grad_close(np.asarray(g_ca).ravel(), g, "casadi gradient")
-    fd = central_fd_grad(lambda x: model.value_grad(x, EMPTY, **args_of(cfg))[0], q)
+    fd = central_fd(lambda x: model.value_grad(x, EMPTY, **args_of(cfg))[0], q, FD_STEP)
     assert_grad_close(fd, g, "central differences", tol=FD_TOL)
 
 
@@ -489,5 +481,5 @@ def test_small_scales_agree_and_match_central_differences(k):
     assert_value_close(v_t, v, "torch")
     assert_grad_close(g_ca, g, "casadi gradient")
     assert_grad_close(g_t, g, "torch gradient")
-    fd = central_fd_grad(lambda x: model.value_grad(x, obs, **kw)[0], q)
+    fd = central_fd(lambda x: model.value_grad(x, obs, **kw)[0], q, FD_STEP)
     assert_grad_close(fd, g, "central differences", tol=FD_TOL)
