@@ -181,6 +181,33 @@ def reporter(tag: str):
     return report
 
 
+class RingSurrogate:
+    """The ring surrogate of the identification theorems: ``R(q; eta)`` of a rest-radius 0.35 m ring with the
+    weights ``eta = (beta, lambda, alpha_1, alpha_2)``, two discs and a goal (goal saturation 1.5 m), stepped
+    with ``tau = 0.03`` s. Its features are the energy with one unit weight each."""
+
+    tau = 0.03
+    obs = np.array([[1.2, 0.75, 0.3, 1.0], [2.2, -0.7, 0.3, 1.0]])
+    goal = np.array([3.0, 0.0])
+    names = ("beta", "lambda", "alpha_1", "alpha_2")
+
+    def __init__(self):
+        from ocp_snam.energy import RingModel
+
+        self.model = RingModel.make(0.35)
+        self.m_inv = 1.0 / self.model.mass
+
+    def value_grad(self, q, w):
+        """``(R, grad_q R (nq,), d_min)`` at ``q`` with the weights ``w`` (4,)."""
+        return self.model.value_grad(q, self.obs, beta=w[0], lam=w[1], alpha=np.asarray(w[2:4], float),
+                                     goal=self.goal, goal_saturation=1.5)
+
+    def features(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """``(phi (4,), grad phi (nq, 4))`` at ``q``: column j is the energy with the j-th unit weight."""
+        vg = [self.value_grad(q, e) for e in np.eye(4)]
+        return np.array([v[0] for v in vg]), np.stack([v[1] for v in vg], axis=1)
+
+
 def ten_obstacle_stage(seed: int = 0):
     """A point-agent stage with 10 disjoint discs between start (1, 3) and target (7, 3) in [0, 8] x [0, 6]:
     ``(workspace, start, target, obstacles (10, 4), r_robot)``."""

@@ -23,27 +23,13 @@ import numpy as np
 import pytest
 
 from ocp_snam.dynamics import kinetic, symplectic_euler
-from ocp_snam.energy import RingModel
+from tests.problems import RingSurrogate
 
-TAU = 0.03
+RS = RingSurrogate()
+TAU, M_INV, _value_grad, features = RS.tau, RS.m_inv, RS.value_grad, RS.features
 SEED = 20240598  # thm:eta_convergence_dH sits at line 2598 of the paper's source
-OBS = np.array([[1.2, 0.75, 0.3, 1.0], [2.2, -0.7, 0.3, 1.0]])
-GOAL = np.array([3.0, 0.0])
-MODEL = RingModel.make(0.35)
-M_INV = 1.0 / MODEL.mass
 ETA_TRUE = np.array([1.3, 4.0, 3.0, 2.0])
 NOISE = 1e-3            # std of eps_t (kg m / s per step)
-
-
-def _value_grad(q, w):
-    return MODEL.value_grad(q, OBS, beta=w[0], lam=w[1], alpha=np.asarray(w[2:4], float), goal=GOAL,
-                            goal_saturation=1.5)
-
-
-def features(q):
-    """(phi (4,), grad phi (nq, 4)) at q: the energy with the j-th unit weight."""
-    vg = [_value_grad(q, e) for e in np.eye(4)]
-    return np.array([v[0] for v in vg]), np.stack([v[1] for v in vg], axis=1)
 
 
 def H(q, p, eta):

@@ -23,27 +23,18 @@ import numpy as np
 import pytest
 
 from ocp_snam.dynamics import symplectic_euler
-from ocp_snam.energy import RingModel
 from references.identify import fit_nnls, identify, regression_columns
+from tests.problems import RingSurrogate
 
-TAU = 0.03
+RS = RingSurrogate()
+TAU, NAMES, MODEL, M_INV, OBS = RS.tau, RS.names, RS.model, RS.m_inv, RS.obs
 SEED = 20240572  # thm:identifiability_discrete sits at line 2572 of the paper's source
-OBS = np.array([[1.2, 0.75, 0.3, 1.0], [2.2, -0.7, 0.3, 1.0]])
-GOAL = np.array([3.0, 0.0])
-NAMES = ("beta", "lambda", "alpha_1", "alpha_2")
-MODEL = RingModel.make(0.35)
-M_INV = 1.0 / MODEL.mass
 Q0, P0 = np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.0, 0.0])
-
-
-def _value_grad(q, w):
-    return MODEL.value_grad(q, OBS, beta=w[0], lam=w[1], alpha=np.asarray(w[2:4], float), goal=GOAL,
-                            goal_saturation=1.5)
 
 
 def feature_grads(q) -> np.ndarray:
     """(nq, 4): column j is grad phi_j(q) (the energy's gradient with the j-th unit weight)."""
-    return np.stack([_value_grad(q, e)[1] for e in np.eye(4)], axis=1)
+    return RS.features(q)[1]
 
 
 BASE_FEATURES = [lambda q, j=j: feature_grads(q)[:, j] for j in range(4)]
