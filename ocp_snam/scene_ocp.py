@@ -176,7 +176,8 @@ def solve_scene(scene: Scene, relax: str = "hard", mu: float = 1e-3, N: int | No
         errors = []
         for margin, h in GUESS_MARGINS[first:]:
             try:
-                xg, ug = detour_guess(scene.workspace, q0, goal, scene.obstacles, r, n, t, margin=margin, h=h, ring=g)
+                xg, ug = detour_guess(scene.workspace, q0, goal, scene.obstacles, r, n, t, margin=margin, h=h, ring=g,
+                                      fields=fields)
             except ValueError as exc:
                 errors.append(str(exc))
                 continue
@@ -186,6 +187,7 @@ def solve_scene(scene: Scene, relax: str = "hard", mu: float = 1e-3, N: int | No
         raise InfeasibleSceneError(errors[-1] + f" (tried margins {', '.join(f'{m:g}' for m, _ in GUESS_MARGINS)} m)")
 
     p = stage_params(q0, goal, scene.obstacles, r, scene.workspace)
+    fields: dict = {}    # clearance fields by cell size, shared by every guess of this scene
     if N is None or T is None:
         xg, _, margin = guess(N_RANGE[1], T or 1.0)
         N, T = auto_horizon(polyline_length(xg[:, :2]), N, T)

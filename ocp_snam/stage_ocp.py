@@ -201,13 +201,15 @@ def stage_params(start, target, obstacles: np.ndarray, r_robot: float, workspace
 
 
 def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, radius: float, N: int, T: float,
-                 margin: float = 0.05, h: float = 0.05, ring: RingSettings | None = None):
+                 margin: float = 0.05, h: float = 0.05, ring: RingSettings | None = None, fields: dict | None = None):
     """A strictly feasible guess ``(x (N+1, nx), u (N, nx))``: the A* path for a disc of ``radius + margin``
     (``s_min radius + margin`` for a ring, whose start state ``start`` has 3 entries), resampled at N+1 equal
     arc-length points and traversed at constant speed over T. A ring's guessed scale is the largest one in
     ``[s_min + margin / radius, 1]`` that keeps ``margin / 2`` of clearance, and starts at the start's scale.
-    Raises ValueError when no such path exists."""
+    ``fields``: a cache ``{h: clearance_field}`` of this workspace and these obstacles, shared between calls
+    (filled here). Raises ValueError when no such path exists."""
     from .astar import shortest_path
+    from .gridmap import clearance_field
 
     start = np.asarray(start, float)
     is_ring = len(start) == 3
@@ -216,7 +218,10 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rad
     obs = np.asarray(obstacles, float).reshape(len(obstacles), -1)
     obs = np.c_[obs[:, :3], np.ones(len(obs))]
     sc = Scene(workspace, obs, start[:2], np.asarray(target, float)[:2], "ring" if is_ring else "point", radius)
-    path = shortest_path(sc, rad, h)
+    fields = {} if fields is None else fields
+    if h not in fields:
+        fields[h] = clearance_field(sc, h)
+    path = shortest_path(sc, rad, h, field=fields[h])
     if path is None:
         raise ValueError(f"no detour for a disc of radius {rad} between {start[:2]} and {target}")
     arc = arc_lengths(path.xy)
