@@ -30,6 +30,7 @@ records (exit, stage, v_des, acceleration; CBF statuses and fallbacks; DWA admis
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections import Counter
 from dataclasses import dataclass
 
@@ -121,7 +122,7 @@ def _clip_norm(x: np.ndarray, r: float) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- the shared base
 
-class StagewiseController:
+class StagewiseController(ABC):
     """Stagewise sensing, stage exits and the velocity-to-port conversion shared by PF, CBF and DWA.
 
     Use as ``simulate(scene, policy=ctrl, settings=settings, known_obstacles=ctrl.known_obstacles, model=model)``.
@@ -166,9 +167,9 @@ class StagewiseController:
         speed = self.params.v_max * (min(1.0, dist / self.params.slow_radius) if final else 1.0)
         return e * (speed / dist)
 
+    @abstractmethod
     def desired_velocity(self, ctx: Context, v: np.ndarray, rec: dict) -> np.ndarray:
         """The controller's desired frame velocity (2,) m/s; may add entries to ``rec``."""
-        raise NotImplementedError
 
     def port_force(self, v: np.ndarray, v_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(u_f (2,) N, a (2,) m/s^2)``: ``a = clip(k_v (v_des - v), a_max)``, ``u_f = mu v + M_o a``."""
