@@ -183,6 +183,24 @@ def refine_grid(attempt: Callable[[float], object], h: float, refinements: int) 
     return None, hk
 
 
+def cell_path(scene: Scene, radius: float, h: float, mode: str = "conservative",
+              field: tuple | None = None) -> PlannedPath | None:
+    """The raw 8-connected A* path on ``free_mask(clearance_field(scene, h), radius, h, mode)``: ``xy`` is the
+    exact start, the cell centres and the exact goal (no string pulling), ``length`` its polyline length and
+    ``grid_length`` the octile length (m). None if the start or goal cell is not free or the goal is
+    unreachable. ``field``: ``clearance_field(scene, h)`` when the caller has it."""
+    grid, clr = field if field is not None else clearance_field(scene, h)
+    free = free_mask(clr, radius, h, mode)
+    s, t = grid.cell_of(scene.start), grid.cell_of(scene.goal)
+    if not (free[s] and free[t]):
+        return None
+    gp = astar(free, s, t)
+    if gp is None:
+        return None
+    xy = np.vstack([np.asarray(scene.start, float), grid.center_of(gp.cells), np.asarray(scene.goal, float)])
+    return PlannedPath(xy, polyline_length(xy), gp.length * h)
+
+
 def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "conservative",
                   field: tuple | None = None) -> PlannedPath | None:
     """Shortest path (m) for a disc of ``radius`` (m) from ``scene.start`` to ``scene.goal``.
@@ -195,16 +213,10 @@ def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "con
     centre with clearance >= ``radius``. ``field``: ``clearance_field(scene, h)`` when the caller has it
     (several radii on one scene).
     """
-    grid, clr = field if field is not None else clearance_field(scene, h)
-    free = free_mask(clr, radius, h, mode)
-    s, t = grid.cell_of(scene.start), grid.cell_of(scene.goal)
-    if not (free[s] and free[t]):
+    raw = cell_path(scene, radius, h, mode, field)
+    if raw is None:
         return None
-    gp = astar(free, s, t)
-    if gp is None:
-        return None
-    start, goal = np.asarray(scene.start, float), np.asarray(scene.goal, float)
-    pts = np.vstack([start, grid.center_of(gp.cells), goal])
+    pts = raw.xy
     thr = radius if mode == "conservative" else radius - h * HALF_DIAG
 
     def ok(a: np.ndarray, b: np.ndarray) -> bool:
@@ -216,4 +228,4 @@ def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "con
     if mode == "conservative" and not (ok(pts[0], pts[1]) and ok(pts[-2], pts[-1])):
         return None
     xy = shortcut(pts, ok, many)
-    return PlannedPath(xy, polyline_length(xy), gp.length * h)
+    return PlannedPath(xy, polyline_length(xy), raw.grid_length)

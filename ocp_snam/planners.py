@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from .astar import PlannedPath, astar, move_graph, polyline_length, refine_grid, shortest_path
+from .astar import PlannedPath, cell_path, move_graph, polyline_length, refine_grid, shortest_path
 from .config import Settings
 from .gridmap import clearance_field, fan_clearance, free_mask, segment_clearance
 from .policy import Context, Weights
@@ -91,19 +91,7 @@ def plan_grid(scene: Scene, ps: PlannerSettings | None = None) -> tuple[PlannedP
     ps = ps or PlannerSettings()
     rho = (float(scene.robot_radius) if scene.robot_kind == "point" else 0.0) + ps.margin
 
-    def attempt(h: float) -> PlannedPath | None:
-        grid, clr = clearance_field(scene, h)
-        free = free_mask(clr, rho, h, "conservative")
-        s, t = grid.cell_of(scene.start), grid.cell_of(scene.goal)
-        if not (free[s] and free[t]):
-            return None
-        gp = astar(free, s, t)
-        if gp is None:
-            return None
-        xy = np.vstack([scene.start, grid.center_of(gp.cells), scene.goal])
-        return PlannedPath(xy, polyline_length(xy), gp.length * h)
-
-    return refine_grid(attempt, ps.h, ps.refinements)
+    return refine_grid(lambda h: cell_path(scene, rho, h, "conservative"), ps.h, ps.refinements)
 
 
 def squeeze_penalty(clr: np.ndarray, r: float, r_min: float) -> np.ndarray:

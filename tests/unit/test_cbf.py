@@ -30,24 +30,23 @@ class Recording(CbfFilter):
         return super().desired_velocity(ctx, v, rec)
 
 
-@pytest.fixture(scope="module")
-def squeeze_run():
-    sc = squeeze_scene()
+def recorded_run(sc):
+    """``(episode, per-step records)`` of the recording CBF controller on ``sc``."""
     model = make_model(sc, SET)
     ctrl = Recording(sc, SET, model)
     ep = simulate(sc, policy=ctrl, settings=SET, known_obstacles=ctrl.known_obstacles, model=model)
     ep.extras.update(ctrl.extras())
     return ep, ctrl.log
+
+
+@pytest.fixture(scope="module")
+def squeeze_run():
+    return recorded_run(squeeze_scene())
 
 
 @pytest.fixture(scope="module")
 def bottleneck_run():
-    sc = bottleneck_scene()
-    model = make_model(sc, SET)
-    ctrl = Recording(sc, SET, model)
-    ep = simulate(sc, policy=ctrl, settings=SET, known_obstacles=ctrl.known_obstacles, model=model)
-    ep.extras.update(ctrl.extras())
-    return ep, ctrl.log
+    return recorded_run(bottleneck_scene())
 
 
 def kkt_residual(v, v_nom, N, lb) -> float:
