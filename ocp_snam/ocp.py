@@ -245,7 +245,8 @@ class OCPSolver:
             nu = -lam_g[self._n_eq :].reshape(nC, m)
         elif m:
             # the barrier-induced multipliers nu = -(h/S) mu alpha phi'(c)
-            nu = -(o.h / self.substeps) * mu * alpha * self._dphi(C, dhat) if np.all(C > 0) else np.full((nC, m), np.nan)
+            nu = (-(o.h / self.substeps) * mu * alpha * self._dphi(C, dhat) if np.all(C > 0)
+                  else np.full((nC, m), np.nan))
         else:
             nu = np.zeros((nC, 0))
         stats = dict(status=st.get("return_status"), success=bool(st.get("success")), iterations=int(st.get("iter_count", -1)),

@@ -153,7 +153,8 @@ def feature_columns(kind: str, C: int, X: np.ndarray, p: np.ndarray, relax: str 
     """(n, nx, n_f) gradients of the stage features (:func:`stage_feature_jacobian`; column 1 is the shape
     energy, the running potential) at the states ``X`` (n, nx); the mapped function is built once per shape."""
     n, nx = X.shape
-    J = np.asarray(stage_feature_jacobian(kind, C, n, relax, ring, float(lam))(np.asarray(X, float).T, p, dhat))  # (n_f, nx n)
+    f = stage_feature_jacobian(kind, C, n, relax, ring, float(lam))
+    J = np.asarray(f(np.asarray(X, float).T, p, dhat))                  # (n_f, nx n)
     return J.reshape(-1, n, nx).transpose(1, 2, 0)
 
 

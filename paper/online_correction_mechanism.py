@@ -75,7 +75,8 @@ def main(argv=None) -> int:
         pairs[i] = (fr, ad)
         rows.append(dict(scene=i, frozen_status=fr.status, adapt_status=ad.status, frozen_success=fr.success,
                          adapt_success=ad.success, frozen_violations=barrier_violations(fr.clearance, d_safe),
-                         adapt_violations=barrier_violations(ad.clearance, d_safe), events=int(np.sum(ad.extras["events"]))))
+                         adapt_violations=barrier_violations(ad.clearance, d_safe),
+                         events=int(np.sum(ad.extras["events"]))))
     if args.scene_index is None:
         j, rule = choose(rows)
     else:
