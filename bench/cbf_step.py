@@ -1,10 +1,10 @@
-"""Benchmark: one CBF safety-filter step (the QP of ocp_snam.cbf), OSQP vs cvxpy vs scipy SLSQP.
+"""Benchmark: one CBF safety-filter step (the QP of ocp_snam.baselines.cbf), OSQP vs cvxpy vs scipy SLSQP.
 
 The QPs are the ones a real episode poses: the staged CBF controller is run on the three seed-0 test-id
 scenes and every step's ``(v_nom, N, lb)`` is recorded (steps with at least one barrier row near an obstacle
 are kept). Then, in this process and on the same sequence:
 
-* ``osqp``: :class:`ocp_snam.cbf.CbfQP`, built once; per step ``update(q, l, Ax)`` + warm-started ``solve()``
+* ``osqp``: :class:`ocp_snam.baselines.cbf.CbfQP`, built once; per step ``update(q, l, Ax)`` + warm-started ``solve()``
   through the solver object's C entry points (``direct=True``, what the controller uses), and
   ``osqp-public``: the same through the public ``OSQP.update``/``OSQP.solve`` wrapper (``direct=False``);
 * ``cvxpy``: the same QP built once with ``cvxpy.Parameter`` s (DPP, so the canonicalisation is cached), per
@@ -26,14 +26,14 @@ import time
 
 import numpy as np
 
-from ocp_snam.cbf import SPEED_ROWS
+from ocp_snam.baselines.cbf import SPEED_ROWS
 
 
 def record_sequence(n_scenes: int = 3):
     """The (v_nom (2,), N (m, 2), lb (m,)) of every step of CBF episodes on the test-id scenes, m >= 1."""
-    from ocp_snam.config import Settings
-    from ocp_snam.local_control import CbfFilter, run_controller
-    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.settings import Settings
+    from ocp_snam.baselines.local_control import CbfFilter, run_controller
+    from ocp_snam.worlds.procedural import generate_scenes
 
     seq = []
 
@@ -111,8 +111,8 @@ def per_step_us(solver, seq, repeat: int) -> np.ndarray:
 
 
 def main(argv=None) -> None:
-    from ocp_snam.cbf import CbfQP
-    from ocp_snam.local_control import LocalControlSettings
+    from ocp_snam.baselines.cbf import CbfQP
+    from ocp_snam.baselines.local_control import LocalControlSettings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=400, help="QPs per solver timing pass (from the recorded sequence)")

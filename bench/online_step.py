@@ -1,11 +1,11 @@
 """Benchmark: one control step of the whole online GRL-SNAM loop (ring, up to 20 sensed obstacles).
 
 A seeded test-ood scene is cut down to the 20 obstacles nearest the start-goal segment, so the navigator senses
-at most 20. Whole episodes are run through :class:`~ocp_snam.online.OnlineNavigator` and every call of its
+at most 20. Whole episodes are run through :class:`~ocp_snam.nav.online.OnlineNavigator` and every call of its
 ``step`` is timed: sensing and stage manager (every T_y steps), module rollouts, tokens and policy, the
 port-Hamiltonian step, observables and adaptation. The script prints the median, mean and 90th percentile per
 step, and each phase's share of the total, for the adaptive loop and for ``--no-adapt``. Beside them, in the
-same process, it times the plain fixed-weight step of :func:`ocp_snam.simulate.simulate` (one energy
+same process, it times the plain fixed-weight step of :func:`ocp_snam.sim.simulate.simulate` (one energy
 evaluation, no sensing or modules) and prints the ratios. The environment's bookkeeping (true-map penetration
 check, termination) is timed apart: it is not part of the navigator's control step.
 
@@ -19,14 +19,14 @@ import time
 
 import numpy as np
 
-from ocp_snam.config import Settings, replace
-from ocp_snam.energy import PreparedObstacles
-from ocp_snam.online import PHASES, OnlineNavigator
-from ocp_snam.policy import FixedWeights
+from ocp_snam.settings import Settings, replace
+from ocp_snam.physics.energy import PreparedObstacles
+from ocp_snam.nav.online import PHASES, OnlineNavigator
+from ocp_snam.sim.policy import FixedWeights
 from ocp_snam.scene import Scene
-from ocp_snam.scenegen import generate_scenes
-from ocp_snam.sensing import WindowSensor
-from ocp_snam.simulate import initial_state, make_model, simulate, terminal_status
+from ocp_snam.worlds.procedural import generate_scenes
+from ocp_snam.nav.sensing import WindowSensor
+from ocp_snam.sim.simulate import initial_state, make_model, simulate, terminal_status
 
 
 def bench_scene(seed: int, n_obs: int = 20) -> Scene:

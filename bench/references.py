@@ -37,8 +37,8 @@ def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
     import casadi as ca
 
     from references.identify import fit_nnls
-    from ocp_snam.config import RingSettings
-    from ocp_snam.stage_ocp import _area_ratio, feature_columns, stage_mass
+    from ocp_snam.settings import RingSettings
+    from ocp_snam.ocp.stage_ocp import _area_ratio, feature_columns, stage_mass
 
     t0 = time.perf_counter()
     N, h, C = cfg.N, cfg.T / cfg.N, len(prob.obstacles)
@@ -109,7 +109,7 @@ def main() -> None:
     from concurrent.futures import ProcessPoolExecutor
 
     from ocp_snam.scene import Scene
-    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.worlds.procedural import generate_scenes
     from references.generate import generate
     from references.problems import sample_scene
 

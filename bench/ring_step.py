@@ -17,11 +17,11 @@ import timeit
 
 import numpy as np
 
-from ocp_snam.barriers import ipc_barrier, ipc_barrier_slope
-from ocp_snam.config import Settings
-from ocp_snam.dynamics import PortParams, symplectic_euler
-from ocp_snam.energy import PreparedObstacles, RingModel
-from ocp_snam.xp import NumpyOps
+from ocp_snam.physics.barriers import ipc_barrier, ipc_barrier_slope
+from ocp_snam.settings import Settings
+from ocp_snam.physics.dynamics import PortParams, symplectic_euler
+from ocp_snam.physics.energy import PreparedObstacles, RingModel
+from ocp_snam.physics.xp import NumpyOps
 
 NP = NumpyOps()
 

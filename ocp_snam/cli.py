@@ -12,16 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from ocp_snam.errors import InputError
 
 def _settings(args):
-    from .config import build
+    from ocp_snam.settings import build
 
     return build(getattr(args, "config", None), getattr(args, "set", None) or [])
 
 
 def _add_parallel_args(p):
-    from .parallel import EXECUTORS
+    from ocp_snam.parallel import EXECUTORS
 
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--executor", choices=EXECUTORS, default="process", help="a spawn process pool, or Ray")
@@ -38,11 +38,11 @@ def run_episode(scene, method: str, settings, out: Path | None = None, title: st
     ``metrics.json``, ``trajectory.npz`` (states, energies, parameter history; for ``grl-snam`` also the
     observables, correction events, stage signal and exits) and ``rollout.png``. ``adapt`` (``grl-snam``
     only) overrides ``online.adapt``."""
-    from .config import replace
-    from .io import atomic_path, write_json
-    from .methods import available, method_metrics, runner
-    from .plotting import plot_rollout
-    from .simulate import make_model
+    from ocp_snam.settings import replace
+    from ocp_snam.io import atomic_path, write_json
+    from ocp_snam.evaluation.methods import available, method_metrics, runner
+    from ocp_snam.plotting import plot_rollout
+    from ocp_snam.sim.simulate import make_model
 
     if method not in available():
         raise InputError("--method", f"unknown method {method!r} (available: {', '.join(available())})")
@@ -66,13 +66,13 @@ def run_episode(scene, method: str, settings, out: Path | None = None, title: st
 
 
 def cmd_navigate(args) -> int:
-    from .scene import Scene
+    from ocp_snam.scene import Scene
 
     if str(args.scene).lower().endswith(".png"):
         raise InputError("scene", "dungeon maps are not supported yet; give a scene JSON file")
     scene = Scene.load(args.scene)
     settings = _settings(args)
-    from .methods import available
+    from ocp_snam.evaluation.methods import available
 
     if args.method not in available():
         raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(available())})")
@@ -84,7 +84,7 @@ def cmd_navigate(args) -> int:
 
 
 def cmd_scenes_generate(args) -> int:
-    from .scenegen import generate_scenes, split_settings
+    from ocp_snam.worlds.procedural import generate_scenes, split_settings
 
     try:
         split_settings(args.split)  # validates the split name before anything is written
@@ -105,8 +105,8 @@ def cmd_scenes_generate(args) -> int:
 def cmd_demo(args) -> int:
     """Squeeze scene plus a few generated test-id scenes with the online GRL-SNAM loop (fixed initial weights,
     online adaptation); writes under --out."""
-    from .scene import squeeze_scene
-    from .scenegen import generate_scenes
+    from ocp_snam.scene import squeeze_scene
+    from ocp_snam.worlds.procedural import generate_scenes
 
     settings = _settings(args)
     out = Path(args.out)
@@ -145,10 +145,10 @@ def _positive(value, field: str, integer: bool = False, minimum: float = 0.0):
 def cmd_ocp_solve(args) -> int:
     """Solve a scene's start-to-goal OCP; write ``solution.npz``, ``diagnostics.json`` and ``solution.png``
     into ``--out`` (only ``diagnostics.json`` and the figure when IPOPT fails: exit 1)."""
-    from .io import write_json
-    from .ocp import RELAXATIONS
-    from .scene import Scene
-    from .scene_ocp import InfeasibleSceneError, solve_scene
+    from ocp_snam.io import write_json
+    from ocp_snam.ocp.solver import RELAXATIONS
+    from ocp_snam.scene import Scene
+    from ocp_snam.ocp.scene_ocp import InfeasibleSceneError, solve_scene
 
     scene = Scene.load(args.scene)
     if args.relax not in RELAXATIONS:
@@ -165,7 +165,7 @@ def cmd_ocp_solve(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     diag = dict(scene=str(args.scene), **result.diagnostics)
-    from .plotting import plot_ocp_solution
+    from ocp_snam.plotting import plot_ocp_solution
 
     plot_ocp_solution(scene, result, out / "solution.png")
     if result.success:
@@ -187,9 +187,9 @@ def cmd_ocp_solve(args) -> int:
 
 def cmd_evaluate(args) -> int:
     """Methods x split x environments x pairs: episodes.csv, summary.csv/.md, dashboard.png, paths.png."""
-    from .evaluate import evaluate
-    from .methods import available
-    from .scenegen import split_settings
+    from ocp_snam.evaluation.harness import evaluate
+    from ocp_snam.evaluation.methods import available
+    from ocp_snam.worlds.procedural import split_settings
 
     try:
         split_settings(args.split)

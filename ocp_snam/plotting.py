@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-from .scene import Scene
+from ocp_snam.scene import Scene
 
 
 def _plt():
@@ -77,7 +77,7 @@ def plot_rollout(scene: Scene, episode, model, path: str | os.PathLike, title: s
     plt = _plt()
     from matplotlib.collections import LineCollection
 
-    from .io import atomic_path
+    from ocp_snam.io import atomic_path
 
     ws = scene.workspace
     ring = episode.q.shape[1] == 3
@@ -166,9 +166,9 @@ def active_alphas(episode, model, dhat: float, k: int = 2, obstacles=None) -> tu
 
 def known_rows(episode, n: int, workspace) -> tuple[np.ndarray, np.ndarray]:
     """What the navigator knew at row ``n`` of ``episode``: ``(obstacles (C, 4), alpha (C,))``, the
-    ``extras['n_prior']`` known wall discs (:func:`ocp_snam.sensing.wall_discs` of ``workspace``) and then the
+    ``extras['n_prior']`` known wall discs (:func:`ocp_snam.nav.sensing.wall_discs` of ``workspace``) and then the
     sensed obstacles in discovery order, paired with that row's barrier weights."""
-    from .sensing import wall_discs
+    from ocp_snam.nav.sensing import wall_discs
 
     a = np.asarray(episode.alpha[n], float)
     n_prior = int(episode.extras.get("n_prior", 0))
@@ -181,7 +181,7 @@ def known_rows(episode, n: int, workspace) -> tuple[np.ndarray, np.ndarray]:
 def _field(model, q, obs, beta, lam, alpha, goal, u_f, goal_saturation, xs, ys) -> tuple[np.ndarray, np.ndarray]:
     """The frame force ``-grad_c R(c, s; eta) + u_f`` (N) on the grid ``xs x ys`` at the scale of ``q``, as unit
     directions (U, V); NaN where the robot would penetrate an obstacle there."""
-    from .energy import PreparedObstacles
+    from ocp_snam.physics.energy import PreparedObstacles
 
     prep = PreparedObstacles.of(obs)
     U = np.full((len(ys), len(xs)), np.nan)
@@ -217,15 +217,15 @@ def plot_online_correction(scene: Scene, ep_adapt, ep_frozen, model, path: str |
     holding it; beneath it the legend. Right: ``y = [-clr, dist, -speed]`` over time (both runs), then the
     adaptive run's ``beta, lambda/10``, the alphas of the two nearest active obstacles ``/10``, ``mu`` and
     ``|u_f|``; correction events shaded (merged into bands), clearance corrections darker.
-    ``settings`` (default :class:`~ocp_snam.config.Settings`) supplies dhat, m_safe, v_min, k_alpha and the
+    ``settings`` (default :class:`~ocp_snam.settings.Settings`) supplies dhat, m_safe, v_min, k_alpha and the
     goal saturation.
     """
     plt = _plt()
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    from .config import Settings
-    from .io import atomic_path
+    from ocp_snam.settings import Settings
+    from ocp_snam.io import atomic_path
 
     settings = settings or Settings()
     on, bar = settings.online, settings.barrier
@@ -456,7 +456,7 @@ def _closest_obstacles(c: np.ndarray, nu: np.ndarray, n_obs: int, k: int = 3) ->
 
 def plot_ocp_solution(scene: Scene, result, path: str | os.PathLike, title: str | None = None,
                       n_outlines: int = 8) -> None:
-    """Save ``solution.png`` of ``ocp-snam ocp solve`` for ``result`` (a :class:`~ocp_snam.scene_ocp.SceneSolution`).
+    """Save ``solution.png`` of ``ocp-snam ocp solve`` for ``result`` (a :class:`~ocp_snam.ocp.scene_ocp.SceneSolution`).
 
     (a) the map: obstacles (the three with the most hard multiplier mass, or else the closest, in the colours of
     the other panels), the detour guess, the OCP path (and, for a relaxation, the hard reference), the robot's
@@ -468,7 +468,7 @@ def plot_ocp_solution(scene: Scene, result, path: str | os.PathLike, title: str 
     plt = _plt()
     from matplotlib.patches import Circle
 
-    from .io import atomic_path
+    from ocp_snam.io import atomic_path
 
     sol, L = result.solution, result.layout
     C, kind, r = L.C, L.kind, float(scene.robot_radius)
@@ -595,7 +595,7 @@ def plot_dashboard(rows: list[dict], methods, path: str | os.PathLike, title: st
     length (successful episodes), (4) per-episode minimum clearance (m), (5) grazing rate
     P(clr_min <= d_thr), (6) mean compute time per episode (s). ``rows``: the episodes.csv rows."""
     plt = _plt()
-    from .io import atomic_path
+    from ocp_snam.io import atomic_path
 
     methods = list(methods)
     by = {m: [r for r in rows if r["method"] == m] for m in methods}
@@ -646,7 +646,7 @@ def plot_paths(scene: Scene, runs: dict, path: str | os.PathLike, models: dict |
     """fig:exp1_paths: one panel per method with its centre path (and ring outlines) on ``scene``; ``runs`` maps
     a method name to ``(episode, metrics)``, ``models`` (optional) the robot model used for the outlines."""
     plt = _plt()
-    from .io import atomic_path
+    from ocp_snam.io import atomic_path
 
     names = list(runs)
     cols = min(4, len(names))

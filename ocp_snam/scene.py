@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .io import write_json
+from ocp_snam.errors import InputError
+from ocp_snam.io import write_json
 
 ROBOT_KINDS = ("ring", "point")
 

@@ -22,10 +22,10 @@ COLS = ("success", "spl", "min_clearance", "barrier_violations", "collisions", "
 
 def _run(job):
     split, seed, index, n, adapt, overrides = job
-    from ocp_snam.config import build
-    from ocp_snam.metrics import episode_metrics, reference_lengths
-    from ocp_snam.online import navigate
-    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.settings import build
+    from ocp_snam.evaluation.metrics import episode_metrics, reference_lengths
+    from ocp_snam.nav.online import navigate
+    from ocp_snam.worlds.procedural import generate_scenes
 
     settings = build(overrides=list(overrides))
     scene = generate_scenes(split, n, seed)[index]

@@ -3,7 +3,7 @@
     python paper/online_correction_mechanism.py [--split test-ood] [--seed 2026] [--n 20] [--out DIR]
                                                 [--scene-index K] [--set KEY=VALUE ...]
 
-Both arms run :func:`ocp_snam.online.navigate` from the same fixed initial weights; the frozen arm keeps them
+Both arms run :func:`ocp_snam.nav.online.navigate` from the same fixed initial weights; the frozen arm keeps them
 (``adapt=False``), GRL-SNAM adapts them online. Without ``--scene-index`` the scene is chosen among the first
 ``n``: among those GRL-SNAM solves, the one where the frozen run fails (ties: the most barrier violations, then
 the most correction events); if GRL-SNAM solves none, the one with the most correction events. Writes
@@ -24,7 +24,7 @@ NAME = "online-correction-mechanism"
 
 def run_pair(scene, settings):
     """``(frozen, adaptive)`` episodes of one scene."""
-    from ocp_snam.online import navigate
+    from ocp_snam.nav.online import navigate
 
     return navigate(scene, settings=settings, adapt=False), navigate(scene, settings=settings, adapt=True)
 
@@ -57,13 +57,13 @@ def main(argv=None) -> int:
         ap.error(f"--scene-index must lie in [0, {args.n - 1}]")
     from tqdm import tqdm
 
-    from ocp_snam.config import build
+    from ocp_snam.settings import build
     from ocp_snam.io import write_json
-    from ocp_snam.methods import method_metrics
-    from ocp_snam.metrics import barrier_violations
+    from ocp_snam.evaluation.methods import method_metrics
+    from ocp_snam.evaluation.metrics import barrier_violations
     from ocp_snam.plotting import plot_online_correction
-    from ocp_snam.scenegen import generate_scenes
-    from ocp_snam.simulate import make_model
+    from ocp_snam.worlds.procedural import generate_scenes
+    from ocp_snam.sim.simulate import make_model
 
     settings = build(overrides=list(args.set))
     scenes = generate_scenes(args.split, args.n, args.seed)

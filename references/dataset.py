@@ -13,7 +13,7 @@ HDF5 schema (``SCHEMA_VERSION`` 1; h5py):
   string attributes (scene, kind, IPOPT statuses, identification names, tunnelling intervals, ``certified``)
   and datasets
 
-  - ``p`` the OCP's data vector (ocp_snam.stage_ocp.stage_params), ``guess/x`` the initial guess (N+1, nx);
+  - ``p`` the OCP's data vector (ocp_snam.ocp.stage_ocp.stage_params), ``guess/x`` the initial guess (N+1, nx);
   - ``hard/{x, u, lam_dyn, nu, c}`` and ``relax/{x, u, lam_dyn, nu, c}``: the two OCPSolutions (signs in
     docs/ocp.md: ``nu >= 0``, momentum ``p = lam_dyn = M u``, PMP costate ``-lam_dyn``);
   - ``identify/{eta, residual, u_f}``: surrogate weights (names in the ``identify_names`` attribute), the

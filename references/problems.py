@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ocp_snam.config import RingSettings
+from ocp_snam.settings import RingSettings
 from ocp_snam.scene import Scene, Workspace
-from ocp_snam.stage_ocp import GUESS_MARGINS, StageLayout, arc_lengths, resample, scale_guess, stage_params
+from ocp_snam.ocp.stage_ocp import GUESS_MARGINS, StageLayout, arc_lengths, resample, scale_guess, stage_params
 
 PAD = 50.0      # m, how far outside the stage box padding discs sit
 
@@ -51,7 +51,7 @@ class StageProblem:
 
     @property
     def params(self) -> np.ndarray:
-        """The stage OCP's data vector (ocp_snam.stage_ocp.stage_params)."""
+        """The stage OCP's data vector (ocp_snam.ocp.stage_ocp.stage_params)."""
         return stage_params(self.start, self.target, self.obstacles, self.r_robot, self.box)
 
 
@@ -70,8 +70,8 @@ def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: 
                  box_margin: float = 0.6) -> tuple[list[StageProblem], str | None]:
     """Up to ``n`` stage problems of ``scene`` (their guesses have N intervals over T s), and the reason when the
     scene yields none (no A* path). Deterministic in ``(seed, scene_index)``."""
-    from ocp_snam.astar import shortest_path
-    from ocp_snam.gridmap import clearance_field
+    from ocp_snam.geometry.astar import shortest_path
+    from ocp_snam.geometry.gridmap import clearance_field
 
     g = ring or RingSettings()
     kind, r = scene.robot_kind, float(scene.robot_radius)

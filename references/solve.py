@@ -5,7 +5,7 @@ For each :class:`~references.problems.StageProblem`:
 1. **relaxation** (``ipc`` or ``log``, weight ``mu``, every ``alpha_j = 1``) from the strictly feasible guess;
 2. **hard**: IPOPT on the state-constrained stage OCP from the relaxed iterate (a primal-dual warm start,
    ocp_snam.ocp.hard_warm_start), with the
-   sub-step check wherever the path tunnels between knots (ocp_snam.stage_ocp.solve_without_tunnelling); a
+   sub-step check wherever the path tunnels between knots (ocp_snam.ocp.stage_ocp.solve_without_tunnelling); a
    problem that needs sub-steps is recorded as a failure (the identification is defined on knots);
 3. **diagnostics** of both (KKT, complementarity, maximum condition, discrete adjoint, distance to hard);
 4. **identification** from the relaxed reference's discrete momentum increments (``p_k = M u_k``, step h):
@@ -34,8 +34,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from ocp_snam.ocp import OCPSolver, hard_warm_start, ipopt_options
-from ocp_snam.stage_ocp import (feature_columns, segment_clearances, solve_without_tunnelling, stage_diagnostics,
+from ocp_snam.ocp.solver import OCPSolver, hard_warm_start, ipopt_options
+from ocp_snam.ocp.stage_ocp import (feature_columns, segment_clearances, solve_without_tunnelling, stage_diagnostics,
                                 stage_mass, stage_ocp)
 
 from .dataset import SCHEMA_VERSION

@@ -22,7 +22,7 @@ def write_scene(folder: Path, d: dict, name: str = "scene.json") -> Path:
 
 @lru_cache(maxsize=None)
 def _bottleneck() -> Scene:
-    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.worlds.procedural import generate_scenes
 
     sc = generate_scenes("test-id", 3, 0)[2]
     assert sc.meta["layout"] == "bottleneck"
@@ -125,7 +125,7 @@ def bryson_denham(l: float = 1.0 / 9.0, N: int = 300):
     For l >= 1/4 the constraint is inactive: u = -2, cost 2."""
     import casadi as ca
 
-    from ocp_snam.ocp import OCP
+    from ocp_snam.ocp.solver import OCP
 
     ocp = OCP(nx=2, nu=1, n_p=1, N=N, T=1.0,
               dynamics=lambda x, u, p: ca.vertcat(x[1], u[0]),
@@ -192,7 +192,7 @@ class RingSurrogate:
     names = ("beta", "lambda", "alpha_1", "alpha_2")
 
     def __init__(self):
-        from ocp_snam.energy import RingModel
+        from ocp_snam.physics.energy import RingModel
 
         self.model = RingModel.make(0.35)
         self.m_inv = 1.0 / self.model.mass
@@ -226,8 +226,8 @@ def ten_obstacle_stage(seed: int = 0):
 def ten_obstacle_stage_ocp(seed: int = 0):
     """The point agent's stage OCP on :func:`ten_obstacle_stage` (N = 60, T = 6 s) with its data vector, the A*
     detour guess and IPOPT's hard solution: ``(ocp, p, x_guess, u_guess, hard_solution, obstacles, r_robot)``."""
-    from ocp_snam.ocp import OCPSolver
-    from ocp_snam.stage_ocp import detour_guess, point_stage_ocp, stage_params
+    from ocp_snam.ocp.solver import OCPSolver
+    from ocp_snam.ocp.stage_ocp import detour_guess, point_stage_ocp, stage_params
 
     ws, a, b, obs, rr = ten_obstacle_stage(seed)
     ocp = point_stage_ocp(len(obs), N=60, T=6.0)

@@ -8,10 +8,10 @@ the frozen baseline has no violations on these scenes, so the comparison uses a 
 import numpy as np
 import pytest
 
-from ocp_snam.config import build
-from ocp_snam.metrics import episode_metrics, reference_lengths
-from ocp_snam.online import navigate
-from ocp_snam.scenegen import generate_scenes
+from ocp_snam.settings import build
+from ocp_snam.evaluation.metrics import episode_metrics, reference_lengths
+from ocp_snam.nav.online import navigate
+from ocp_snam.worlds.procedural import generate_scenes
 
 
 def _arms(overrides, n=20, seed=2026):

@@ -13,7 +13,7 @@ from ocp_snam.cli import (
     cmd_references_generate,
     main,
 )
-from ocp_snam.ocp import OCPSolution
+from ocp_snam.ocp.solver import OCPSolution
 from tests.problems import base_scene_dict, edited, write_scene
 
 NODES = {"point": 30, "ring": 30}
@@ -118,7 +118,7 @@ def test_a_ring_starting_near_a_wall_starts_squeezed(tmp_path):
 
 
 def test_a_failed_ipopt_solve_writes_its_status_and_exits_1(tmp_path, monkeypatch, capsys):
-    from ocp_snam import scene_ocp
+    from ocp_snam.ocp import scene_ocp
 
     real = scene_ocp.ipopt_options
     monkeypatch.setattr(scene_ocp, "ipopt_options", lambda *a, **k: {**real(*a, **k), "ipopt.max_iter": 2})

@@ -58,7 +58,7 @@ def test_the_summary_is_the_mean_and_std_of_the_episode_rows(run):
 
 
 def test_a_rerun_resumes_and_recomputes_only_missing_episodes(run, monkeypatch):
-    import ocp_snam.evaluate as ev
+    import ocp_snam.evaluation.harness as ev
 
     victim = sorted((run / "episodes" / "fixed").glob("*.json"))[0]
     before = json.loads(victim.read_text())
@@ -92,7 +92,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(argv, field, tmp_pat
 def test_ray_executor_gives_the_same_rows(run, tmp_path):
     """The same episodes on a local Ray cluster (ocp_snam.parallel) give the same rows as one process."""
     pytest.importorskip("ray")
-    from ocp_snam.evaluate import evaluate
+    from ocp_snam.evaluation.harness import evaluate
 
     rows = evaluate("test-id", 1, ["fixed", "grl-snam"], tmp_path, pairs=2, workers=2, executor="ray",
                     progress=False, figures=False)

@@ -22,7 +22,7 @@ ARGS = ["--nodes", "30", "--per-scene", "2"]
 
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
-    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.worlds.procedural import generate_scenes
 
     d = tmp_path_factory.mktemp("scenes")
     for i, sc in enumerate(generate_scenes("train", 8, seed=0)):

@@ -3,10 +3,10 @@ cannot pass, without penetration, squeezing below s = 0.75 in the gap and recove
 
 import numpy as np
 
-from ocp_snam.astar import shortest_path
-from ocp_snam.config import Settings
-from ocp_snam.simulate import make_model, simulate
-from ocp_snam.xp import NumpyOps
+from ocp_snam.geometry.astar import shortest_path
+from ocp_snam.settings import Settings
+from ocp_snam.sim.simulate import make_model, simulate
+from ocp_snam.physics.xp import NumpyOps
 from tests.problems import squeeze_scene
 
 

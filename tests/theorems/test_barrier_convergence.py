@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ocp_snam.ocp import OCPSolver, barrier_homotopy
+from ocp_snam.ocp.solver import OCPSolver, barrier_homotopy
 from tests.problems import bryson_denham, bryson_denham_solution, loglog_slope, reporter, ten_obstacle_stage_ocp
 
 L = 1.0 / 9.0                                   # Bryson-Denham's bound x <= l
@@ -117,7 +117,7 @@ def test_strict_feasibility_for_every_mu(bd, bd_log, stage, stage_log, record_pr
     own path does the same (-1.6e-8, -2.8 mm). Asserted: the BD dip is below 1e-7 (<< h^2 = 1.1e-5), and the
     stage's is no deeper than the hard solution's.
     """
-    from ocp_snam.stage_ocp import segment_clearances
+    from ocp_snam.ocp.stage_ocp import segment_clearances
 
     ocp, _, _, ref, _ = bd
     mins = []

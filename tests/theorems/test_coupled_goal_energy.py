@@ -13,7 +13,7 @@ deployed step of eqs. impl:ph_euler_p/q; stage horizon 50 steps = 1.5 s):
 * (i) holds: the Jacobian of the stage map w.r.t. the selected weights, by CasADi AD through the unrolled
   rollout, equals central finite differences of the numpy simulator and is nonsingular (sigma_min reported);
 * the inner solve (a root-finder on the terminal error) returns weights whose rollout -- re-simulated
-  independently by ``ocp_snam.dynamics.symplectic_euler`` on ``PointModel.value_grad`` -- hits the target to 1e-10,
+  independently by ``ocp_snam.physics.dynamics.symplectic_euler`` on ``PointModel.value_grad`` -- hits the target to 1e-10,
   and the solver's own rollout and the induced flow agree along the whole trajectory;
 * the bilevel inner problem with ``Reg = rho |eta - eta_ref|^2`` (three weights, under-determined): its first-order
   condition holds at the solution, the terminal miss is O(rho) and -> 0 with rho;
@@ -37,10 +37,10 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares, root
 
-from ocp_snam.config import BarrierSettings
-from ocp_snam.dynamics import PortParams, symplectic_euler
-from ocp_snam.energy import PointModel
-from ocp_snam.xp import CasadiOps
+from ocp_snam.settings import BarrierSettings
+from ocp_snam.physics.dynamics import PortParams, symplectic_euler
+from ocp_snam.physics.energy import PointModel
+from ocp_snam.physics.xp import CasadiOps
 
 TAU = 0.03
 N_STAGE = 50
@@ -89,7 +89,7 @@ class StageMap:
         return np.array(self._J(x0, eta))
 
     def np(self, x0, eta, n=N_STAGE):
-        """(Q, P) (n+1, 2) from ``ocp_snam.dynamics.symplectic_euler`` on ``PointModel.value_grad``."""
+        """(Q, P) (n+1, 2) from ``ocp_snam.physics.dynamics.symplectic_euler`` on ``PointModel.value_grad``."""
         port = PortParams.frame(2, MU)
         alpha = np.asarray(eta, float)[1 + self.groups]
         q, p = x0[:2].copy(), x0[2:].copy()

@@ -22,7 +22,7 @@ import math
 import numpy as np
 import pytest
 
-from ocp_snam.dynamics import kinetic, symplectic_euler
+from ocp_snam.physics.dynamics import kinetic, symplectic_euler
 from tests.problems import RingSurrogate
 
 RS = RingSurrogate()

@@ -18,7 +18,7 @@ Closed form (characteristics): ``[X; Y]' = [[0, M^-1], [Q, 0]] [X; Y]`` with ``X
 ``P = Y X^-1`` and ``b = X^-T b(T)``. The tests solve the Riccati ODE numerically (scipy), check it against the
 closed form and the HJ residual, run the forward-only closed loop ``qdot = M^-1 grad W(t, q)``, and compare with
 the PMP trajectory of the TPBVP (exact, from the matrix exponential of the Hamiltonian flow), and in the limit
-``Q_f -> inf`` with the fixed-endpoint TPBVP solved by Newton shooting (ocp_snam.shooting).
+``Q_f -> inf`` with the fixed-endpoint TPBVP solved by Newton shooting (ocp_snam.ocp.shooting).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from ocp_snam.shooting import flow_map, shoot
+from ocp_snam.ocp.shooting import flow_map, shoot
 
 RNG_SEED = 20240612
 

@@ -22,7 +22,7 @@ Checked beyond tests/unit/test_identify.py (point agent, NNLS with the damping c
 import numpy as np
 import pytest
 
-from ocp_snam.dynamics import symplectic_euler
+from ocp_snam.physics.dynamics import symplectic_euler
 from references.identify import fit_nnls, identify, regression_columns
 from tests.problems import RingSurrogate
 

@@ -1,6 +1,6 @@
 """cor:ipc_from_logbarrier (paper, appendix A) as numerical tests: the IPC barrier
 ``b_IPC(d; dhat) = (dhat - d)^2 phi(d / dhat)``, ``phi = -log``, on 0 < d < dhat and 0 beyond (eq.
-ipc_barrier_def; ``ocp_snam.barriers.ipc_raw``), inherits the log-barrier limit of
+ipc_barrier_def; ``ocp_snam.physics.barriers.ipc_raw``), inherits the log-barrier limit of
 prop:barrier_to_state_constrained_complete.
 
 * Step 1 of the proof, eqs. ipc_upper_log and ipc_lower_log (the sandwich), pointwise on dense grids;
@@ -21,8 +21,8 @@ import math
 import numpy as np
 import pytest
 
-from ocp_snam.barriers import ipc_raw, ipc_raw_slope
-from ocp_snam.ocp import OCPSolver, barrier_homotopy
+from ocp_snam.physics.barriers import ipc_raw, ipc_raw_slope
+from ocp_snam.ocp.solver import OCPSolver, barrier_homotopy
 from tests.problems import bryson_denham, bryson_denham_solution, loglog_slope, reporter, ten_obstacle_stage_ocp
 
 L = 1.0 / 9.0
@@ -138,7 +138,7 @@ def test_complementarity_density_bound(record_property):
     """
     import casadi as ca
 
-    from ocp_snam.xp import CasadiOps
+    from ocp_snam.physics.xp import CasadiOps
 
     x = _x_grid()
     x = x[x < 1]

@@ -33,9 +33,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ocp_snam.ocp import OCP, OCPSolver
+from ocp_snam.ocp.solver import OCP, OCPSolver
 from ocp_snam.scene import Workspace
-from ocp_snam.stage_ocp import (
+from ocp_snam.ocp.stage_ocp import (
     detour_guess,
     ring_stage_ocp,
     stage_mass,

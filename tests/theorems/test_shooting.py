@@ -4,13 +4,13 @@ Results: lem:symplectic_flow_shooting, prop:tpbvp_feedforward_by_ift, thm:ift_co
 
 The flow is the PMP flow of the OCP ``min int_0^T 1/2 u^T M u + V(q) dt, qdot = u, q(0) = q0, q(T) = qT``:
 ``H_PMP = 1/2 p^T M^-1 p - V`` (cor:mechanical_reduced_hamiltonian), i.e. the potential of
-:mod:`ocp_snam.shooting` is ``U = -V`` and ``M qddot = +grad V``. Two problems with nonlinear potentials:
+:mod:`ocp_snam.ocp.shooting` is ``U = -V`` and ``M qddot = +grad V``. Two problems with nonlinear potentials:
 
 * ``smooth``: ring-like ``q = (c_x, c_y, s)``, ``M = diag(1.5, 1.5, 1.0)``, a Gaussian repulsive bump on the
   centre plus a quartic (double-well) scale energy, analytic gradient and Hessian (the TPBVP solution Newton
   finds passes 0.1 m from the bump's centre, at speed: the PMP flow's inverted potential pulls towards the top);
 * ``ipc``: a point agent, ``M = 1.5 I``, the project's IPC barrier ``w b(|c - o| - r; dhat)`` of one disc
-  (ocp_snam.barriers.ipc_raw through CasADi), a path that must go round the disc.
+  (ocp_snam.physics.barriers.ipc_raw through CasADi), a path that must go round the disc.
 
 Every number is computed: Jacobians against central finite differences, symplecticity to round-off, Newton's
 residual history, the IFT derivative against finite differences of Newton solutions, and the Lipschitz bound
@@ -24,7 +24,7 @@ import itertools
 import numpy as np
 import pytest
 
-from ocp_snam.shooting import casadi_hessian, flow_map, shoot, shooting_map
+from ocp_snam.ocp.shooting import casadi_hessian, flow_map, shoot, shooting_map
 from tests.problems import central_fd
 
 RNG_SEED = 20240611
@@ -85,8 +85,8 @@ class IPC:
     def __init__(self, w: float = 5.0):
         import casadi as ca
 
-        from ocp_snam.barriers import ipc_raw
-        from ocp_snam.xp import CasadiOps
+        from ocp_snam.physics.barriers import ipc_raw
+        from ocp_snam.physics.xp import CasadiOps
 
         self.w = w
         self.m_inv = 1.0 / self.M
@@ -287,7 +287,7 @@ def test_newton_shooting_equals_ipopt_on_the_ipc_problem():
     is that of U = -V; IPOPT's momenta violate the U = +V (surrogate sign) equations by O(h |grad V|)."""
     import casadi as ca
 
-    from ocp_snam.ocp import OCP, OCPSolver, ipopt_options
+    from ocp_snam.ocp.solver import OCP, OCPSolver, ipopt_options
 
     pb = IPC()
     N, h = pb.steps, pb.T / pb.steps

@@ -8,7 +8,7 @@ friction the identity "may not hold". We check:
 * for a discrete flow, ``Phi^{-t}`` must mean the inverse ``(Phi^t)^{-1}``: any one-step method applied with
   step ``-h`` mirrors itself, ``iota o Phi_h = Phi_{-h} o iota`` (bitwise here, sign flips are exact in IEEE
   arithmetic), but only a symmetric method has ``Phi_{-h} = Phi_h^{-1}``. The leapfrog flow
-  (``ocp_snam.dynamics.leapfrog``, DESIGN.md §2) of the ring's barrier-shaped surrogate R(q; eta)
+  (``ocp_snam.physics.dynamics.leapfrog``, DESIGN.md §2) of the ring's barrier-shaped surrogate R(q; eta)
   (``RingModel.value_grad``) satisfies ``Phi^n(iota Phi^n x0) = iota x0`` to 1e-12 relative over 1000 steps
   that keep hitting the barriers; symplectic Euler (not symmetric) misses by O(h) (the control that shows the
   check can fail);
@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ocp_snam.config import BarrierSettings
-from ocp_snam.dynamics import PortParams, leapfrog, symplectic_euler
-from ocp_snam.energy import PointModel, RingModel
+from ocp_snam.settings import BarrierSettings
+from ocp_snam.physics.dynamics import PortParams, leapfrog, symplectic_euler
+from ocp_snam.physics.energy import PointModel, RingModel
 
 TAU = 0.03
 SEED = 20240469  # lem:mech_time_reversal sits at line 2469 of the paper's source

@@ -1,13 +1,13 @@
 """Online adaptation: Tikhonov solve, desired increments, the secant adapter and the port sensitivity
-(ocp_snam.adaptation)."""
+(ocp_snam.nav.adaptation)."""
 
 import numpy as np
 import pytest
 
-from ocp_snam.adaptation import (SecantAdapter, desired_increment, port_sensitivity, proximal_tikhonov, sign_pattern,
+from ocp_snam.nav.adaptation import (SecantAdapter, desired_increment, port_sensitivity, proximal_tikhonov, sign_pattern,
                                   tikhonov)
-from ocp_snam.config import OnlineSettings
-from ocp_snam.dynamics import PortParams, symplectic_euler
+from ocp_snam.settings import OnlineSettings
+from ocp_snam.physics.dynamics import PortParams, symplectic_euler
 
 S = OnlineSettings()
 ZETA0 = np.r_[1.0, 10.0, 10.0, 10.0, 4.0]       # beta, lambda, alpha_1, alpha_2, mu (the fixed weights)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ocp_snam.astar import astar, grid_distances, polyline_length, shortest_path
-from ocp_snam.gridmap import clearance_field, free_mask, segment_clearance
-from ocp_snam.movingai import read_map, read_scenarios
+from ocp_snam.geometry.astar import astar, grid_distances, polyline_length, shortest_path
+from ocp_snam.geometry.gridmap import clearance_field, free_mask, segment_clearance
+from ocp_snam.geometry.movingai import read_map, read_scenarios
 from ocp_snam.scene import Scene
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "movingai"
@@ -168,9 +168,9 @@ def test_narrow_gap_is_infeasible_in_liberal_mode():
 def test_vectorised_string_pulling_keeps_the_same_points():
     """``shortcut`` with the fan test ``segments_ok`` keeps exactly the points of the one-segment-at-a-time test,
     on the A* cells of a cluttered generated scene."""
-    from ocp_snam.astar import shortcut
-    from ocp_snam.gridmap import fan_clearance
-    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.geometry.astar import shortcut
+    from ocp_snam.geometry.gridmap import fan_clearance
+    from ocp_snam.worlds.procedural import generate_scenes
 
     sc = generate_scenes("train", 1, seed=3)[0]
     r = 0.6 * sc.robot_radius

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ocp_snam.barriers import (
+from ocp_snam.physics.barriers import (
     ipc_barrier,
     ipc_barrier_slope,
     ipc_knee,
@@ -15,8 +15,8 @@ from ocp_snam.barriers import (
     log_barrier,
     log_barrier_slope,
 )
-from ocp_snam.config import BarrierSettings
-from ocp_snam.xp import CasadiOps, NumpyOps, TorchOps
+from ocp_snam.settings import BarrierSettings
+from ocp_snam.physics.xp import CasadiOps, NumpyOps, TorchOps
 
 NP = NumpyOps()
 DHATS = [0.28, 0.3, 1.0]
@@ -206,8 +206,8 @@ def test_backends_agree_on_clamped_barrier_and_derivative(dhat):
 @pytest.mark.parametrize("dhat", DHATS)
 def test_fused_value_slope_equals_the_separate_functions(dhat):
     """ipc_value_slope (the simulator's hot path) returns exactly ipc_barrier and ipc_barrier_slope, on every branch."""
-    from ocp_snam.barriers import ipc_barrier, ipc_barrier_slope, ipc_value_slope
-    from ocp_snam.xp import NumpyOps
+    from ocp_snam.physics.barriers import ipc_barrier, ipc_barrier_slope, ipc_value_slope
+    from ocp_snam.physics.xp import NumpyOps
 
     bs = BarrierSettings(dhat=dhat)
     d = np.r_[np.linspace(-2.0, 2.0, 4001), np.geomspace(1e-9, dhat, 500)]

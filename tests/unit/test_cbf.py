@@ -1,4 +1,4 @@
-"""The CBF safety filter (ocp_snam.cbf, ocp_snam.local_control.CbfFilter): every solved step's command satisfies
+"""The CBF safety filter (ocp_snam.baselines.cbf, ocp_snam.baselines.local_control.CbfFilter): every solved step's command satisfies
 every barrier row, the OSQP answer is the QP's solution (against cvxpy/Clarabel and a KKT check), unsolved QPs
 are reported and fall back to braking, and the staged CBF controller reaches the goal on the squeeze scene."""
 
@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from scipy.optimize import nnls
 
-from ocp_snam.cbf import SPEED_ROWS, CbfQP
-from ocp_snam.config import Settings
-from ocp_snam.local_control import CbfFilter, LocalControlSettings, barrier_rows
-from ocp_snam.policy import Context
-from ocp_snam.simulate import make_model, simulate
+from ocp_snam.baselines.cbf import SPEED_ROWS, CbfQP
+from ocp_snam.settings import Settings
+from ocp_snam.baselines.local_control import CbfFilter, LocalControlSettings, barrier_rows
+from ocp_snam.sim.policy import Context
+from ocp_snam.sim.simulate import make_model, simulate
 from tests.problems import bottleneck_scene, open_scene, random_obstacles_near, squeeze_scene
 
 SET = Settings()

@@ -4,11 +4,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from ocp_snam.config import Settings
-from ocp_snam.dynamics import PortParams, kinetic, leapfrog, module_hamiltonians, symplectic_euler
-from ocp_snam.energy import RingModel
-from ocp_snam.simulate import simulate
-from ocp_snam.xp import CasadiOps, NumpyOps
+from ocp_snam.settings import Settings
+from ocp_snam.physics.dynamics import PortParams, kinetic, leapfrog, module_hamiltonians, symplectic_euler
+from ocp_snam.physics.energy import RingModel
+from ocp_snam.sim.simulate import simulate
+from ocp_snam.physics.xp import CasadiOps, NumpyOps
 from tests.problems import random_obstacles_near, squeeze_scene
 
 RNG_SEED = 7

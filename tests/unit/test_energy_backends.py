@@ -13,10 +13,10 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from ocp_snam.barriers import ipc_knee
-from ocp_snam.config import BarrierSettings, RingSettings
-from ocp_snam.energy import PointModel, RingModel, bulk_energy, goal_energy, scale_target, sensor_energy
-from ocp_snam.xp import CasadiOps, NumpyOps, TorchOps
+from ocp_snam.physics.barriers import ipc_knee
+from ocp_snam.settings import BarrierSettings, RingSettings
+from ocp_snam.physics.energy import PointModel, RingModel, bulk_energy, goal_energy, scale_target, sensor_energy
+from ocp_snam.physics.xp import CasadiOps, NumpyOps, TorchOps
 from tests.problems import central_fd
 
 ca = pytest.importorskip("casadi")

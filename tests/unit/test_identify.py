@@ -5,9 +5,9 @@ matrix when a feature is never excited."""
 import numpy as np
 import pytest
 
-from ocp_snam.config import BarrierSettings
-from ocp_snam.dynamics import PortParams, symplectic_euler
-from ocp_snam.energy import PointModel
+from ocp_snam.settings import BarrierSettings
+from ocp_snam.physics.dynamics import PortParams, symplectic_euler
+from ocp_snam.physics.energy import PointModel
 from references.identify import identify
 
 TAU = 0.03

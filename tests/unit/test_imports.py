@@ -5,8 +5,8 @@ import sys
 
 import pytest
 
-MODULES = ["ocp_snam", "ocp_snam.cli", "ocp_snam.simulate", "ocp_snam.energy", "ocp_snam.scenegen",
-           "ocp_snam.metrics", "ocp_snam.plotting", "ocp_snam.astar", "ocp_snam.dynamics", "references"]
+MODULES = ["ocp_snam", "ocp_snam.cli", "ocp_snam.sim.simulate", "ocp_snam.physics.energy", "ocp_snam.worlds.procedural",
+           "ocp_snam.evaluation.metrics", "ocp_snam.plotting", "ocp_snam.geometry.astar", "ocp_snam.physics.dynamics", "references"]
 
 
 @pytest.mark.parametrize("module", MODULES)

@@ -1,4 +1,4 @@
-"""The staged classical controllers (ocp_snam.local_control): the shared base (sensing through the window only,
+"""The staged classical controllers (ocp_snam.baselines.local_control): the shared base (sensing through the window only,
 the stage exit as local goal, the velocity-to-port conversion on the GRL-SNAM robot), the clearance geometry,
 and PF / DWA / CBF reaching the goal."""
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from ocp_snam.config import Settings
-from ocp_snam.dynamics import PortParams, symplectic_euler
-from ocp_snam.local_control import (
+from ocp_snam.settings import Settings
+from ocp_snam.physics.dynamics import PortParams, symplectic_euler
+from ocp_snam.baselines.local_control import (
     DynamicWindow,
     LocalControlSettings,
     PotentialField,
@@ -18,9 +18,9 @@ from ocp_snam.local_control import (
     run_dwa,
     run_pf,
 )
-from ocp_snam.methods import runner
-from ocp_snam.sensing import window_hits
-from ocp_snam.simulate import make_model
+from ocp_snam.evaluation.methods import runner
+from ocp_snam.nav.sensing import window_hits
+from ocp_snam.sim.simulate import make_model
 from tests.problems import bottleneck_scene, open_scene, squeeze_scene, unseen_disc, with_obstacles
 
 SET = Settings()

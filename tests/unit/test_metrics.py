@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ocp_snam.metrics import episode_metrics, mapping_ratio, path_length, smoothness
+from ocp_snam.evaluation.metrics import episode_metrics, mapping_ratio, path_length, smoothness
 from ocp_snam.scene import Workspace
 from tests.problems import open_scene
 

@@ -1,10 +1,10 @@
-"""The OCP layer (ocp_snam.ocp) on the Bryson-Denham problem, whose solution is known in closed form:
+"""The OCP layer (ocp_snam.ocp.solver) on the Bryson-Denham problem, whose solution is known in closed form:
 cost, the state-constraint multiplier measure, the costate, KKT stationarity, and the log/IPC homotopies."""
 
 import numpy as np
 import pytest
 
-from ocp_snam.ocp import OCPSolution, OCPSolver, barrier_homotopy
+from ocp_snam.ocp.solver import OCPSolution, OCPSolver, barrier_homotopy
 from tests.problems import bryson_denham
 
 L = 1.0 / 9.0

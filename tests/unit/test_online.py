@@ -1,13 +1,13 @@
-"""The online GRL-SNAM loop on an unknown map (ocp_snam.online): it reads the world through the sensing window
+"""The online GRL-SNAM loop on an unknown map (ocp_snam.nav.online): it reads the world through the sensing window
 only, keeps its books per step, is deterministic and reaches the goal."""
 
 import numpy as np
 import pytest
 
-from ocp_snam.config import Settings, build
-from ocp_snam.online import navigate
+from ocp_snam.settings import Settings, build
+from ocp_snam.nav.online import navigate
 from ocp_snam.scene import Scene
-from ocp_snam.sensing import WindowSensor, wall_discs, window_hits
+from ocp_snam.nav.sensing import WindowSensor, wall_discs, window_hits
 from tests.problems import bottleneck_scene, open_scene, squeeze_scene, unseen_disc, with_obstacles
 
 SET = Settings()

@@ -8,11 +8,11 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from ocp_snam.astar import astar, grid_distances, shortest_path
-from ocp_snam.config import Settings
-from ocp_snam.gridmap import clearance_field, free_mask, segment_clearance
-from ocp_snam.metrics import episode_metrics, reference_lengths
-from ocp_snam.planners import (PlannerSettings, deformable_grid_path, plan_deformable, plan_grid, plan_rigid,
+from ocp_snam.geometry.astar import astar, grid_distances, shortest_path
+from ocp_snam.settings import Settings
+from ocp_snam.geometry.gridmap import clearance_field, free_mask, segment_clearance
+from ocp_snam.evaluation.metrics import episode_metrics, reference_lengths
+from ocp_snam.baselines.planners import (PlannerSettings, deformable_grid_path, plan_deformable, plan_grid, plan_rigid,
                                run_astar_deformable, run_astar_grid, run_astar_rigid, squeeze_penalty)
 from tests.problems import open_scene, squeeze_scene
 
@@ -32,7 +32,7 @@ def _min_segment_clearance(scene, xy) -> float:
 
 @lru_cache(maxsize=None)
 def _test_scene(i: int):
-    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.worlds.procedural import generate_scenes
 
     return generate_scenes("test-id", 3, seed=0)[i]
 

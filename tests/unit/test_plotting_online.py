@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ocp_snam.config import Settings
+from ocp_snam.settings import Settings
 from ocp_snam.plotting import active_alphas, event_bands, known_rows, plot_online_correction
-from ocp_snam.simulate import make_model
+from ocp_snam.sim.simulate import make_model
 from tests.problems import open_scene
 
 
@@ -29,7 +29,7 @@ def test_event_bands_edge_cases():
 
 @pytest.fixture(scope="module")
 def pair():
-    from ocp_snam.online import navigate
+    from ocp_snam.nav.online import navigate
 
     scene = open_scene([(2.6, 2.15, 0.45), (3.9, 1.55, 0.35)], start=(0.8, 2.0), goal=(5.2, 2.0), radius=0.35)
     settings = Settings()
@@ -71,7 +71,7 @@ def test_active_alphas_skip_the_known_walls(pair):
 def test_known_rows_pair_each_weight_with_its_obstacle(pair):
     """Row n's alpha belongs to the wall discs first, then to the sensed obstacles in discovery order: the
     obstacles known_rows returns line up with the whole row (the field zoom draws the force from them)."""
-    from ocp_snam.sensing import wall_discs
+    from ocp_snam.nav.sensing import wall_discs
 
     scene, _settings, _model, ad, _fr = pair
     k0 = int(ad.extras["n_prior"])

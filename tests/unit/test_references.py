@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from ocp_snam.stage_ocp import segment_clearances, stage_mass
+from ocp_snam.ocp.stage_ocp import segment_clearances, stage_mass
 from references.problems import sample_scene
 from references.solve import ReferenceConfig, certificate_checks, solve_problem
 
@@ -14,7 +14,7 @@ CFG = ReferenceConfig(N=30, per_scene=3)
 
 @pytest.fixture(scope="module")
 def scene():
-    from ocp_snam.scenegen import generate_scenes
+    from ocp_snam.worlds.procedural import generate_scenes
 
     return generate_scenes("train", 1, seed=0)[0]
 
@@ -64,7 +64,7 @@ def test_the_surrogate_residual_is_the_port(records):
     """The port reference is minus the frame part of the regression residual: rolling the surrogate's symplectic
     Euler step forward with the identified weights, that port and the scale residual reproduces the reference's
     momenta exactly."""
-    from ocp_snam.stage_ocp import feature_columns
+    from ocp_snam.ocp.stage_ocp import feature_columns
 
     _, recs = records
     r = recs[0]

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ocp_snam.ring import RingGeometry, bspline_matrices
+from ocp_snam.robots.ring import RingGeometry, bspline_matrices
 
 SHAPES = [(4, 4), (5, 37), (7, 50), (20, 20), (20, 240), (13, 1000)]
 

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from ocp_snam.astar import shortest_path
-from ocp_snam.gridmap import HALF_DIAG
+from ocp_snam.geometry.astar import shortest_path
+from ocp_snam.geometry.gridmap import HALF_DIAG
 from ocp_snam.scene import Scene
-from ocp_snam.scenegen import (LAYOUTS, SPLITS, GeneratorSettings, bottleneck_clearance, generate_environment,
+from ocp_snam.worlds.procedural import (LAYOUTS, SPLITS, GeneratorSettings, bottleneck_clearance, generate_environment,
                                generate_scenes, obstacle_density, sample_pairs, split_settings)
 
 SEEDS = range(10)

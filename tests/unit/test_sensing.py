@@ -1,9 +1,9 @@
-"""Stagewise local sensing: the window test, the window sensor and the sensed map (ocp_snam.sensing)."""
+"""Stagewise local sensing: the window test, the window sensor and the sensed map (ocp_snam.nav.sensing)."""
 
 import numpy as np
 import pytest
 
-from ocp_snam.sensing import SensedMap, WindowSensor, window_hits
+from ocp_snam.nav.sensing import SensedMap, WindowSensor, window_hits
 
 
 def box_distance(points: np.ndarray, centre, half: float) -> np.ndarray:

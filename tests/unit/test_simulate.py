@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from ocp_snam.config import build
-from ocp_snam.policy import Context, Weights
-from ocp_snam.simulate import make_model, simulate
-from ocp_snam.xp import NumpyOps
+from ocp_snam.settings import build
+from ocp_snam.sim.policy import Context, Weights
+from ocp_snam.sim.simulate import make_model, simulate
+from ocp_snam.physics.xp import NumpyOps
 from tests.problems import open_scene
 
 

@@ -1,12 +1,12 @@
-"""The point agent's stage OCP (ocp_snam.stage_ocp) on a 10-obstacle stage: the log-barrier homotopy converges
+"""The point agent's stage OCP (ocp_snam.ocp.stage_ocp) on a 10-obstacle stage: the log-barrier homotopy converges
 to the hard solution, its barrier multipliers converge to IPOPT's, and its complementarity is the identity
 sum_k c nu = mu alpha T per obstacle."""
 
 import numpy as np
 import pytest
 
-from ocp_snam.ocp import OCPSolver, barrier_homotopy
-from ocp_snam.stage_ocp import StageLayout, constraint_values, point_stage_ocp, stage_params
+from ocp_snam.ocp.solver import OCPSolver, barrier_homotopy
+from ocp_snam.ocp.stage_ocp import StageLayout, constraint_values, point_stage_ocp, stage_params
 from ocp_snam.scene import Workspace
 from tests.problems import ten_obstacle_stage_ocp
 
@@ -70,7 +70,7 @@ def test_log_barrier_homotopy_on_a_ten_obstacle_stage(stage):
 def test_a_path_that_tunnels_between_knots_is_refined():
     """Eight knots 0.5 m apart on a straight stage, a 0.1 m disc between two of them: the knots alone let the
     optimal path run straight through it; the sub-step refinement makes it go round."""
-    from ocp_snam.stage_ocp import segment_clearances, solve_without_tunnelling
+    from ocp_snam.ocp.stage_ocp import segment_clearances, solve_without_tunnelling
 
     obs = np.array([[1.25, 0.01, 0.1, 1.0]])
     ocp = point_stage_ocp(1, N=8, T=4.0)
@@ -88,7 +88,7 @@ def test_a_path_that_tunnels_between_knots_is_refined():
 
 
 def test_stage_diagnostics_certify_the_hard_and_log_solutions(stage):
-    from ocp_snam.stage_ocp import stage_diagnostics
+    from ocp_snam.ocp.stage_ocp import stage_diagnostics
 
     ocp, p, xg, ug, hard, ref, _, _ = stage
     d = stage_diagnostics(hard, ref, p, 1.5)
@@ -110,8 +110,8 @@ def test_log_barrier_homotopy_on_a_ring_stage_that_squeezes():
     """The ring's stage OCP (q = (c, s)) on a sampled 10-obstacle stage problem where the hard solution squeezes
     (s < 0.9): the log homotopy converges monotonically to it, its complementarity is the identity mu m T, and
     each touched obstacle's contact mass sum_k nu_k is recovered within 1e-2."""
-    from ocp_snam.scenegen import generate_scenes
-    from ocp_snam.stage_ocp import ring_stage_ocp
+    from ocp_snam.worlds.procedural import generate_scenes
+    from ocp_snam.ocp.stage_ocp import ring_stage_ocp
     from references.problems import sample_scene
 
     probs, _ = sample_scene(generate_scenes("train", 1, seed=0)[0], "s", 0, 2, 0, 60, 6.0, 10)

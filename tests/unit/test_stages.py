@@ -1,12 +1,12 @@
-"""The stage manager: the tiling, the deepest-tile stage signal and the widest-path exits (ocp_snam.stages)."""
+"""The stage manager: the tiling, the deepest-tile stage signal and the widest-path exits (ocp_snam.nav.stages)."""
 
 import numpy as np
 import pytest
 
-from ocp_snam.config import StageSettings
-from ocp_snam.gridmap import HALF_DIAG
+from ocp_snam.settings import StageSettings
+from ocp_snam.geometry.gridmap import HALF_DIAG
 from ocp_snam.scene import Workspace
-from ocp_snam.stages import StageManager, stage_tiling, tile_depth
+from ocp_snam.nav.stages import StageManager, stage_tiling, tile_depth
 from tests.problems import disc_wall
 
 WS = Workspace(0.0, 8.0, 0.0, 8.0)

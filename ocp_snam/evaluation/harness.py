@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_path, write_json
+from ocp_snam.io import atomic_path, write_json
 
 D_THR = 0.05   # m, grazing threshold
 #: the metric columns of episodes.csv after the identifiers, in order
@@ -46,9 +46,9 @@ def scene_id(scene) -> str:
 
 def episode_task(method: str, scene_dict: dict, settings, d_thr: float) -> dict:
     """Run one episode (a picklable task): its row of episodes.csv."""
-    from .methods import method_metrics, runner
-    from .scene import Scene
-    from .simulate import make_model
+    from ocp_snam.evaluation.methods import method_metrics, runner
+    from ocp_snam.scene import Scene
+    from ocp_snam.sim.simulate import make_model
 
     scene = Scene.from_dict(scene_dict)
     model = make_model(scene, settings)
@@ -73,10 +73,10 @@ def evaluate(split: str, n_envs: int, methods, out, pairs: int = 50, seed: int =
     of the module docstring under ``out`` and returns the episode rows (sorted by method, then scene)."""
     from tqdm import tqdm
 
-    from .config import Settings
-    from .methods import available
-    from .parallel import check_executor, run_tasks
-    from .scenegen import generate_scenes
+    from ocp_snam.settings import Settings
+    from ocp_snam.evaluation.methods import available
+    from ocp_snam.parallel import check_executor, run_tasks
+    from ocp_snam.worlds.procedural import generate_scenes
 
     methods = list(methods)
     unknown = [m for m in methods if m not in available()]
@@ -118,7 +118,7 @@ def evaluate(split: str, n_envs: int, methods, out, pairs: int = 50, seed: int =
     write_json(out / "config.json", dict(split=split, n_envs=n_envs, pairs=pairs, seed=seed, methods=methods,
                                          d_thr=d_thr, workers=workers, executor=executor))
     if figures:
-        from .plotting import plot_dashboard, plot_paths
+        from ocp_snam.plotting import plot_dashboard, plot_paths
 
         plot_dashboard(table, methods, out / "dashboard.png", title=f"{split}: {n_envs} environments x {pairs} pairs",
                        d_thr=d_thr)
@@ -131,8 +131,8 @@ def evaluate(split: str, n_envs: int, methods, out, pairs: int = 50, seed: int =
 def showcase(scene, methods, settings) -> tuple[dict, dict]:
     """Every method's episode on ``scene`` (in this process), for the qualitative figure: ``({method: (episode,
     metrics)}, {method: model})``."""
-    from .methods import method_metrics, runner
-    from .simulate import make_model
+    from ocp_snam.evaluation.methods import method_metrics, runner
+    from ocp_snam.sim.simulate import make_model
 
     runs, models = {}, {}
     for m in methods:

@@ -15,11 +15,11 @@ from typing import Callable
 
 import numpy as np
 
-from .config import Settings
-from .dynamics import PortParams, integrator, kinetic
-from .energy import PointModel, PreparedObstacles, RingModel
-from .policy import Context, FixedWeights, WeightPolicy
-from .scene import Scene
+from ocp_snam.settings import Settings
+from ocp_snam.physics.dynamics import PortParams, integrator, kinetic
+from ocp_snam.physics.energy import PointModel, PreparedObstacles, RingModel
+from ocp_snam.sim.policy import Context, FixedWeights, WeightPolicy
+from ocp_snam.scene import Scene
 
 STATUSES = ("goal", "timeout", "collision", "out_of_bounds", "stuck")
 

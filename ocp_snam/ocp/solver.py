@@ -25,8 +25,8 @@ from typing import Callable
 
 import numpy as np
 
-from .barriers import relaxation_barrier
-from .xp import CasadiOps
+from ocp_snam.physics.barriers import relaxation_barrier
+from ocp_snam.physics.xp import CasadiOps
 
 RELAXATIONS = ("hard", "log", "ipc")
 
@@ -87,7 +87,7 @@ class OCPSolution:
 
     def save(self, path) -> None:
         """Write the iterate to ``path`` (.npz), atomically."""
-        from .io import atomic_path
+        from ocp_snam.io import atomic_path
 
         with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, x=self.x, u=self.u, lam_dyn=self.lam_dyn, nu=self.nu, c=self.c, cost=self.cost)

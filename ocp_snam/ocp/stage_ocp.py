@@ -30,9 +30,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from .config import RingSettings
-from .ocp import OCP
-from .scene import Scene, Workspace
+from ocp_snam.settings import RingSettings
+from ocp_snam.ocp.solver import OCP
+from ocp_snam.scene import Scene, Workspace
 
 KINDS = ("point", "ring")
 #: (margin m, A* grid m) for detour guesses, tried in turn: a coarse grid is 4x faster where the corridors are
@@ -73,7 +73,7 @@ class StageLayout:
 @lru_cache(maxsize=None)
 def _area_ratio(n_ctrl: int, K: int) -> float:
     """A_ref / (pi r^2) of the B-spline ring (independent of r)."""
-    from .ring import RingGeometry
+    from ocp_snam.robots.ring import RingGeometry
 
     return RingGeometry.make(1.0, n_ctrl, K).A_ref / np.pi
 
@@ -135,8 +135,8 @@ def stage_feature_jacobian(kind: str, n_obstacles: int, N: int, relax: str = "ip
     Built once per argument set (cached)."""
     import casadi as ca
 
-    from .barriers import relaxation_barrier
-    from .xp import CasadiOps
+    from ocp_snam.physics.barriers import relaxation_barrier
+    from ocp_snam.physics.xp import CasadiOps
 
     L = StageLayout(kind, int(n_obstacles))
     constraints, shape = _terms(kind, L.C, ring or RingSettings(), lam)
@@ -209,8 +209,8 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rad
     ``[s_min + margin / radius, 1]`` that keeps ``margin / 2`` of clearance, and starts at the start's scale.
     ``fields``: a cache ``{h: clearance_field}`` of this workspace and these obstacles, shared between calls
     (filled here). Raises ValueError when no such path exists."""
-    from .astar import shortest_path
-    from .gridmap import clearance_field
+    from ocp_snam.geometry.astar import shortest_path
+    from ocp_snam.geometry.gridmap import clearance_field
 
     start = np.asarray(start, float)
     is_ring = len(start) == 3
@@ -256,7 +256,7 @@ def segment_clearances(x: np.ndarray, obstacles: np.ndarray, r_robot: float = 0.
     """(N,) minimum clearance (m) of each straight segment ``x_k -> x_{k+1}`` to the discs (C, >= 3): exact for a
     disc robot of radius ``r_robot`` (``x`` (N+1, 2)); for a ring (``x`` (N+1, 3), radius ``s r_robot`` with s
     interpolated along the segment) the minimum over ``samples`` equally spaced points per segment."""
-    from .gridmap import segment_disc_clearance
+    from ocp_snam.geometry.gridmap import segment_disc_clearance
 
     x = np.asarray(x, float)
     obs = np.asarray(obstacles, float)
@@ -279,7 +279,7 @@ def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, r_robot: 
     at ``substeps`` and up to ``max_substeps``. ``build(S)`` returns the solver with S sub-steps (default: a new
     ``OCPSolver``; pass a cached one for batches). Returns ``(solution, solver, substeps)``; the solution's
     ``stats["tunnelling"]`` lists the offending intervals of the first solve, ``stats["substeps"]`` the last S."""
-    from .ocp import OCPSolver
+    from ocp_snam.ocp.solver import OCPSolver
 
     S, first = int(substeps), None
     while True:

@@ -13,7 +13,7 @@
 * ``E_sensor = y^T S y`` with ``y = c - y_anchor``: the sensor configuration is the offset of the robot from the
   centre of its last sensing window (docs/conventions.md).
 
-The generic functions take a backend ``xp`` (:mod:`ocp_snam.xp`). :class:`RingModel` and :class:`PointModel`
+The generic functions take a backend ``xp`` (:mod:`ocp_snam.physics.xp`). :class:`RingModel` and :class:`PointModel`
 also provide a fast numpy ``value_grad`` with a hand-written gradient, checked against finite differences and
 against CasADi and torch in ``tests/unit/test_energy_backends.py``.
 """
@@ -26,10 +26,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from .barriers import ipc_barrier, ipc_value_slope
-from .config import BarrierSettings, RingSettings
-from .ring import RingGeometry
-from .xp import NumpyOps
+from ocp_snam.physics.barriers import ipc_barrier, ipc_value_slope
+from ocp_snam.settings import BarrierSettings, RingSettings
+from ocp_snam.robots.ring import RingGeometry
+from ocp_snam.physics.xp import NumpyOps
 
 _NP = NumpyOps()
 

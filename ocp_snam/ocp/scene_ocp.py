@@ -1,10 +1,10 @@
-"""One scene's start-to-goal OCP (``ocp-snam ocp solve``): the stage OCP of :mod:`ocp_snam.stage_ocp` posed
+"""One scene's start-to-goal OCP (``ocp-snam ocp solve``): the stage OCP of :mod:`ocp_snam.ocp.stage_ocp` posed
 over the whole scene, hard or relaxed, with its certificates.
 
 :func:`solve_scene` builds the A* detour guess (strictly feasible), picks the horizon from its length when it
 is not given (about one node per 0.06 m, N in [40, 200], T = length / 0.6 m/s), solves with the segment check
-of :func:`~ocp_snam.stage_ocp.solve_without_tunnelling`, and certifies the result with
-:func:`~ocp_snam.stage_ocp.stage_diagnostics`. A relaxation ("log" or "ipc", weight ``mu``, ``alpha_i = 1``
+of :func:`~ocp_snam.ocp.stage_ocp.solve_without_tunnelling`, and certifies the result with
+:func:`~ocp_snam.ocp.stage_ocp.stage_diagnostics`. A relaxation ("log" or "ipc", weight ``mu``, ``alpha_i = 1``
 for every constraint, activation ``dhat`` for "ipc") is solved from the same guess after the hard problem,
 which is its reference (``dist_hard = max |q - q_hard|``).
 
@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .astar import polyline_length
-from .config import RingSettings
-from .ocp import RELAXATIONS, OCPSolution, OCPSolver, ipopt_options
-from .scene import Scene
-from .stage_ocp import (
+from ocp_snam.geometry.astar import polyline_length
+from ocp_snam.settings import RingSettings
+from ocp_snam.ocp.solver import RELAXATIONS, OCPSolution, OCPSolver, ipopt_options
+from ocp_snam.scene import Scene
+from ocp_snam.ocp.stage_ocp import (
     GUESS_MARGINS,
     StageLayout,
     constraint_values,
@@ -50,7 +50,7 @@ class InfeasibleSceneError(ValueError):
 @dataclass
 class SceneSolution:
     """The result of :func:`solve_scene`. ``solution`` is the hard or relaxed :class:`OCPSolution` (``x``
-    (N+1, nx), ``nu`` and ``c`` (N S, m) in the layout of :mod:`ocp_snam.stage_ocp`), ``solver`` its
+    (N+1, nx), ``nu`` and ``c`` (N S, m) in the layout of :mod:`ocp_snam.ocp.stage_ocp`), ``solver`` its
     :class:`OCPSolver` (S = ``solver.substeps``), ``p`` the data vector, ``guess`` (N+1, nx) the detour guess,
     ``diagnostics`` the certificates and solve record, ``reference`` (relaxations only) the hard solution
     against which ``dist_hard`` is measured, with its solver ``reference_solver``."""
@@ -123,14 +123,14 @@ def auto_horizon(length: float, N: int | None = None, T: float | None = None) ->
 
 def _shape_grad(layout: StageLayout, x, p, ring: RingSettings) -> np.ndarray | None:
     """(N-1, nx) gradient of the running potential (the ring's shape energy) at ``x_1..x_{N-1}``, for the
-    adjoint check of :func:`~ocp_snam.stage_ocp.stage_diagnostics`; None for the point agent (no potential)."""
+    adjoint check of :func:`~ocp_snam.ocp.stage_ocp.stage_diagnostics`; None for the point agent (no potential)."""
     if layout.kind != "ring" or len(x) < 3:
         return None
     return feature_columns(layout.kind, layout.C, np.asarray(x[1:-1], float), p, ring=ring)[:, :, 1]
 
 
 def _solve(ocp, p, xg, ug, scene, relax, first_substeps: int = 1, **kw) -> tuple[OCPSolution, OCPSolver]:
-    """:func:`~ocp_snam.stage_ocp.solve_without_tunnelling` with sub-steps ``first_substeps``, 2x, 4x, ...: a
+    """:func:`~ocp_snam.ocp.stage_ocp.solve_without_tunnelling` with sub-steps ``first_substeps``, 2x, 4x, ...: a
     relaxation starts at the hard solution's sub-steps, so that it solves from the strictly feasible guess and
     not from a tunnelling iterate (infeasible between knots, where its barrier is undefined)."""
     r = float(scene.robot_radius)

@@ -11,10 +11,10 @@ Per step n, with the phases that ``bench/online_step.py`` times:
 * ``step``: the potential R(q; eta, E_n) is assembled and one port-Hamiltonian step is taken (symplectic Euler
   by default);
 * ``adapt``: the observables y_n, the secant Jacobians, the projected Tikhonov update of
-  zeta = [beta, lambda, alpha_I, mu] and the port correction from the residual (:mod:`ocp_snam.adaptation`);
+  zeta = [beta, lambda, alpha_I, mu] and the port correction from the residual (:mod:`ocp_snam.nav.adaptation`);
   commit.
 
-The navigator sees the world only through the :class:`~ocp_snam.sensing.WindowSensor`. The true map is used by
+The navigator sees the world only through the :class:`~ocp_snam.nav.sensing.WindowSensor`. The true map is used by
 the environment side of :func:`navigate` alone, to end the episode on penetration and to record the true
 clearance for the metrics.
 """
@@ -27,15 +27,15 @@ from collections import defaultdict
 
 import numpy as np
 
-from .adaptation import SecantAdapter, desired_increment, port_sensitivity
-from .config import Settings
-from .dynamics import PortParams, integrator, kinetic, symplectic_euler
-from .energy import PreparedObstacles
-from .policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
-from .scene import Scene, Workspace
-from .sensing import SensedMap, WindowSensor
-from .simulate import Episode, initial_state, make_model, terminal_status
-from .stages import navigator_stages
+from ocp_snam.nav.adaptation import SecantAdapter, desired_increment, port_sensitivity
+from ocp_snam.settings import Settings
+from ocp_snam.physics.dynamics import PortParams, integrator, kinetic, symplectic_euler
+from ocp_snam.physics.energy import PreparedObstacles
+from ocp_snam.sim.policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
+from ocp_snam.scene import Scene, Workspace
+from ocp_snam.nav.sensing import SensedMap, WindowSensor
+from ocp_snam.sim.simulate import Episode, initial_state, make_model, terminal_status
+from ocp_snam.nav.stages import navigator_stages
 
 PHASES = ("sense", "modules", "policy", "step", "adapt")
 
@@ -264,7 +264,7 @@ def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Setting
     re-plans, the sensed obstacles, ``n_prior`` (the known wall discs that come first in every ``alpha`` row)
     and, with ``timed``, seconds per phase.
     """
-    from .config import replace
+    from ocp_snam.settings import replace
 
     settings = settings or Settings()
     if adapt is not None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .energy import PreparedObstacles
+from ocp_snam.physics.energy import PreparedObstacles
 
 
 def window_hits(obstacles: np.ndarray, centre, half: float) -> np.ndarray:

@@ -13,7 +13,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any, TypeVar
 
-from .errors import InputError
+from ocp_snam.errors import InputError
 
 T = TypeVar("T")
 
@@ -28,8 +28,8 @@ class BarrierSettings:
 
     @cached_property
     def knee(self) -> tuple[float, float]:
-        """``(d_c, b(d_c))``: where the IPC slope reaches ``-g_max`` (see :func:`ocp_snam.barriers.ipc_knee`)."""
-        from .barriers import ipc_knee
+        """``(d_c, b(d_c))``: where the IPC slope reaches ``-g_max`` (see :func:`ocp_snam.physics.barriers.ipc_knee`)."""
+        from ocp_snam.physics.barriers import ipc_knee
 
         return ipc_knee(self.dhat, self.g_max)
 

@@ -1,14 +1,14 @@
 """Classical stagewise local controllers for the ring task: PF, CBF (OSQP) and DWA (subsubsec:baselines_ring).
 
 All three share :class:`StagewiseController`, which gives them the same information and the same robot as
-GRL-SNAM's online loop (:mod:`ocp_snam.online`):
+GRL-SNAM's online loop (:mod:`ocp_snam.nav.online`):
 
-* **Sensing.** The true map lives only in a :class:`~ocp_snam.sensing.WindowSensor`. Every ``T_y`` steps (and
+* **Sensing.** The true map lives only in a :class:`~ocp_snam.nav.sensing.WindowSensor`. Every ``T_y`` steps (and
   whenever the centre is within ``eps_goal`` of its exit) the window ``W(c)`` is sensed, the
-  :class:`~ocp_snam.sensing.SensedMap` grows (the known workspace walls, as large tangent discs, come first,
-  as in the online loop) and the :class:`~ocp_snam.stages.StageManager` updates the stage and its exit
+  :class:`~ocp_snam.nav.sensing.SensedMap` grows (the known workspace walls, as large tangent discs, come first,
+  as in the online loop) and the :class:`~ocp_snam.nav.stages.StageManager` updates the stage and its exit
   ``g_t``, which is the controllers' local goal. The controllers read nothing else of the world.
-* **Robot.** Each controller is a :class:`~ocp_snam.policy.WeightPolicy` run by :func:`ocp_snam.simulate.simulate`
+* **Robot.** Each controller is a :class:`~ocp_snam.sim.policy.WeightPolicy` run by :func:`ocp_snam.sim.simulate.simulate`
   on the same port-Hamiltonian ring: it returns ``Weights(beta=0, alpha=0, lam=settings.weights.lam,
   mu=settings.weights.mu, u_f)``. With ``beta = alpha = 0`` there are no goal or barrier forces; ``lam`` keeps
   the ring's bulk energy, so its scale follows its own clearance-dependent target; the frame is driven by the
@@ -36,13 +36,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cbf import CbfQP
-from .config import Settings
-from .policy import Context, Weights
-from .scene import Scene
-from .sensing import SensedMap, WindowSensor
-from .simulate import Episode, make_model, simulate
-from .stages import navigator_stages, tile_depth
+from ocp_snam.baselines.cbf import CbfQP
+from ocp_snam.settings import Settings
+from ocp_snam.sim.policy import Context, Weights
+from ocp_snam.scene import Scene
+from ocp_snam.nav.sensing import SensedMap, WindowSensor
+from ocp_snam.sim.simulate import Episode, make_model, simulate
+from ocp_snam.nav.stages import navigator_stages, tile_depth
 
 
 @dataclass(frozen=True)
@@ -207,7 +207,7 @@ class PotentialField(StagewiseController):
 
     The repulsion is the negative gradient of ``k_rep/2 (1/d - 1/d0)^2`` in the centre (``n_i`` = grad d_i).
     The stage boundaries that repel are the workspace walls, which are in the sensed map as tangent discs
-    (:func:`~ocp_snam.sensing.wall_discs`); the edges between stages are not repulsive, since the exit lies on
+    (:func:`~ocp_snam.nav.sensing.wall_discs`); the edges between stages are not repulsive, since the exit lies on
     them and the stage manager hands the robot over there."""
 
     name = "pf"
@@ -230,12 +230,12 @@ class PotentialField(StagewiseController):
 # ----------------------------------------------------------------------------- CBF
 
 class CbfFilter(StagewiseController):
-    """Nominal control to the exit filtered by the CBF QP of :mod:`ocp_snam.cbf`, solved with OSQP.
+    """Nominal control to the exit filtered by the CBF QP of :mod:`ocp_snam.baselines.cbf`, solved with OSQP.
 
     Barriers ``h_i = d_i - d_safe`` for the ``m_max`` nearest sensed obstacles with ``d_i <= reach``; the
     constraint ``dh_i/dt + gamma h_i >= 0`` in the commanded frame velocity is
     ``n_i^T v >= -gamma h_i - g_s,i s_dot`` (the ring's measured scale rate ``s_dot = p_s / M_s`` is drift the
-    controller does not command); the speed limit is the octagon of :mod:`ocp_snam.cbf`. The constraint holds
+    controller does not command); the speed limit is the octagon of :mod:`ocp_snam.baselines.cbf`. The constraint holds
     on the commanded velocity (applied unclipped); the frame tracks it within
     ``a_max`` (one step lag), which ``d_safe`` absorbs.
 

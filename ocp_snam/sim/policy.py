@@ -11,7 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .config import WeightSettings
+from ocp_snam.settings import WeightSettings
 
 
 @dataclass(frozen=True)

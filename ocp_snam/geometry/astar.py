@@ -16,8 +16,8 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .gridmap import HALF_DIAG, clearance_field, fan_clearance, free_mask, segment_clearance
-from .scene import Scene
+from ocp_snam.geometry.gridmap import HALF_DIAG, clearance_field, fan_clearance, free_mask, segment_clearance
+from ocp_snam.scene import Scene
 
 SQRT2 = math.sqrt(2.0)
 _MOVES = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
@@ -207,7 +207,7 @@ def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "con
 
     A* on ``free_mask(clearance_field(scene, h), radius, h, mode)`` between the cells of start and goal,
     then the exact start/goal are attached and the polyline is shortcut. A segment is accepted when its
-    exact clearance (:func:`~ocp_snam.gridmap.segment_clearance`) is >= ``radius`` (conservative) or
+    exact clearance (:func:`~ocp_snam.geometry.gridmap.segment_clearance`) is >= ``radius`` (conservative) or
     >= ``radius - h sqrt(2)/2`` (liberal, matching the mask). Returns None if the start or goal cell is
     not free, the goal is unreachable, or (conservative) the start/goal cannot be joined to its cell
     centre with clearance >= ``radius``. ``field``: ``clearance_field(scene, h)`` when the caller has it

@@ -1,4 +1,4 @@
-"""Barrier potentials on a clearance ``d`` (metres), written once for every backend (see :mod:`ocp_snam.xp`).
+"""Barrier potentials on a clearance ``d`` (metres), written once for every backend (see :mod:`ocp_snam.physics.xp`).
 
 * IPC barrier (Li et al. 2020): ``b(d; dhat) = -(d - dhat)^2 log(d / dhat)`` on ``0 < d < dhat``, 0 beyond.
   Its slope is ``b'(d) = -2 (d - dhat) log(d / dhat) - (d - dhat)^2 / d`` (<= 0), and ``b(dhat) = b'(dhat) = b''(dhat) = 0``.
@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .config import BarrierSettings
+from ocp_snam.settings import BarrierSettings
 
 
 def ipc_raw(xp, d, dhat: float):

@@ -22,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from .energy import Terms
+from ocp_snam.physics.energy import Terms
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,7 +1,7 @@
 """The shooting map of a conservative Hamiltonian flow and Newton's method on it (paper, app. inverse_design).
 
 The flow is that of ``H(q, p) = 1/2 p^T M^-1 p + U(q)`` with a diagonal mass, discretised by one of
-:mod:`ocp_snam.dynamics`' symplectic integrators (leapfrog or symplectic Euler, no damping, no port)::
+:mod:`ocp_snam.physics.dynamics`' symplectic integrators (leapfrog or symplectic Euler, no damping, no port)::
 
     qdot = M^-1 p,    pdot = -grad U(q).
 
@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import dynamics
+from ocp_snam.physics import dynamics
 
 INTEGRATORS = ("leapfrog", "symplectic_euler")
 
@@ -36,7 +36,7 @@ def casadi_hessian(grad_U: Callable, n: int) -> Callable:
     """``hess_U`` (n,) -> (n, n) obtained by differentiating ``grad_U`` with CasADi.
 
     ``grad_U`` must be backend-generic (accept a CasADi SX column and return one), as the energies of
-    :mod:`ocp_snam.energy` are."""
+    :mod:`ocp_snam.physics.energy` are."""
     import casadi as ca
 
     q = ca.SX.sym("q", n)
@@ -57,8 +57,8 @@ def flow_map(q0, p0, T: float, steps: int, grad_U: Callable, m_inv, *, hess_U: C
              integrator: str = "leapfrog", trajectory: bool = False):
     """The discrete Hamiltonian flow ``Phi^T(q0, p0)`` and its tangent map.
 
-    Integrates ``steps`` steps of size ``tau = T / steps`` with :func:`ocp_snam.dynamics.leapfrog` or
-    :func:`ocp_snam.dynamics.symplectic_euler` and, alongside, their exact linearisation
+    Integrates ``steps`` steps of size ``tau = T / steps`` with :func:`ocp_snam.physics.dynamics.leapfrog` or
+    :func:`ocp_snam.physics.dynamics.symplectic_euler` and, alongside, their exact linearisation
     (``delta p_half = delta p - tau/2 hess_U(q) delta q``, ``delta q+ = delta q + tau M^-1 delta p_half``,
     ``delta p+ = delta p_half - tau/2 hess_U(q+) delta q+`` for leapfrog).
 

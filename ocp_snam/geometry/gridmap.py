@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import Scene
+from ocp_snam.scene import Scene
 
 HALF_DIAG = math.sqrt(2.0) / 2.0
 _CHUNK = 1 << 22  # floats per temporary (obstacles x cells) block, ~32 MB

@@ -1,11 +1,11 @@
 """Classical full-map baselines for the ring task (subsubsec:baselines_ring): global grid planners plus a path
 tracker that drives the *same* port-Hamiltonian robot as GRL-SNAM.
 
-Planners (all on the true map, grid cell ``h`` in m, 8-connected moves without corner cutting, :mod:`ocp_snam.astar`):
+Planners (all on the true map, grid cell ``h`` in m, 8-connected moves without corner cutting, :mod:`ocp_snam.geometry.astar`):
 
 * **Rigid A*** (:func:`plan_rigid`): a rigid disc of the rest radius ``r``. Conservative free mask
   ``clr >= r + h sqrt(2)/2`` and string pulling with exact segment clearance ``>= r``
-  (:func:`ocp_snam.astar.shortest_path`), so the path is collision free for the rigid disc.
+  (:func:`ocp_snam.geometry.astar.shortest_path`), so the path is collision free for the rigid disc.
 * **Deformable A*** (:func:`plan_deformable`): cells are traversable down to the minimum radius
   ``r_min = s_min r`` (conservative mask ``clr >= r_min + h sqrt(2)/2``), and an edge ``u -> v`` of length ``l``
   costs ``l (1 + w (pen_u + pen_v) / 2)`` with the squeeze penalty ``pen = clip((r - clr) / (r - r_min), 0, 1)``:
@@ -44,12 +44,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from .astar import PlannedPath, cell_path, move_graph, polyline_length, refine_grid, shortest_path
-from .config import Settings
-from .gridmap import clearance_field, fan_clearance, free_mask, segment_clearance
-from .policy import Context, Weights
-from .scene import Scene
-from .simulate import Episode, initial_state, make_model, simulate
+from ocp_snam.geometry.astar import PlannedPath, cell_path, move_graph, polyline_length, refine_grid, shortest_path
+from ocp_snam.settings import Settings
+from ocp_snam.geometry.gridmap import clearance_field, fan_clearance, free_mask, segment_clearance
+from ocp_snam.sim.policy import Context, Weights
+from ocp_snam.scene import Scene
+from ocp_snam.sim.simulate import Episode, initial_state, make_model, simulate
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ class PlannerSettings:
 
     h: float = 0.05              # grid cell (the scene generator's certification grid)
     refinements: int = 2         # when no plan exists at h, retry at h/2, h/4 (a gap may fall between cell centres;
-                                 # the same refinement as the L_ref of ocp_snam.metrics)
+                                 # the same refinement as the L_ref of ocp_snam.evaluation.metrics)
     squeeze_weight: float = 2.0  # w: squeezing all the way to r_min costs 1 + w per metre (deformable A*)
     v_nom: float = 0.5           # nominal speed (eps_prog of the online loop, 0.015 m per 0.03 s step)
     lookahead: float = 0.3       # pure-pursuit lookahead along the path: short, so corners are cut by little
@@ -227,7 +227,7 @@ class PathTracker:
         u_f = mu v_des + M_o k_v (v_des - v),   clipped to |u_f| <= u_max
 
     with ``v = p_c / M_o``. Why ``mu v_des`` (not ``mu M_o v_des``): the damping force in the step is
-    ``Gamma(mu) M^-1 p = mu v`` (:mod:`ocp_snam.dynamics`), so ``mu v_des`` cancels it at ``v = v_des``, and without
+    ``Gamma(mu) M^-1 p = mu v`` (:mod:`ocp_snam.physics.dynamics`), so ``mu v_des`` cancels it at ``v = v_des``, and without
     other forces ``dv/dt = (mu / M_o + k_v) (v_des - v)``: a first-order lag of time constant ``1/(mu/M_o + k_v)``
     (0.13 s at the defaults). The weights are ``beta = 0``, ``alpha = 0`` (C,), ``lam``, ``mu``."""
 

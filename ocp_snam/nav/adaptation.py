@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import OnlineSettings
+from ocp_snam.settings import OnlineSettings
 
 # rows (-clr, dist, -speed), columns (beta, lambda, alpha..., mu): the sign of each sensitivity, 0 where the
 # entry is held at zero (a barrier weight is not a progress or speed actuator; lambda only shapes the ring)

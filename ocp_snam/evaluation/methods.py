@@ -13,14 +13,14 @@ import numpy as np
 
 #: name -> "module:function" (all runners share one signature)
 RUNNERS = {
-    "fixed": "ocp_snam.methods:run_fixed",
-    "grl-snam": "ocp_snam.methods:run_grl_snam",
-    "astar-rigid": "ocp_snam.planners:run_astar_rigid",
-    "astar-deformable": "ocp_snam.planners:run_astar_deformable",
-    "astar-grid": "ocp_snam.planners:run_astar_grid",
-    "pf": "ocp_snam.local_control:run_pf",
-    "cbf": "ocp_snam.local_control:run_cbf",
-    "dwa": "ocp_snam.local_control:run_dwa",
+    "fixed": "ocp_snam.evaluation.methods:run_fixed",
+    "grl-snam": "ocp_snam.evaluation.methods:run_grl_snam",
+    "astar-rigid": "ocp_snam.baselines.planners:run_astar_rigid",
+    "astar-deformable": "ocp_snam.baselines.planners:run_astar_deformable",
+    "astar-grid": "ocp_snam.baselines.planners:run_astar_grid",
+    "pf": "ocp_snam.baselines.local_control:run_pf",
+    "cbf": "ocp_snam.baselines.local_control:run_cbf",
+    "dwa": "ocp_snam.baselines.local_control:run_dwa",
 }
 
 
@@ -44,9 +44,9 @@ FULL_MAP = ("fixed", "astar-rigid", "astar-deformable", "astar-grid")
 
 
 def method_metrics(method: str, episode, scene, settings) -> dict:
-    """The metrics.json dictionary of one episode of ``method`` (ocp_snam.metrics.episode_metrics, SPL against
+    """The metrics.json dictionary of one episode of ``method`` (ocp_snam.evaluation.metrics.episode_metrics, SPL against
     rigid A*; a full-map method's mapping ratio is 1)."""
-    from .metrics import episode_metrics, reference_lengths
+    from ocp_snam.evaluation.metrics import episode_metrics, reference_lengths
 
     L_ref, L_rigid = reference_lengths(scene, settings.ring.s_min)
     m = episode_metrics(episode, scene, L_ref, L_rigid, settings.sim.d_safe, settings.sim.window_half)
@@ -61,13 +61,13 @@ def method_metrics(method: str, episode, scene, settings) -> dict:
 
 def run_fixed(scene, settings, model):
     """Fixed weights, straight-line goal attraction, barriers on the true map (``simulate``)."""
-    from .simulate import simulate
+    from ocp_snam.sim.simulate import simulate
 
     return simulate(scene, settings=settings, model=model)
 
 
 def run_grl_snam(scene, settings, model, adapt=None):
     """The online GRL-SNAM loop (fixed initial weights; ``adapt`` overrides ``online.adapt``)."""
-    from .online import navigate
+    from ocp_snam.nav.online import navigate
 
     return navigate(scene, settings=settings, model=model, adapt=adapt)

@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from .astar import grid_distances, shortest_path
-from .gridmap import HALF_DIAG, clearance_field, free_mask
-from .scene import Scene, Workspace
+from ocp_snam.geometry.astar import grid_distances, shortest_path
+from ocp_snam.geometry.gridmap import HALF_DIAG, clearance_field, free_mask
+from ocp_snam.scene import Scene, Workspace
 
 SPLITS = ("train", "test-id", "test-ood")
 LAYOUTS = ("bottleneck", "zigzag", "cul-de-sac")
@@ -329,7 +329,7 @@ def sample_pairs(env: Environment, n_pairs: int, rng: np.random.Generator) -> li
 
     Start in the start-side band, goal in the opposite band, both with clearance >= ``r + start_margin`` (m).
     The goal is drawn among cells reachable on the conservative grid of radius ``s_min * r`` (one Dijkstra per
-    start), then the pair is certified with :func:`~ocp_snam.astar.shortest_path` and annotated in ``meta``:
+    start), then the pair is certified with :func:`~ocp_snam.geometry.astar.shortest_path` and annotated in ``meta``:
     ``certified_radius`` (m), ``L_ref`` (m), ``rigid_feasible``, ``L_rigid`` (m or None), ``structures``, ...
     """
     s = env.settings
@@ -460,7 +460,7 @@ def bottleneck_clearance(scene: Scene, h: float = 0.05) -> float:
     """Largest ``t`` (m) such that the cells with clearance >= ``t`` connect the start and goal cells.
 
     This is the grid's widest-path value: a disc of radius ``rho`` has a grid path iff the mask threshold
-    (``rho +- h sqrt(2)/2``, see :func:`~ocp_snam.gridmap.free_mask`) is <= it. 4-connectivity matches the 8-connected
+    (``rho +- h sqrt(2)/2``, see :func:`~ocp_snam.geometry.gridmap.free_mask`) is <= it. 4-connectivity matches the 8-connected
     moves without corner cutting, since an allowed diagonal move has both orthogonal side cells free.
     """
     grid, clr = clearance_field(scene, h)

@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from .astar import grid_distances
-from .config import StageSettings
-from .gridmap import HALF_DIAG, clearance_on, segment_disc_clearance, wall_clearance, workspace_grid
-from .scene import Workspace
+from ocp_snam.geometry.astar import grid_distances
+from ocp_snam.settings import StageSettings
+from ocp_snam.geometry.gridmap import HALF_DIAG, clearance_on, segment_disc_clearance, wall_clearance, workspace_grid
+from ocp_snam.scene import Workspace
 
 
 def stage_tiling(ws: Workspace, width: float, height: float, overlap: float) -> np.ndarray:
@@ -57,7 +57,7 @@ def tile_depth(tiles: np.ndarray, p) -> np.ndarray:
 def navigator_stages(model, workspace: Workspace, goal, settings) -> "StageManager":
     """The stage manager of a navigator driving ``model`` (GRL-SNAM's loop and the staged baselines alike):
     routes for the smallest admissible radius (``s_min r`` for the ring, ``r`` for a point agent), exits for
-    the rest radius ``r`` (m); ``settings`` is the full :class:`~ocp_snam.config.Settings`."""
+    the rest radius ``r`` (m); ``settings`` is the full :class:`~ocp_snam.settings.Settings`."""
     r = model.r_robot if model.nq == 2 else model.geom.rho_max
     r_pass = r if model.nq == 2 else settings.ring.s_min * r
     return StageManager(workspace, goal, r_pass, r, settings.stages)

@@ -16,9 +16,9 @@ import math
 
 import numpy as np
 
-from .astar import polyline_length, refine_grid, shortest_path
-from .gridmap import clearance_field
-from .scene import Scene, Workspace
+from ocp_snam.geometry.astar import polyline_length, refine_grid, shortest_path
+from ocp_snam.geometry.gridmap import clearance_field
+from ocp_snam.scene import Scene, Workspace
 
 path_length = polyline_length   # the polyline length (m) of an (N, 2) path, under the metrics' name
 
