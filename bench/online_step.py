@@ -26,7 +26,7 @@ from ocp_snam.sim.policy import FixedWeights
 from ocp_snam.scene import Scene
 from ocp_snam.worlds.procedural import generate_scenes
 from ocp_snam.nav.sensing import WindowSensor
-from ocp_snam.sim.simulate import initial_state, make_model, simulate, terminal_status
+from ocp_snam.sim.simulate import initial_state, robot_for, simulate, terminal_status
 
 
 def bench_scene(seed: int, n_obs: int = 20) -> Scene:
@@ -42,7 +42,7 @@ def bench_scene(seed: int, n_obs: int = 20) -> Scene:
 
 def run(scene: Scene, settings: Settings):
     """Per-step seconds of the navigator, the environment's seconds per step, phase totals, sensed count, status."""
-    model = make_model(scene, settings)
+    model = robot_for(scene, settings)
     nav = OnlineNavigator(model, scene.workspace, scene.goal, FixedWeights(settings.weights), settings,
                           WindowSensor(scene.obstacles, settings.sim.window_half), timed=True)
     truth = PreparedObstacles.of(scene.obstacles)

@@ -5,11 +5,13 @@ The JSON layout (DESIGN.md §3)::
     {"workspace": {"xmin", "xmax", "ymin", "ymax"},
      "obstacles": [{"x", "y", "r", "w"}, ...],
      "start": [x, y], "goal": [x, y],
-     "robot": {"kind": "ring" | "point", "radius": r},
+     "robot": {"kind": "ring" | "point" | <a registered robot>, "radius": r},
      "split": "train" | "test-id" | "test-ood" | ..., "seed": int,
      "meta": {...}}                          # optional, free-form (generator records)
 
 Units are metres for ring scenes and pixels for dungeon scenes. ``w`` is the obstacle's barrier weight.
+A scene is data: its ``robot.kind`` is a name that :mod:`ocp_snam.robots` interprets (``robots.check_robot``
+says whether the kind is registered and the radius admissible for it).
 """
 
 from __future__ import annotations
@@ -25,9 +27,6 @@ import numpy as np
 
 from ocp_snam.errors import InputError
 from ocp_snam.io import write_json
-
-ROBOT_KINDS = ("ring", "point")
-
 
 @dataclass(frozen=True)
 class Workspace:
@@ -193,11 +192,11 @@ def _parse_scene(d: Any) -> Scene:
     if "kind" not in rd:
         raise InputError("robot.kind", "missing")
     kind = rd["kind"]
-    if kind not in ROBOT_KINDS:
-        raise InputError("robot.kind", f"must be one of {', '.join(ROBOT_KINDS)}, got {kind!r}")
+    if not isinstance(kind, str) or not kind:
+        raise InputError("robot.kind", f"must be a robot name, got {kind!r}")
     radius = _number(rd, "radius", "robot.radius")
-    if radius < 0 or (kind == "ring" and radius == 0):
-        raise InputError("robot.radius", f"must be positive, got {radius}")
+    if radius < 0:
+        raise InputError("robot.radius", f"must be nonnegative, got {radius}")
 
     start, goal = _point(d, "start"), _point(d, "goal")
     for key, p in (("start", start), ("goal", goal)):

@@ -1,140 +1,374 @@
-"""Settings as frozen dataclasses, with defaults from the paper's hyperparameter table (tab:hyperparams).
+"""The settings tree: every tunable number of the package, in one tree of frozen dataclasses.
 
-Build them from defaults, a JSON/YAML file or ``key=value`` overrides with :func:`build`; nothing here is
-module-level mutable state.
+Each leaf is declared with :func:`setting`: its default (from the paper's hyperparameter table tab:hyperparams
+where it has one), a docstring (meaning, unit, the paper's symbol) and its valid range. Build a tree from the
+defaults, a JSON/YAML file and ``key=value`` overrides with :func:`build`; every command of the CLI takes
+``--config FILE`` and ``--set KEY=VALUE``. :func:`describe` lists every leaf (``docs/settings.md`` is generated
+from it). Nothing here is module-level mutable state; the tree is frozen and hashable.
+
+Branches: ``barrier``, ``ring``, ``point`` (the robots), ``weights``, ``sim``, ``stages``, ``online``,
+``planners``, ``local`` (the baselines), ``worlds`` (the scene generator, one branch per split), ``ocp`` (the
+scene OCP of ``ocp solve``), ``references`` (reference datasets) and ``evaluation``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field, fields
-from functools import cached_property
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Iterator, TypeVar
 
 from ocp_snam.errors import InputError
 
 T = TypeVar("T")
 
 
+def setting(default, doc: str, *, unit: str = "", symbol: str = "", lo: float | None = None, hi: float | None = None,
+            lo_open: bool = False, hi_open: bool = False, choices: tuple | None = None, increasing: bool = False):
+    """A leaf of the tree: ``default`` with its docstring, unit, paper symbol and valid range.
+
+    Numbers must be finite and lie in ``[lo, hi]`` (``lo_open``/``hi_open``: the open side); ``choices`` lists the
+    allowed values of a string; a tuple leaf has every entry checked against the range, and with ``increasing``
+    its entries must increase (a ``(lo, hi)`` interval)."""
+    meta = dict(doc=doc, unit=unit, symbol=symbol, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices,
+                increasing=increasing)
+    return field(default=default, metadata=meta)
+
+
+def branch(cls):
+    """A subtree field holding ``cls()`` by default."""
+    return field(default_factory=cls)
+
+
+# --------------------------------------------------------------------------- the physics and the robots
+
 @dataclass(frozen=True)
 class BarrierSettings:
     """IPC barrier ``b(d; dhat)`` with the paper's clamps (values in [0, v_penalty], slopes in [-g_max, 0])."""
 
-    dhat: float = 0.3          # m, barrier activation distance (paper: 0.28--1.0)
-    g_max: float = 200.0       # |b'| clamp
-    v_penalty: float = 200.0   # value clamp, reached only deep inside an obstacle
-
-    @cached_property
-    def knee(self) -> tuple[float, float]:
-        """``(d_c, b(d_c))``: where the IPC slope reaches ``-g_max`` (see :func:`ocp_snam.physics.barriers.ipc_knee`)."""
-        from ocp_snam.physics.barriers import ipc_knee
-
-        return ipc_knee(self.dhat, self.g_max)
+    dhat: float = setting(0.3, "barrier activation distance (paper: 0.28--1.0); also the IPC relaxation's dhat",
+                          unit="m", symbol="dhat", lo=0.0, lo_open=True)
+    g_max: float = setting(200.0, "slope clamp |b'| <= g_max of the simulator's barrier", unit="J/m", lo=0.0,
+                           lo_open=True)
+    v_penalty: float = setting(200.0, "value clamp, reached only deep inside an obstacle", unit="J", symbol="V_penalty",
+                               lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
 class RingSettings:
-    """Hyperelastic ring: q = (c_x, c_y, s). Masses, damping and geometry from tab:hyperparams."""
+    """Hyperelastic ring, q = (c_x, c_y, s): masses, damping and geometry from tab:hyperparams."""
 
-    n_ctrl: int = 20
-    K: int = 240
-    M_o: float = 1.5           # frame (centre) mass
-    M_s: float = 1.0           # scale mass
-    gamma_o: float = 4.0       # nominal frame damping: the initial mu
-    gamma_s: float = 2.0       # intrinsic scale damping (material), not adapted
-    k_bulk: float = 1.5        # area stiffness
-    s_min: float = 0.6         # minimum admissible scale: s_target's floor and the planners' radius s_min * r
-    delta: float = 4.0         # 1/m, slope of the clearance-dependent scale target
-    s_floor: float = 0.3       # collapse barrier: an IPC barrier on s - s_floor ...
-    s_floor_dhat: float = 0.25  # ... active below s_floor + s_floor_dhat ...
-    k_floor: float = 5.0       # ... with this weight (inside E_obj, so also scaled by lambda); see docs
+    n_ctrl: int = setting(20, "B-spline control points", symbol="n_ctrl", lo=4)
+    K: int = setting(240, "boundary samples", symbol="K", lo=4)
+    M_o: float = setting(1.5, "frame (centre) mass", unit="kg", symbol="M_o", lo=0.0, lo_open=True)
+    M_s: float = setting(1.0, "scale mass", unit="kg", symbol="M_s", lo=0.0, lo_open=True)
+    gamma_o: float = setting(4.0, "nominal frame damping: the initial mu (weights.mu)", unit="kg/s", symbol="gamma_o",
+                             lo=0.0)
+    gamma_s: float = setting(2.0, "intrinsic scale damping of the material, not adapted", unit="kg/s",
+                             symbol="gamma_s", lo=0.0)
+    k_bulk: float = setting(1.5, "area stiffness of the bulk energy", unit="J/m^4", symbol="k_bulk", lo=0.0)
+    s_min: float = setting(0.6, "minimum admissible scale: s_target's floor, the OCP's s >= s_min and the planners' "
+                                "radius s_min r", symbol="s_min", lo=0.0, hi=1.0, lo_open=True)
+    delta: float = setting(4.0, "slope of the clearance-dependent scale target", unit="1/m", symbol="delta", lo=0.0)
+    s_floor: float = setting(0.3, "collapse barrier: an IPC barrier on s - s_floor ...", lo=0.0)
+    s_floor_dhat: float = setting(0.25, "... active below s_floor + s_floor_dhat ...", lo=0.0, lo_open=True)
+    k_floor: float = setting(5.0, "... with this weight (inside E_obj, so also scaled by lambda); docs/conventions.md",
+                             lo=0.0)
+    tunnel_tol: float = setting(5e-3, "penetration between OCP knots that triggers sub-steps (the ring's segment "
+                                      "check is a lower bound: chord sagitta)", unit="m", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PointSettings:
+    """The point (disc) agent, q = (c_x, c_y)."""
+
+    mass: float = setting(1.5, "agent mass (the ring's frame mass, so both robots respond alike)", unit="kg",
+                          lo=0.0, lo_open=True)
+    tunnel_tol: float = setting(1e-4, "penetration between OCP knots that triggers sub-steps (exact check)",
+                                unit="m", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
 class WeightSettings:
-    """Fixed surrogate weights eta = (beta, lambda, alpha) and the frame port (for ``--method fixed``)."""
+    """Fixed surrogate weights eta = (beta, lambda, alpha) and the frame port (``--method fixed``, the online
+    loop's initial weights, the baselines' lambda and mu)."""
 
-    beta: float = 1.0          # goal attraction
-    lam: float = 10.0          # bulk / deformation
-    alpha: float = 10.0        # barrier weight, the same for every obstacle
-    mu: float = 4.0            # frame damping (gamma_o)
-    sensor_S: float = 0.0      # sensor-cost weight (S = sensor_S * I); see docs/conventions.md
-    goal_saturation: float = 1.5  # m; beyond it the goal energy grows linearly (Huber), see docs
+    beta: float = setting(1.0, "goal attraction weight", symbol="beta", lo=0.0)
+    lam: float = setting(10.0, "bulk / deformation weight; also the shape weight of the stage OCP's running cost",
+                         symbol="lambda", lo=0.0)
+    alpha: float = setting(10.0, "barrier weight, the same for every obstacle", symbol="alpha_i", lo=0.0)
+    mu: float = setting(4.0, "frame damping (gamma_o)", unit="kg/s", symbol="mu", lo=0.0)
+    sensor_S: float = setting(0.0, "sensor-cost weight, S = sensor_S I (docs/conventions.md)", unit="J/m^2",
+                              symbol="S", lo=0.0)
+    goal_saturation: float = setting(1.5, "beyond this distance the goal energy grows linearly (Huber)", unit="m",
+                                     symbol="omega_g", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
 class SimSettings:
     """Episode simulation (termination rules of subsec:termination)."""
 
-    tau: float = 0.03          # s, integration step
-    n_max: int = 4000          # timeout in steps
-    eps_goal: float = 0.1      # m
-    stuck_window: int = 200    # steps
-    eps_stuck: float = 0.02    # m moved over the window counts as stuck
-    d_safe: float = 0.02       # m, a step with clearance below it is a barrier violation
-    integrator: str = "symplectic_euler"   # or "leapfrog"
-    window_half: float = 1.0   # m, half side of the sensing window W(q) (mapping ratio)
-    wall_barrier: bool = True  # grl-snam: barriers on the (known) workspace walls, as large tangent discs
+    tau: float = setting(0.03, "integration step", unit="s", symbol="tau", lo=0.0, lo_open=True)
+    n_max: int = setting(4000, "timeout", unit="steps", symbol="N_max", lo=1)
+    eps_goal: float = setting(0.1, "goal reached within this distance", unit="m", symbol="eps_goal", lo=0.0,
+                              lo_open=True)
+    stuck_window: int = setting(200, "window of the stuck test", unit="steps", lo=1)
+    eps_stuck: float = setting(0.02, "moving less than this over the window counts as stuck", unit="m", lo=0.0)
+    d_safe: float = setting(0.02, "a step with clearance below it is a barrier violation; the CBF's offset",
+                            unit="m", symbol="d_safe", lo=0.0)
+    integrator: str = setting("symplectic_euler", "time stepper", choices=("symplectic_euler", "leapfrog"))
+    window_half: float = setting(1.0, "half side of the sensing window W(q) (mapping ratio, sensing)", unit="m",
+                                 symbol="dhat_W", lo=0.0, lo_open=True)
+    wall_barrier: bool = setting(True, "navigators hold barriers on the (known) workspace walls, as tangent discs")
 
+
+# --------------------------------------------------------------------------- online navigation
 
 @dataclass(frozen=True)
 class StageSettings:
     """Stage tiling and exit planning (tab:hyperparams, "Stage planning")."""
 
-    width: float = 2.6         # m
-    height: float = 2.0        # m
-    overlap: float = 0.3       # overlap ratio of neighbouring tiles
-    r_inflate: float = 0.1     # m, obstacle inflation defining the tube (paper: 0.05--0.4)
-    h: float = 0.1             # m, planning grid cell
-    bisections: int = 12       # widest-path threshold search steps
+    width: float = setting(2.6, "stage width", unit="m", symbol="W", lo=0.0, lo_open=True)
+    height: float = setting(2.0, "stage height", unit="m", symbol="H", lo=0.0, lo_open=True)
+    overlap: float = setting(0.3, "overlap ratio of neighbouring tiles", lo=0.0, hi=1.0, hi_open=True)
+    r_inflate: float = setting(0.1, "obstacle inflation defining the tube (paper: 0.05--0.4)", unit="m", lo=0.0)
+    h: float = setting(0.1, "planning grid cell", unit="m", lo=0.0, lo_open=True)
+    bisections: int = setting(12, "widest-path threshold search steps", lo=0)
 
 
 @dataclass(frozen=True)
 class OnlineSettings:
-    """The online GRL-SNAM loop (Algorithm online_grl_snam, eqs. impl:*); see docs/online.md for each choice."""
+    """The online GRL-SNAM loop (Algorithm online_grl_snam, eqs. impl:*); docs/online.md gives each choice."""
 
-    T_y: int = 10              # sensor refresh (and stage update) period, steps
-    T_f: int = 5               # frame-module rollout period and horizon, steps
-    T_o: int = 1               # shape-module rollout horizon, steps (queried every step)
-    adapt: bool = True         # False: the proposal is used as is (``--no-adapt``)
-    k_alpha: int = 2           # nearest active obstacles whose alpha is adapted
-    kappa_beta: float = 0.25   # per-head rates (kappa_beta, kappa_gamma, kappa_alpha) of tab:hyperparams ...
-    kappa_mu: float = 0.05
-    kappa_alpha: float = 0.4
-    kappa_lam: float = 0.05    # ... and ours for lambda (the table has no lambda head): as slow as damping
-    rho: float = 0.9           # EMA factor of the secant Jacobians J, P
-    eps: float = 1e-4          # secant denominator regulariser
-    min_step: float = 1e-6     # no secant update from a parameter change smaller than this (norm)
-    J0: float = 0.05           # initial and least |dy/d(zeta/zeta_0)| of the sign-structured Jacobian (m or m/s)
-    J_max: float = 1.0         # largest |dy/d(zeta/zeta_0)| the secant may learn
-    lam_zeta: float = 1e-2     # Tikhonov weight of the weight update (per relative change)
-    lam_prox: float = 1e-2     # proximal pull of the update towards the policy's proposal
-    max_step: float = 0.25     # trust region: largest relative step of any parameter before kappa
-    lam_u: float = 1e-5        # Tikhonov weight of the port update
-    u_max: float = 1.0         # N, port box U = [-u_max, u_max]^2
-    m_safe: float = 0.05       # m, clearance setpoint clr*
-    eps_prog: float = 0.015    # m per step (0.5 m/s), progress setpoint towards the stage exit (two-sided)
-    v_min: float = 0.2         # m/s, speed floor when clear of obstacles
-    v_max: float = 0.8         # m/s, speed ceiling
-    approach: float = 0.5      # m, final approach: progress and speed-floor setpoints shrink as dist / approach
+    T_y: int = setting(10, "sensor refresh (and stage update) period", unit="steps", symbol="T_y", lo=1)
+    T_f: int = setting(5, "frame-module rollout period and horizon", unit="steps", symbol="T_f", lo=1)
+    T_o: int = setting(1, "shape-module rollout horizon (queried every step)", unit="steps", symbol="T_o", lo=1)
+    adapt: bool = setting(True, "online adaptation; False: the proposal is used as is (--no-adapt)")
+    k_alpha: int = setting(2, "nearest active obstacles whose alpha is adapted", lo=0)
+    kappa_beta: float = setting(0.25, "adaptation rate of beta (tab:hyperparams kappa_beta)", symbol="kappa_beta",
+                                lo=0.0)
+    kappa_mu: float = setting(0.05, "adaptation rate of mu (tab:hyperparams kappa_gamma)", symbol="kappa_gamma",
+                              lo=0.0)
+    kappa_alpha: float = setting(0.4, "adaptation rate of alpha (tab:hyperparams kappa_alpha)", symbol="kappa_alpha",
+                                 lo=0.0)
+    kappa_lam: float = setting(0.05, "adaptation rate of lambda (ours: the table has no lambda head)", lo=0.0)
+    rho: float = setting(0.9, "EMA factor of the secant Jacobians J, P", symbol="rho", lo=0.0, hi=1.0)
+    eps: float = setting(1e-4, "secant denominator regulariser", lo=0.0, lo_open=True)
+    min_step: float = setting(1e-6, "no secant update from a parameter change smaller than this (norm)", lo=0.0)
+    J0: float = setting(0.05, "initial and least |dy/d(zeta/zeta_0)| of the sign-structured Jacobian", unit="m or m/s",
+                        lo=0.0)
+    J_max: float = setting(1.0, "largest |dy/d(zeta/zeta_0)| the secant may learn", unit="m or m/s", lo=0.0)
+    lam_zeta: float = setting(1e-2, "Tikhonov weight of the weight update (per relative change)", symbol="lambda_zeta",
+                              lo=0.0, lo_open=True)
+    lam_prox: float = setting(1e-2, "proximal pull of the update towards the policy's proposal", lo=0.0)
+    max_step: float = setting(0.25, "trust region: largest relative step of any parameter before kappa", lo=0.0,
+                              lo_open=True)
+    lam_u: float = setting(1e-5, "Tikhonov weight of the port update", symbol="lambda_u", lo=0.0, lo_open=True)
+    u_max: float = setting(1.0, "port box U = [-u_max, u_max]^2", unit="N", symbol="U", lo=0.0)
+    m_safe: float = setting(0.05, "clearance setpoint clr*", unit="m", symbol="m_safe", lo=0.0)
+    eps_prog: float = setting(0.015, "progress setpoint towards the stage exit (two-sided), 0.5 m/s", unit="m/step",
+                              symbol="eps_prog", lo=0.0)
+    v_min: float = setting(0.2, "speed floor when clear of obstacles", unit="m/s", symbol="v_min", lo=0.0)
+    v_max: float = setting(0.8, "speed ceiling; also the classical local controllers' speed limit", unit="m/s",
+                           symbol="v_max", lo=0.0, lo_open=True)
+    approach: float = setting(0.5, "final approach: progress and speed-floor setpoints shrink as dist / approach",
+                              unit="m", lo=0.0, lo_open=True)
+
+
+# --------------------------------------------------------------------------- baselines
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Grid planners and path tracker of the full-map baselines (docs/baselines.md)."""
+
+    h: float = setting(0.05, "grid cell (the scene generator's certification grid)", unit="m", lo=0.0, lo_open=True)
+    refinements: int = setting(2, "when no plan exists at h, retry at h/2, h/4 (the refinement of L_ref)", lo=0)
+    squeeze_weight: float = setting(2.0, "deformable A*: squeezing all the way to r_min costs 1 + w per metre",
+                                    symbol="w", lo=0.0)
+    v_nom: float = setting(0.5, "tracker's nominal speed (eps_prog / tau of the online loop)", unit="m/s", lo=0.0,
+                           lo_open=True)
+    lookahead: float = setting(0.3, "pure-pursuit lookahead along the path", unit="m", lo=0.0, lo_open=True)
+    k_v: float = setting(5.0, "tracker's velocity-error gain", unit="1/s", lo=0.0)
+    u_max: float = setting(5.0, "tracker's port force clip |u_f| <= u_max", unit="N", lo=0.0, lo_open=True)
+    margin: float = setting(0.0, "added to every planning radius (0 keeps the paper's radii)", unit="m", lo=0.0)
+
+
+@dataclass(frozen=True)
+class LocalControlSettings:
+    """Gains and limits of the classical local controllers PF, CBF and DWA (ours; the paper gives none). Their
+    speed limit is ``online.v_max`` and the CBF's offset ``sim.d_safe``, as for GRL-SNAM."""
+
+    a_max: float = setting(2.0, "acceleration limit of the frame command", unit="m/s^2", lo=0.0, lo_open=True)
+    k_v: float = setting(8.0, "velocity-tracking gain (tau k_v < 1: stable discrete tracking)", unit="1/s", lo=0.0)
+    slow_radius: float = setting(0.6, "nominal speed ramps down linearly within this of the final goal", unit="m",
+                                 lo=0.0, lo_open=True)
+    reach: float = setting(1.0, "obstacles with clearance above this are ignored (window half side)", unit="m",
+                           lo=0.0)
+    k_att: float = setting(1.5, "PF attraction gain (v = k_att e, saturated at v_max)", unit="1/s", lo=0.0)
+    k_rep: float = setting(0.02, "PF repulsion gain of k_rep (1/d - 1/d0) / d^2", unit="m^3/s", lo=0.0)
+    d0: float = setting(0.35, "PF repulsion influence distance", unit="m", lo=0.0, lo_open=True)
+    gamma: float = setting(2.0, "CBF class-K gain of dh/dt + gamma h >= 0", unit="1/s", lo=0.0, lo_open=True)
+    m_max: int = setting(12, "CBF: fixed number of barrier rows in the QP (nearest obstacles first)", lo=1)
+    window_T: float = setting(0.25, "DWA: reachable velocities v0 +- a_max window_T", unit="s", lo=0.0, lo_open=True)
+    n_grid: int = setting(9, "DWA: samples per axis of the (v_x, v_y) window", lo=2)
+    horizon: float = setting(1.0, "DWA: constant-velocity rollout", unit="s", lo=0.0, lo_open=True)
+    n_roll: int = setting(10, "DWA: rollout points", lo=1)
+    w_goal: float = setting(1.0, "DWA: weight of progress to the exit (normalised by v_max horizon)", lo=0.0)
+    w_speed: float = setting(0.2, "DWA: weight of |v| / v_max", lo=0.0)
+    w_clear: float = setting(0.3, "DWA: weight of min(clearance, clear_cap) / clear_cap", lo=0.0)
+    clear_cap: float = setting(0.5, "DWA: clearance cap", unit="m", lo=0.0, lo_open=True)
+    w_stage: float = setting(2.0, "DWA: penalty per metre the rollout end lies outside the active stage", unit="1/m",
+                             lo=0.0)
+
+
+# --------------------------------------------------------------------------- scene generation
+
+@dataclass(frozen=True)
+class GeneratorSettings:
+    """Statistics of one split of the procedural ring workspaces (ocp_snam.worlds.procedural). Lengths in m;
+    ``*_ratio`` are fractions of the rest diameter 2 r. The certified radius is ``ring.s_min`` r."""
+
+    L: float = setting(8.0, "workspace side", unit="m", lo=0.0, lo_open=True)
+    radius_range: tuple = setting((0.30, 0.50), "ring rest radius r, uniform per environment (tab:hyperparams)",
+                                  unit="m", symbol="r_robot", lo=0.0, lo_open=True, increasing=True)
+    grid_h: float = setting(0.05, "grid cell of the certification (160 x 160 for L = 8)", unit="m", lo=0.0,
+                            lo_open=True)
+    layout_weights: tuple = setting((0.4, 0.3, 0.3), "probabilities of bottleneck, zigzag, cul-de-sac", lo=0.0)
+    gap_ratio_range: tuple = setting((0.75, 1.50), "gap width g / (2 r), uniform on [max(lo, passable floor), hi]",
+                                     lo=0.0, increasing=True)
+    gap_margin: float = setting(0.13, "gaps are >= 2 s_min r + this (grid soundness needs 2 s_min r + h (1 + sqrt 2))",
+                                unit="m", lo=0.0)
+    wall_circle_radius: tuple = setting((0.15, 0.25), "radii of the circles of walls and pocket arms", unit="m",
+                                        lo=0.0, lo_open=True, increasing=True)
+    wall_overlap: float = setting(0.75, "centre spacing / (r_i + r_j) of neighbouring wall circles", lo=0.0, hi=1.0,
+                                  lo_open=True, hi_open=True)
+    wall_jitter: float = setting(0.04, "perpendicular jitter of wall circles; < 0.1 keeps walls sealed", unit="m",
+                                 lo=0.0)
+    bottleneck_x: tuple = setting((0.35, 0.65), "bottleneck wall position / L", lo=0.0, hi=1.0, increasing=True)
+    gap_y: tuple = setting((0.20, 0.80), "bottleneck gap centre / L", lo=0.0, hi=1.0, increasing=True)
+    zigzag_walls: tuple = setting((2, 3), "inclusive range of the number of zig-zag walls", lo=1, increasing=True)
+    zigzag_x_first: tuple = setting((0.25, 0.28), "first zig-zag wall position / L", lo=0.0, hi=1.0, increasing=True)
+    zigzag_x_last: tuple = setting((0.72, 0.75), "last zig-zag wall position / L", lo=0.0, hi=1.0, increasing=True)
+    zigzag_gap_up: tuple = setting((0.70, 0.85), "zig-zag gap centre / L on the upper side", lo=0.0, hi=1.0,
+                                   increasing=True)
+    zigzag_gap_down: tuple = setting((0.15, 0.30), "zig-zag gap centre / L on the lower side", lo=0.0, hi=1.0,
+                                     increasing=True)
+    culdesac_x: tuple = setting((0.50, 0.62), "cul-de-sac wall position / L", lo=0.0, hi=1.0, increasing=True)
+    culdesac_gap_low: tuple = setting((0.12, 0.28), "cul-de-sac gap centre / L, lower third", lo=0.0, hi=1.0,
+                                      increasing=True)
+    culdesac_gap_high: tuple = setting((0.72, 0.88), "cul-de-sac gap centre / L, upper third", lo=0.0, hi=1.0,
+                                       increasing=True)
+    pockets: tuple = setting((1, 2), "inclusive range of pockets per cul-de-sac environment", lo=0, increasing=True)
+    pocket_width_ratio: tuple = setting((1.3, 2.2), "pocket inner width / 2 r", lo=0.0, lo_open=True, increasing=True)
+    pocket_depth: tuple = setting((1.0, 1.8), "pocket arm length from the wall towards the start", unit="m", lo=0.0,
+                                  lo_open=True, increasing=True)
+    clutter_density: tuple = setting((0.02, 0.05), "target area fraction covered by clutter", lo=0.0, hi=1.0,
+                                     increasing=True)
+    clutter_radius: tuple = setting((0.15, 0.45), "clutter circle radii", unit="m", lo=0.0, lo_open=True,
+                                    increasing=True)
+    clutter_gap_keepout: float = setting(0.2, "clutter surface stays >= g/2 + 2 r + this from a gap centre", unit="m",
+                                         lo=0.0)
+    clutter_max_tries: int = setting(600, "rejection-sampling budget per environment", lo=0)
+    start_band: float = setting(0.20, "start / goal x within start_band L of their side", lo=0.0, hi=0.5,
+                                lo_open=True)
+    start_margin: float = setting(0.10, "start / goal clearance >= r + start_margin (> h sqrt 2)", unit="m", lo=0.0)
+    pocket_aim_prob: float = setting(0.7, "chance that a start faces a pocket", lo=0.0, hi=1.0)
+    max_pair_tries: int = setting(40, "start draws per environment before giving up on it", lo=1)
+    max_env_attempts: int = setting(25, "environments drawn per index before generation fails", lo=1)
+
+
+@dataclass(frozen=True)
+class WorldSettings:
+    """The splits of the procedural generator: ``train`` and ``test-id`` share statistics; ``test-ood`` narrows the
+    gaps (most need a squeeze) and densifies the clutter."""
+
+    train: GeneratorSettings = branch(GeneratorSettings)
+    test_id: GeneratorSettings = branch(GeneratorSettings)
+    test_ood: GeneratorSettings = field(default_factory=lambda: GeneratorSettings(
+        gap_ratio_range=(0.70, 1.00), clutter_density=(0.07, 0.11)))
+
+    def split(self, name: str) -> GeneratorSettings:
+        """The statistics of split ``name`` ('train', 'test-id' or 'test-ood')."""
+        return getattr(self, name.replace("-", "_"))
+
+
+# --------------------------------------------------------------------------- optimal control and references
+
+@dataclass(frozen=True)
+class OcpSettings:
+    """The scene OCP of ``ocp solve`` (ocp_snam.ocp.scene_ocp) and the relaxations' barrier weight."""
+
+    mu: float = setting(1e-3, "barrier weight of a log / IPC relaxation (ocp solve and reference datasets)",
+                        symbol="mu", lo=0.0, lo_open=True)
+    node_spacing: float = setting(0.06, "automatic N: metres of guess path per node", unit="m", lo=0.0, lo_open=True)
+    n_range: tuple = setting((40, 200), "clip of the automatic N", lo=2, increasing=True)
+    speed: float = setting(0.6, "automatic horizon T = guess length / speed (at least 1 s)", unit="m/s", lo=0.0,
+                           lo_open=True)
+    start_margin: float = setting(0.02, "clearance kept by the ring's start scale", unit="m", lo=0.0)
+    max_substeps: int = setting(16, "the most constraint points per interval", lo=1)
+    guess_margins: tuple = setting(((0.05, 0.1), (0.05, 0.05), (0.02, 0.05), (0.01, 0.025), (0.005, 0.025)),
+                                   "(radius margin, A* cell) pairs of the detour guesses, tried in turn: a coarse grid "
+                                   "is faster where corridors are wide, a squeeze leaves room only for a thin margin",
+                                   unit="m", lo=0.0, lo_open=False)
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """Reference datasets (``references generate``; docs/references.md). The relaxation's weight is ``ocp.mu``, its
+    dhat ``barrier.dhat`` and the ring's shape weight ``weights.lam``: the references, the learner and the simulator
+    share one Hamiltonian."""
+
+    N: int = setting(60, "intervals per stage", symbol="N", lo=1)
+    T: float = setting(6.0, "stage horizon", unit="s", symbol="T", lo=0.0, lo_open=True)
+    C: int = setting(10, "obstacles per stage problem", lo=1)
+    per_scene: int = setting(4, "stage problems sampled per scene file", lo=1)
+    seed: int = setting(0, "sampling seed", lo=0)
+    relax: str = setting("ipc", "the relaxation solved beside the hard problem", choices=("ipc", "log"))
+    tol: float = setting(1e-8, "IPOPT tolerance", lo=0.0, lo_open=True)
+    tunnel_tol: float = setting(5e-3, "penetration between knots that triggers refinement", unit="m", lo=0.0,
+                                lo_open=True)
+    max_substeps: int = setting(4, "the most constraint points per interval", lo=1)
+    stage_length: tuple = setting((1.5, 2.5), "stage path length, uniform", unit="m", lo=0.0, lo_open=True,
+                                  increasing=True)
+    box_margin: float = setting(0.6, "stage box around the path chunk", unit="m", lo=0.0)
+    kkt_tol: float = setting(1e-6, "certificate threshold on the KKT residuals", lo=0.0, lo_open=True)
+    pmp_tol: float = setting(1e-6, "certificate threshold on the PMP residual and weight error", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    """The evaluation harness and the episode metrics."""
+
+    d_thr: float = setting(0.05, "grazing threshold on clr_min (the paper's 1.5 is in its own units)", unit="m",
+                           lo=0.0)
+    pairs: int = setting(50, "start-goal pairs per environment (the paper's protocol)", lo=1)
 
 
 @dataclass(frozen=True)
 class Settings:
-    """Everything a ring/point episode needs."""
+    """The whole tree."""
 
-    barrier: BarrierSettings = field(default_factory=BarrierSettings)
-    ring: RingSettings = field(default_factory=RingSettings)
-    weights: WeightSettings = field(default_factory=WeightSettings)
-    sim: SimSettings = field(default_factory=SimSettings)
-    stages: StageSettings = field(default_factory=StageSettings)
-    online: OnlineSettings = field(default_factory=OnlineSettings)
+    barrier: BarrierSettings = branch(BarrierSettings)
+    ring: RingSettings = branch(RingSettings)
+    point: PointSettings = branch(PointSettings)
+    weights: WeightSettings = branch(WeightSettings)
+    sim: SimSettings = branch(SimSettings)
+    stages: StageSettings = branch(StageSettings)
+    online: OnlineSettings = branch(OnlineSettings)
+    planners: PlannerSettings = branch(PlannerSettings)
+    local: LocalControlSettings = branch(LocalControlSettings)
+    worlds: WorldSettings = branch(WorldSettings)
+    ocp: OcpSettings = branch(OcpSettings)
+    references: ReferenceSettings = branch(ReferenceSettings)
+    evaluation: EvaluationSettings = branch(EvaluationSettings)
 
 
-def _coerce(value: Any, target: type, name: str) -> Any:
-    if isinstance(value, str):
+# --------------------------------------------------------------------------- building and checking
+
+def _coerce(value: Any, target: Any, name: str) -> Any:
+    if isinstance(value, str) and target is not str:
         try:
             value = json.loads(value)
         except json.JSONDecodeError:
@@ -147,34 +381,76 @@ def _coerce(value: Any, target: type, name: str) -> Any:
         return value
     if target is bool and isinstance(value, bool):
         return value
-    raise InputError(name, f"expected {target.__name__}, got {value!r}")
+    if target is tuple and isinstance(value, (list, tuple)):
+        return tuple(tuple(v) if isinstance(v, list) else v for v in value)
+    raise InputError(name, f"expected {getattr(target, '__name__', target)}, got {value!r}")
+
+
+def _flat(v) -> list:
+    return [x for item in v for x in _flat(item)] if isinstance(v, tuple) else [v]
+
+
+def check(obj: Any, prefix: str = "") -> None:
+    """InputError naming the first leaf of ``obj`` (a settings node) outside its valid range."""
+    for f in fields(obj):
+        v, name = getattr(obj, f.name), prefix + f.name
+        if dataclasses.is_dataclass(v):
+            check(v, name + ".")
+            continue
+        m = f.metadata
+        if m.get("choices") is not None and v not in m["choices"]:
+            raise InputError(name, f"must be one of {', '.join(map(str, m['choices']))}, got {v!r}")
+        if isinstance(v, bool) or isinstance(v, str):
+            continue
+        entries = _flat(v)
+        for x in entries:
+            if not isinstance(x, (int, float)) or isinstance(x, bool):
+                raise InputError(name, f"expected numbers, got {v!r}")
+            if not math.isfinite(x):
+                raise InputError(name, f"must be finite, got {v!r}")
+            lo, hi = m.get("lo"), m.get("hi")
+            if lo is not None and (x < lo or (m.get("lo_open") and x == lo)):
+                raise InputError(name, f"must be {'>' if m.get('lo_open') else '>='} {lo:g}, got {v!r}")
+            if hi is not None and (x > hi or (m.get("hi_open") and x == hi)):
+                raise InputError(name, f"must be {'<' if m.get('hi_open') else '<='} {hi:g}, got {v!r}")
+        if m.get("increasing") and any(b < a for a, b in zip(entries, entries[1:])):
+            raise InputError(name, f"must be an increasing (lo, hi) pair, got {v!r}")
 
 
 def replace(obj: T, overrides: dict[str, Any], prefix: str = "") -> T:
-    """Return ``obj`` with dotted ``overrides`` applied (``{"sim.tau": 0.02}``); unknown keys raise InputError."""
+    """``obj`` with dotted ``overrides`` applied (``{"sim.tau": 0.02}``); unknown keys, wrong types and values
+    outside a leaf's range raise InputError."""
+    out = _replace(obj, overrides, prefix)
+    check(out, prefix)
+    return out
+
+
+def _replace(obj: T, overrides: dict[str, Any], prefix: str) -> T:
     by_name = {f.name: f for f in fields(obj)}
     nested: dict[str, dict[str, Any]] = {}
     direct: dict[str, Any] = {}
     for key, value in overrides.items():
-        head, _, rest = key.partition(".")
+        head, _, rest = str(key).partition(".")
         if head not in by_name:
             raise InputError(prefix + head, f"unknown setting (known: {', '.join(by_name)})")
         if rest:
+            if not dataclasses.is_dataclass(getattr(obj, head)):
+                raise InputError(prefix + head, "is a setting, not a group of settings")
             nested.setdefault(head, {})[rest] = value
         elif dataclasses.is_dataclass(getattr(obj, head)):
             if not isinstance(value, dict):
                 raise InputError(prefix + head, "expected a mapping of settings")
             nested.setdefault(head, {}).update(value)
         else:
-            hint = type(getattr(obj, head))
-            direct[head] = _coerce(value, hint, prefix + head)
+            direct[head] = _coerce(value, type(getattr(obj, head)), prefix + head)
     for head, sub in nested.items():
-        direct[head] = replace(getattr(obj, head), sub, prefix + head + ".")
+        direct[head] = _replace(getattr(obj, head), sub, prefix + head + ".")
     return dataclasses.replace(obj, **direct)
 
 
 def build(file: str | Path | None = None, overrides: list[str] | dict[str, Any] | None = None) -> Settings:
-    """Settings from defaults, then a JSON/YAML ``file``, then ``key=value`` ``overrides``."""
+    """Settings from defaults, then a JSON/YAML ``file``, then ``key=value`` ``overrides`` (a list of strings or a
+    dict); InputError names the first bad entry."""
     s = Settings()
     if file is not None:
         path = Path(file)
@@ -203,5 +479,39 @@ def build(file: str | Path | None = None, overrides: list[str] | dict[str, Any] 
 
 
 def as_dict(obj: Any) -> dict[str, Any]:
-    """Plain-dict view of a settings object (for metrics files and hashes)."""
+    """Plain-dict view of a settings node (for metrics files and hashes)."""
     return dataclasses.asdict(obj)
+
+
+def describe(obj: Any = None, prefix: str = "") -> Iterator[dict]:
+    """Every leaf of a settings node (default: the default tree): ``{key, default, unit, symbol, range, doc}``."""
+    obj = Settings() if obj is None else obj
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            yield from describe(v, prefix + f.name + ".")
+            continue
+        m = f.metadata
+        if m.get("choices"):
+            rng = " | ".join(map(str, m["choices"]))
+        elif isinstance(v, bool):
+            rng = "true | false"
+        else:
+            lo = "" if m.get("lo") is None else ("(" if m.get("lo_open") else "[") + f"{m['lo']:g}"
+            hi = "" if m.get("hi") is None else f"{m['hi']:g}" + (")" if m.get("hi_open") else "]")
+            rng = f"{lo or '(-inf'}, {hi or 'inf)'}" + (", increasing" if m.get("increasing") else "")
+        yield dict(key=prefix + f.name, default=v, unit=m.get("unit", ""), symbol=m.get("symbol", ""), range=rng,
+                   doc=m.get("doc", ""))
+
+
+def overrides(obj: Any, default: Any = None, prefix: str = "") -> dict[str, Any]:
+    """The dotted leaves of a settings node whose values differ from ``default`` (the default node of its type)."""
+    default = type(obj)() if default is None else default
+    out: dict[str, Any] = {}
+    for f in fields(obj):
+        v, d = getattr(obj, f.name), getattr(default, f.name)
+        if dataclasses.is_dataclass(v):
+            out.update(overrides(v, d, prefix + f.name + "."))
+        elif v != d:
+            out[prefix + f.name] = list(v) if isinstance(v, tuple) else v
+    return out

@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     from ocp_snam.evaluation.metrics import barrier_violations
     from ocp_snam.plotting import plot_online_correction
     from ocp_snam.worlds.procedural import generate_scenes
-    from ocp_snam.sim.simulate import make_model
+    from ocp_snam.robots import robot_for
 
     settings = build(overrides=list(args.set))
     scenes = generate_scenes(args.split, args.n, args.seed)
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
         j, rule = 0, "--scene-index"
     k = rows[j]["scene"]
     scene, (fr, ad) = scenes[k], pairs[k]
-    model = make_model(scene, settings)
+    model = robot_for(scene, settings)
     out = Path(args.out)
     shown = plot_online_correction(scene, ad, fr, model, out / f"{NAME}.png", settings=settings,
                                    title=f"{args.split} scene {k} (seed {args.seed})")

@@ -1,4 +1,5 @@
-"""The ``ocp-snam references ...`` commands (the parsers live in ocp_snam.cli, which imports this lazily)."""
+"""The ``ocp-snam references ...`` commands: this package's entry point ``references`` of the group
+``ocp_snam.commands`` (:func:`register`; the CLI frame is :mod:`ocp_snam.cli`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import math
 import sys
 
 import numpy as np
+
+from ocp_snam.errors import InputError
 
 from .solve import CHECKS, ReferenceConfig, certificate_checks
 
@@ -27,13 +30,19 @@ def _error(msg: str) -> int:
 
 def generate_command(args) -> int:
     """``references generate``: exit 0 on success (failed solves are recorded, not fatal), 2 on bad input."""
+    from ocp_snam.cli import settings_of
+
     from .generate import generate
 
+    flags = {"references.N": args.nodes, "references.T": args.horizon, "references.C": args.obstacles,
+             "references.per_scene": args.per_scene, "references.seed": args.seed, "references.relax": args.relax,
+             "ocp.mu": args.mu}
+    cfg = ReferenceConfig.of(settings_of(args, flags))
     try:
-        cfg = ReferenceConfig(N=args.nodes, T=args.horizon, C=args.obstacles, per_scene=args.per_scene,
-                              seed=args.seed, relax=args.relax, mu=args.mu)
         s = generate(args.scenes, args.out, cfg, workers=args.workers, executor=args.executor, resume=args.resume)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
+        if isinstance(e, InputError):
+            raise
         return _error(str(e))
     print(f"wrote {args.out}: {s['n_problems']} certified stage problems, {s['n_failed']} failed "
           f"({s['n_scenes']} scenes, {s['solved_now']} solved in this run)")
@@ -42,7 +51,7 @@ def generate_command(args) -> int:
 
 def summarize(root: dict, ok: list[dict], bad: list[dict]) -> dict:
     """Medians and maxima of the diagnostics, and the checks re-run on every stored problem."""
-    cfg = ReferenceConfig(**{k: tuple(v) if k == "stage_length" else v for k, v in json.loads(root["config"]).items()})
+    cfg = ReferenceConfig.from_dict(json.loads(root["config"]))
     recheck = {r["id"]: [k for k, v in certificate_checks(r, cfg).items() if not v] for r in ok}
     out = dict(n_problems=len(ok), n_failed=len(bad), config_hash=root["config_hash"],
                recheck_failures={k: v for k, v in recheck.items() if v})
@@ -91,3 +100,30 @@ def _table(rows: list[dict]) -> str:
     head = [t for t, _, _ in COLUMNS]
     w = [max(len(x) for x in col) for col in zip(head, *body)]
     return "\n".join("  ".join(x.rjust(n) for x, n in zip(line, w)) for line in [head] + body)
+
+
+def register(sub) -> None:
+    """Add ``references generate`` and ``references check`` to the ``ocp-snam`` parser's ``sub``."""
+    from ocp_snam.cli import add_parallel_args, add_settings_args
+
+    p = sub.add_parser("references", help="PMP-consistent reference data sets")
+    rsub = p.add_subparsers(dest="references_command", required=True)
+    r = rsub.add_parser("generate", help="sample stage problems from scenes, solve and certify them, store HDF5")
+    r.add_argument("--scenes", required=True, help="directory of scene JSON files")
+    r.add_argument("--out", required=True, help="output HDF5 file")
+    add_parallel_args(r)
+    r.add_argument("--resume", action="store_true", help="keep the stages already in --out")
+    r.add_argument("--seed", type=int, default=None, help="sampling seed (references.seed)")
+    r.add_argument("--per-scene", type=int, default=None, help="stage problems sampled per scene (references.per_scene)")
+    r.add_argument("--relax", choices=("ipc", "log"), default=None, help="relaxation (references.relax)")
+    r.add_argument("--mu", type=float, default=None, help="barrier weight (ocp.mu)")
+    r.add_argument("--nodes", type=int, default=None, help="intervals per stage (references.N)")
+    r.add_argument("--obstacles", type=int, default=None, help="obstacles per stage problem (references.C)")
+    r.add_argument("--horizon", type=float, default=None, help="stage horizon T in s (references.T)")
+    add_settings_args(r)
+    r.set_defaults(func=generate_command)
+    r = rsub.add_parser("check", help="re-certify a reference file")
+    r.add_argument("path", help="reference HDF5 file")
+    r.add_argument("--json", action="store_true", help="print the report as JSON")
+    add_settings_args(r)
+    r.set_defaults(func=check_command)

@@ -27,7 +27,7 @@ def scene_task(path: str, scene_index: int, cfg: ReferenceConfig) -> list[dict]:
     """Sample and solve one scene's stage problems: its records (a scene without a path gives one failure)."""
     scene = Scene.load(path)
     probs, why = sample_scene(scene, Path(path).name, scene_index, cfg.per_scene, cfg.seed, cfg.N, cfg.T, cfg.C,
-                              stage_length=cfg.stage_length, box_margin=cfg.box_margin)
+                              settings=cfg.settings)
     if why is not None:
         return [dict(id=f"{scene_index:05d}_xx", ok=False, scene=Path(path).name,
                      attrs=dict(reason=f"sampling: {why}", scene=Path(path).name), arrays={}, timing={})]
@@ -47,7 +47,7 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
     ``on_scene(scene_index, records)`` is called in this process as each scene comes in."""
     from tqdm import tqdm
 
-    cfg = cfg or ReferenceConfig()
+    cfg = cfg or ReferenceConfig.of()
     check_executor(executor, workers)
     files = scene_files(scenes_dir)
     out = Path(out)

@@ -1,7 +1,7 @@
 """Stage problems sampled from scene files: the unit of work of a reference dataset.
 
-A scene gives one A* path from start to goal for a disc of the robot's admissible size (the squeezed ring,
-``s_min r``, plus a margin: 5 cm, or less where a squeeze leaves no wider path; stage_ocp.GUESS_MARGINS).
+A scene gives one A* path from start to goal for a disc of the robot's smallest radius (``Robot.min_radius``: the
+squeezed ring's ``s_min r``) plus a margin: 5 cm, or less where a squeeze leaves no wider path (``ocp.guess_margins``).
 Each stage problem is a chunk of that path: a start at a uniformly drawn arc length,
 a target 1.5-2.5 m further on (the stage size of StageSettings), the C obstacles nearest to the chunk, and the
 stage box (the chunk's bounding box grown by ``box_margin``, inside the workspace) as its walls. The chunk itself,
@@ -20,24 +20,24 @@ from pathlib import Path
 
 import numpy as np
 
-from ocp_snam.settings import RingSettings
+from ocp_snam.ocp.stage_ocp import StageLayout, arc_lengths, resample, stage_params
+from ocp_snam.robots import robot_for
 from ocp_snam.scene import Scene, Workspace
-from ocp_snam.ocp.stage_ocp import GUESS_MARGINS, StageLayout, arc_lengths, resample, scale_guess, stage_params
+from ocp_snam.settings import Settings
 
 PAD = 50.0      # m, how far outside the stage box padding discs sit
 
 
 @dataclass(frozen=True)
 class StageProblem:
-    """One stage problem: ``start`` (nx,) state, ``target`` (2,) centre, ``obstacles`` (C, 3) rows (x, y, r),
-    the robot's ``r_robot`` (m), the stage ``box`` (walls) and the guess ``x_guess`` (N+1, nx), ``u_guess`` (N, nx)."""
+    """One stage problem of ``robot``: ``start`` (nx,) state, ``target`` (2,) centre, ``obstacles`` (C, 3) rows
+    (x, y, r), the stage ``box`` (walls) and the guess ``x_guess`` (N+1, nx), ``u_guess`` (N, nx)."""
 
     id: str
     scene: str
     scene_index: int
     index: int
-    kind: str
-    r_robot: float
+    robot: object
     start: np.ndarray
     target: np.ndarray
     obstacles: np.ndarray
@@ -46,8 +46,17 @@ class StageProblem:
     u_guess: np.ndarray
 
     @property
+    def kind(self) -> str:
+        return self.robot.kind
+
+    @property
+    def r_robot(self) -> float:
+        """The robot's rest radius (m)."""
+        return self.robot.radius
+
+    @property
     def layout(self) -> StageLayout:
-        return StageLayout(self.kind, len(self.obstacles))
+        return StageLayout.of(self.robot, len(self.obstacles))
 
     @property
     def params(self) -> np.ndarray:
@@ -66,25 +75,27 @@ def _path_distance(points: np.ndarray, discs: np.ndarray) -> np.ndarray:
 
 
 def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: int, N: int, T: float, C: int,
-                 ring: RingSettings | None = None, stage_length=(1.5, 2.5),
-                 box_margin: float = 0.6) -> tuple[list[StageProblem], str | None]:
-    """Up to ``n`` stage problems of ``scene`` (their guesses have N intervals over T s), and the reason when the
-    scene yields none (no A* path). Deterministic in ``(seed, scene_index)``."""
+                 settings: Settings | None = None) -> tuple[list[StageProblem], str | None]:
+    """Up to ``n`` stage problems of ``scene`` (their guesses have N intervals over T s; stage lengths and box margins
+    from ``references``), and the reason when the scene yields none (no A* path). Deterministic in
+    ``(seed, scene_index)``."""
     from ocp_snam.geometry.astar import shortest_path
     from ocp_snam.geometry.gridmap import clearance_field
 
-    g = ring or RingSettings()
-    kind, r = scene.robot_kind, float(scene.robot_radius)
-    base = g.s_min * r if kind == "ring" else r
+    settings = settings or Settings()
+    rs = settings.references
+    robot = robot_for(scene, settings)
+    base = robot.min_radius
     fields: dict = {}
-    for margin, h in GUESS_MARGINS:     # the widest margin that leaves a path: tight squeezes get a thinner one
+    margins = settings.ocp.guess_margins
+    for margin, h in margins:     # the widest margin that leaves a path: tight squeezes get a thinner one
         if h not in fields:
             fields[h] = clearance_field(scene, h)
         path = shortest_path(scene, base + margin, h, field=fields[h])
         if path is not None:
             break
     else:
-        return [], f"no A* path for a disc of radius {base + GUESS_MARGINS[-1][0]:.3f} m"
+        return [], f"no A* path for a disc of radius {base + margins[-1][0]:.3f} m"
     xy = path.xy
     arc = arc_lengths(xy)
     rng = np.random.default_rng([int(seed), int(scene_index)])
@@ -92,11 +103,11 @@ def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: 
     ws = scene.workspace
     out = []
     for k in range(n):
-        ell = min(rng.uniform(*stage_length), arc[-1])
+        ell = min(rng.uniform(*rs.stage_length), arc[-1])
         a = rng.uniform(0.0, arc[-1] - ell)
         x = resample(xy, arc, a, a + ell, N + 1)
         dense = resample(xy, arc, a, a + ell, 4 * N + 1)
-        lo, hi = dense.min(axis=0) - box_margin, dense.max(axis=0) + box_margin
+        lo, hi = dense.min(axis=0) - rs.box_margin, dense.max(axis=0) + rs.box_margin
         box = Workspace(max(lo[0], ws.xmin), min(hi[0], ws.xmax), max(lo[1], ws.ymin), min(hi[1], ws.ymax))
         if len(obs_all):
             near = np.argsort(_path_distance(dense, obs_all), kind="stable")[:C]
@@ -105,9 +116,9 @@ def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: 
             obs = np.zeros((0, 3))
         pad = np.tile([box.xmin - PAD, box.ymin - PAD, 0.0], (C - len(obs), 1))
         obs = np.r_[obs, pad]
-        if kind == "ring":
-            x = np.c_[x, scale_guess(np.minimum(_clearance(x, obs), box.boundary_distance(x)), r, g, margin)]
-        out.append(StageProblem(f"{scene_index:05d}_{k:02d}", scene_name, scene_index, k, kind, r, x[0].copy(),
+        if robot.has_shape:
+            x = np.c_[x, robot.guess_shape(np.minimum(_clearance(x, obs), box.boundary_distance(x)), margin)]
+        out.append(StageProblem(f"{scene_index:05d}_{k:02d}", scene_name, scene_index, k, robot, x[0].copy(),
                                 x[-1, :2].copy(), obs, box, x, np.diff(x, axis=0) / (T / N)))
     return out, None
 

@@ -29,14 +29,15 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
 from functools import lru_cache
 
 import numpy as np
 
 from ocp_snam.ocp.solver import OCPSolver, hard_warm_start, ipopt_options
-from ocp_snam.ocp.stage_ocp import (feature_columns, segment_clearances, solve_without_tunnelling, stage_diagnostics,
-                                stage_mass, stage_ocp)
+from ocp_snam.ocp.stage_ocp import feature_columns, solve_without_tunnelling, stage_diagnostics, stage_ocp
+from ocp_snam.robots import make_robot
+from ocp_snam.settings import Settings, check, overrides, replace
 
 from .dataset import SCHEMA_VERSION
 from .identify import fit_nnls
@@ -48,38 +49,57 @@ EXCITED_FLOOR = 1e-6     # ... and at least this much (N): a straight, unsqueeze
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    """Everything that determines a reference dataset (its hash is stored with the data)."""
+    """Everything that determines a reference dataset (its hash is stored with the data): the ``references`` branch
+    of the settings tree, the relaxation's ``ocp.mu``, ``barrier.dhat`` and ``weights.lam``, and (``settings``) the
+    tree the robots are built with. Build it with :meth:`of`."""
 
-    N: int = 60                 # intervals per stage
-    T: float = 6.0              # s, stage horizon
-    C: int = 10                 # obstacles per stage problem
-    per_scene: int = 4          # stage problems per scene file
-    seed: int = 0
-    relax: str = "ipc"          # the relaxation solved beside the hard problem: "ipc" or "log"
-    mu: float = 1e-3            # barrier weight
-    dhat: float = 0.3           # m, IPC activation distance
-    lam: float = 10.0           # ring shape weight in the OCP's running cost
-    tol: float = 1e-8           # IPOPT tolerance
-    tunnel_tol: float = 5e-3    # m, penetration between knots that triggers refinement (chord sagitta is below)
-    max_substeps: int = 4
-    stage_length: tuple = (1.5, 2.5)
-    box_margin: float = 0.6     # m, stage box around the path chunk
-    kkt_tol: float = 1e-6       # certificate thresholds
-    pmp_tol: float = 1e-6
+    N: int
+    T: float
+    C: int
+    per_scene: int
+    seed: int
+    relax: str
+    mu: float
+    dhat: float
+    lam: float
+    tol: float
+    tunnel_tol: float
+    max_substeps: int
+    stage_length: tuple
+    box_margin: float
+    kkt_tol: float
+    pmp_tol: float
+    settings: Settings = field(default_factory=Settings, compare=False, repr=False)
 
-    def __post_init__(self):
-        if self.relax not in ("ipc", "log"):
-            raise ValueError(f"relax: expected 'ipc' or 'log', got {self.relax!r}")
-        for k in ("N", "C", "per_scene", "max_substeps"):
-            if int(getattr(self, k)) < 1:
-                raise ValueError(f"{k}: must be >= 1, got {getattr(self, k)}")
-        for k in ("T", "mu", "dhat", "tol"):
-            if not float(getattr(self, k)) > 0:
-                raise ValueError(f"{k}: must be > 0, got {getattr(self, k)}")
+    @classmethod
+    def of(cls, settings: Settings | None = None) -> "ReferenceConfig":
+        """The configuration of ``settings`` (default: the default tree); InputError for a value out of range."""
+        settings = settings or Settings()
+        check(settings)
+        r = settings.references
+        return cls(N=r.N, T=r.T, C=r.C, per_scene=r.per_scene, seed=r.seed, relax=r.relax, mu=settings.ocp.mu,
+                   dhat=settings.barrier.dhat, lam=settings.weights.lam, tol=r.tol, tunnel_tol=r.tunnel_tol,
+                   max_substeps=r.max_substeps, stage_length=tuple(r.stage_length), box_margin=r.box_margin,
+                   kkt_tol=r.kkt_tol, pmp_tol=r.pmp_tol, settings=settings)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReferenceConfig":
+        """The configuration a dataset stored (:meth:`to_dict`)."""
+        d = dict(d)
+        over = d.pop("settings", {})
+        mapped = {"mu": "ocp.mu", "dhat": "barrier.dhat", "lam": "weights.lam"}
+        over.update({mapped.get(k, f"references.{k}"): v for k, v in d.items()})
+        return cls.of(replace(Settings(), over))
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        """The fields as plain JSON values; ``settings`` holds the leaves of the robots' tree that differ from the
+        defaults (absent when none do)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "settings"}
         d["stage_length"] = list(self.stage_length)
+        own = ("references.", "ocp.mu", "barrier.dhat", "weights.lam")
+        extra = {k: v for k, v in overrides(self.settings).items() if not k.startswith(own)}
+        if extra:
+            d["settings"] = extra
         return d
 
     def hash(self) -> str:
@@ -88,19 +108,30 @@ class ReferenceConfig:
 
         return hashlib.sha256(json.dumps([SCHEMA_VERSION, self.to_dict()], sort_keys=True).encode()).hexdigest()
 
+    def robot(self, kind: str, radius: float):
+        """The robot of a stage problem under this configuration's settings."""
+        return make_robot(kind, radius, self.settings)
+
 
 @lru_cache(maxsize=32)
-def _ocp(kind: str, C: int, N: int, T: float, lam: float):
-    return stage_ocp(kind, C, N, T, lam=lam)
-
-
-@lru_cache(maxsize=32)
-def _solver(kind: str, C: int, N: int, T: float, lam: float, relax: str, substeps: int, tol: float,
+def _solver(robot_key, C: int, N: int, T: float, lam: float, relax: str, substeps: int, tol: float,
             warm: bool = False) -> OCPSolver:
-    """One NLP per shape and relaxation per process, built on first use (DESIGN.md §4); ``warm``: for a
-    primal-dual start near the optimum (warm-start pushes, initial barrier 1e-6)."""
+    """One NLP per robot class and settings, shape and relaxation per process, built on first use (docs/
+    architecture.md); ``warm``: for a primal-dual start near the optimum (warm-start pushes, initial barrier 1e-6)."""
     opts = ipopt_options(tol=tol, fast=True, warm=warm, mu_init=1e-6 if warm else None)
-    return OCPSolver(_ocp(kind, C, N, T, lam), relax, opts, substeps)
+    return OCPSolver(stage_ocp(robot_key.robot, C, N, T, lam), relax, opts, substeps)
+
+
+@dataclass(frozen=True)
+class _RobotKey:
+    """A robot as a cache key of its stage OCP: its class and settings (the OCP takes the radius from its data)."""
+
+    cls: type
+    settings: Settings
+
+    @property
+    def robot(self):
+        return self.cls(1.0, self.settings)
 
 
 def _solution_arrays(prefix: str, sol) -> dict:
@@ -111,12 +142,12 @@ def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray)
     """The surrogate identification and the PMP certificate of a relaxed solution (module docstring, step 4):
     ``(arrays, attrs)``. ``A``: its feature columns at ``x_1..x_{N-1}`` (:func:`feature_columns`)."""
     L, h = prob.layout, cfg.T / cfg.N
-    M = stage_mass(prob.kind)
+    M = prob.robot.mass
     P = sol.u * M                                  # (N, nx): p_k = M u_k
-    ring = prob.kind == "ring"
+    shaped = prob.robot.has_shape                  # a robot with a shape energy has a lambda column
     # forward surrogate: beta, (lambda), alpha_1..C, damping mu
-    cols = [0] + ([1] if ring else []) + list(range(2, 2 + L.C))
-    names = ["beta"] + (["lambda"] if ring else []) + [f"alpha_{i}" for i in range(L.C)] + ["mu"]
+    cols = [0] + ([1] if shaped else []) + list(range(2, 2 + L.C))
+    names = ["beta"] + (["lambda"] if shaped else []) + [f"alpha_{i}" for i in range(L.C)] + ["mu"]
     damp = np.zeros_like(P[:-1])
     damp[:, :2] = sol.u[:-1, :2]                   # M^-1 p on the frame block
     A_s = np.concatenate([A[:, :, cols], damp[:, :, None]], axis=2)
@@ -131,8 +162,8 @@ def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray)
                  gram_cond_live=float(ev[-1] / ev[0]) if ev[0] > 0 else float("inf"))
     # PMP certificate: V = shape + mu sum_j alpha_j phi(c_j), every constraint (walls and s_min included)
     m = L.n_c
-    pcols = ([1] if ring else []) + list(range(2, 2 + m))
-    truth = np.r_[[1.0] if ring else [], np.full(m, cfg.mu)]
+    pcols = ([1] if shaped else []) + list(range(2, 2 + m))
+    truth = np.r_[[1.0] if shaped else [], np.full(m, cfg.mu)]
     A_p = A[:, :, pcols]
     y_p = (P[1:] - P[:-1]) / h
     pmp = fit_nnls(A_p, y_p, [str(j) for j in pcols])
@@ -158,7 +189,7 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     L = prob.layout
     p = prob.params
     t0 = time.perf_counter()
-    key = (prob.kind, L.C, cfg.N, float(cfg.T), float(cfg.lam))
+    key = (_RobotKey(type(prob.robot), prob.robot.settings), L.C, cfg.N, float(cfg.T), float(cfg.lam))
     alpha = np.ones(L.n_c)
     rsolver = _solver(*key, cfg.relax, 1, cfg.tol)
     rel = rsolver.solve(p, prob.x_guess, prob.u_guess, mu=cfg.mu, alpha=alpha, dhat=cfg.dhat)
@@ -169,7 +200,7 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     # the relaxed path is within ~mu of the hard one and its barrier multipliers near the hard ones: a
     # primal-dual warm start (small initial barrier) saves 60 % of the hard solve's iterations
     hard, solver, S = solve_without_tunnelling(
-        _ocp(*key), p, rel.x, rel.u, prob.obstacles, prob.r_robot, "hard", tol=cfg.tunnel_tol,
+        rsolver.ocp, p, rel.x, rel.u, prob.obstacles, prob.robot, "hard", tol=cfg.tunnel_tol,
         max_substeps=cfg.max_substeps, build=lambda S: _solver(*key, "hard", S, cfg.tol, True),
         warm=hard_warm_start(rel))
     t2 = time.perf_counter()
@@ -179,15 +210,15 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     if S > 1:   # sub-steps put barrier terms between knots: the node-wise regression no longer applies
         return _fail(prob, f"tunnelling needed {S} sub-steps; identification is defined on knots", substeps=S,
                      status_hard=str(hard.stats["status"]))
-    M = stage_mass(prob.kind)
+    M = prob.robot.mass
 
-    A_hard = feature_columns(prob.kind, L.C, hard.x[1:-1], p, cfg.relax, cfg.dhat, cfg.lam)
-    A_rel = feature_columns(prob.kind, L.C, rel.x[1:-1], p, cfg.relax, cfg.dhat, cfg.lam)
+    A_hard = feature_columns(prob.robot, L.C, hard.x[1:-1], p, cfg.relax, cfg.dhat, cfg.lam)
+    A_rel = feature_columns(prob.robot, L.C, rel.x[1:-1], p, cfg.relax, cfg.dhat, cfg.lam)
     # the running potential off the constraints is the ring's shape energy: feature 1
     dh = stage_diagnostics(solver, hard, p, M, grad_v=A_hard[:, :, 1])
     dr = stage_diagnostics(rsolver, rel, p, M, reference=hard, mu=cfg.mu, alpha=alpha, dhat=cfg.dhat,
                            grad_v=A_rel[:, :, 1])
-    seg = float(segment_clearances(hard.x, prob.obstacles, prob.r_robot).min())
+    seg = float(prob.robot.segment_clearances(hard.x, prob.obstacles).min())
     arrays = {"p": p, "guess/x": prob.x_guess, **_solution_arrays("hard", hard), **_solution_arrays("relax", rel)}
     attrs = dict(scene=prob.scene, scene_index=prob.scene_index, index=prob.index, kind=prob.kind, r_robot=prob.r_robot,
                  substeps=S, status_hard=str(hard.stats["status"]), status_relax=str(rel.stats["status"]),

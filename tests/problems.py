@@ -192,9 +192,9 @@ class RingSurrogate:
     names = ("beta", "lambda", "alpha_1", "alpha_2")
 
     def __init__(self):
-        from ocp_snam.physics.energy import RingModel
+        from ocp_snam.robots.ring import Ring
 
-        self.model = RingModel.make(0.35)
+        self.model = Ring(0.35)
         self.m_inv = 1.0 / self.model.mass
 
     def value_grad(self, q, w):
@@ -227,12 +227,13 @@ def ten_obstacle_stage_ocp(seed: int = 0):
     """The point agent's stage OCP on :func:`ten_obstacle_stage` (N = 60, T = 6 s) with its data vector, the A*
     detour guess and IPOPT's hard solution: ``(ocp, p, x_guess, u_guess, hard_solution, obstacles, r_robot)``."""
     from ocp_snam.ocp.solver import OCPSolver
-    from ocp_snam.ocp.stage_ocp import detour_guess, point_stage_ocp, stage_params
+    from ocp_snam.ocp.stage_ocp import detour_guess, stage_ocp, stage_params
+    from ocp_snam.robots.point import Point
 
     ws, a, b, obs, rr = ten_obstacle_stage(seed)
-    ocp = point_stage_ocp(len(obs), N=60, T=6.0)
+    ocp = stage_ocp(Point(rr), len(obs), N=60, T=6.0)
     p = stage_params(a, b, obs, rr, ws)
-    xg, ug = detour_guess(ws, a, b, obs, rr, ocp.N, ocp.T)
+    xg, ug = detour_guess(ws, a, b, obs, Point(rr), ocp.N, ocp.T, margin=0.05, h=0.05)
     ref = OCPSolver(ocp, "hard").solve(p, xg, ug)
     assert ref.success, ref.stats
     return ocp, p, xg, ug, ref, obs, rr

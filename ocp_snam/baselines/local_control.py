@@ -32,88 +32,20 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections import Counter
-from dataclasses import dataclass
-
 import numpy as np
 
 from ocp_snam.baselines.cbf import CbfQP
-from ocp_snam.settings import Settings
+from ocp_snam.settings import LocalControlSettings, Settings
 from ocp_snam.sim.policy import Context, Weights
 from ocp_snam.scene import Scene
 from ocp_snam.nav.sensing import SensedMap, WindowSensor
-from ocp_snam.sim.simulate import Episode, make_model, simulate
+from ocp_snam.robots import robot_for
+from ocp_snam.sim.episode import Episode
+from ocp_snam.sim.simulate import simulate
 from ocp_snam.nav.stages import navigator_stages, tile_depth
 
 
-@dataclass(frozen=True)
-class LocalControlSettings:
-    """Gains and limits of the classical local controllers (ours; the paper gives none). Units: m, s, N."""
-
-    v_max: float = 0.8          # m/s, speed limit (OnlineSettings.v_max)
-    a_max: float = 2.0          # m/s^2, acceleration limit of the frame command
-    k_v: float = 8.0            # 1/s, velocity-tracking gain (tau k_v = 0.24 < 1: stable discrete tracking)
-    slow_radius: float = 0.6    # m, nominal speed ramps down linearly within this of the final goal
-    reach: float = 1.0          # m, obstacles with ring clearance above this are ignored (window half side)
-    # PF
-    k_att: float = 1.5          # 1/s, attraction gain (v = k_att e, saturated at v_max)
-    k_rep: float = 0.02         # m^3/s, repulsion gain of k_rep (1/d - 1/d0) / d^2
-    d0: float = 0.35            # m, repulsion influence distance
-    # CBF
-    gamma: float = 2.0          # 1/s, class-K gain of dh/dt + gamma h >= 0
-    d_safe: float = 0.02        # m, barrier offset h = d - d_safe (SimSettings.d_safe)
-    m_max: int = 12             # fixed number of barrier rows in the QP (nearest obstacles first)
-    # DWA
-    window_T: float = 0.25      # s, dynamic window: reachable velocities v0 +- a_max window_T
-    n_grid: int = 9             # samples per axis of the (v_x, v_y) window
-    horizon: float = 1.0        # s, constant-velocity rollout
-    n_roll: int = 10            # rollout points
-    w_goal: float = 1.0         # weight of progress to the exit (normalised by v_max horizon)
-    w_speed: float = 0.2        # weight of |v| / v_max
-    w_clear: float = 0.3        # weight of min(clearance, clear_cap) / clear_cap
-    clear_cap: float = 0.5      # m
-    w_stage: float = 2.0        # 1/m, penalty per metre the rollout end lies outside the active stage
-
-
-# ----------------------------------------------------------------------------- geometry
-
-def barrier_rows(model, q, obstacles: np.ndarray, reach: float):
-    """Per-obstacle clearance and its derivatives for the obstacles that may be within ``reach`` (m).
-
-    Returns ``(idx (m,), d (m,), n (m, 2), g_s (m,))``: indices into ``obstacles`` (C, 4), the clearance
-    ``d_i = min_j |X_j - c_i| - r_i`` (m), its gradient in the centre ``n_i`` (the unit vector from the obstacle
-    centre to the nearest boundary sample) and in the scale ``g_s,i = n_i . X0_j*`` (m), so that
-    ``dd_i/dt = n_i^T c_dot + g_s,i s_dot`` (a.e.). For a point agent ``g_s = 0``. Sorted by ``d``.
-    """
-    obs = np.asarray(obstacles, float).reshape(-1, 4)
-    if len(obs) == 0:
-        return np.zeros(0, int), np.zeros(0), np.zeros((0, 2)), np.zeros(0)
-    c = np.asarray(q[:2], float)
-    rel = c[None, :] - obs[:, :2]
-    dc = np.hypot(rel[:, 0], rel[:, 1])
-    if model.nq == 3:
-        s = float(q[2])
-        lower = dc - obs[:, 2] - s * model.geom.rho_max       # no sample is nearer than this
-        idx = np.flatnonzero(lower <= reach)
-        if len(idx) == 0:
-            return idx, np.zeros(0), np.zeros((0, 2)), np.zeros(0)
-        X0 = model.geom.X0                                     # (K, 2)
-        diff = (c + s * X0)[:, None, :] - obs[idx, None, :2].transpose(1, 0, 2)   # (K, m, 2)
-        dist = np.hypot(diff[..., 0], diff[..., 1])
-        j = dist.argmin(axis=0)
-        cols = np.arange(len(idx))
-        dj = dist[j, cols]
-        n = diff[j, cols] / np.maximum(dj, 1e-12)[:, None]
-        d = dj - obs[idx, 2]
-        g_s = np.einsum("ij,ij->i", n, X0[j])
-    else:
-        d_all = dc - obs[:, 2] - model.r_robot
-        idx = np.flatnonzero(d_all <= reach)
-        d = d_all[idx]
-        n = rel[idx] / np.maximum(dc[idx], 1e-12)[:, None]
-        g_s = np.zeros(len(idx))
-    order = np.argsort(d, kind="stable")
-    return idx[order], d[order], n[order], g_s[order]
-
+# ----------------------------------------------------------------------------- helpers
 
 def _clip_norm(x: np.ndarray, r: float) -> np.ndarray:
     nrm = math.hypot(float(x[0]), float(x[1]))
@@ -135,7 +67,8 @@ class StagewiseController(ABC):
 
     def __init__(self, scene: Scene, settings: Settings, model, params: LocalControlSettings | None = None):
         self.settings, self.model = settings, model
-        self.params = params or LocalControlSettings()
+        self.params = params or settings.local
+        self.v_max = settings.online.v_max        # the same speed ceiling as GRL-SNAM's
         self.goal = np.asarray(scene.goal, float)
         self.workspace = scene.workspace
         self.sensor = WindowSensor(scene.obstacles, settings.sim.window_half)   # the only door to the map
@@ -164,7 +97,7 @@ class StagewiseController(ABC):
         if dist < 1e-9:
             return np.zeros(2)
         final = bool(np.array_equal(self.exit, self.goal))
-        speed = self.params.v_max * (min(1.0, dist / self.params.slow_radius) if final else 1.0)
+        speed = self.v_max * (min(1.0, dist / self.params.slow_radius) if final else 1.0)
         return e * (speed / dist)
 
     @abstractmethod
@@ -176,7 +109,7 @@ class StagewiseController(ABC):
         P = self.params
         a = _clip_norm(P.k_v * (v_des - v), P.a_max)
         mu = self.settings.weights.mu
-        u = _clip_norm(mu * v + self.m_o * a, mu * P.v_max + self.m_o * P.a_max)
+        u = _clip_norm(mu * v + self.m_o * a, mu * self.v_max + self.m_o * P.a_max)
         return u, a
 
     def __call__(self, ctx: Context) -> Weights:
@@ -184,7 +117,7 @@ class StagewiseController(ABC):
         rec: dict = {}
         v_des = np.asarray(self.desired_velocity(ctx, v, rec), float)
         if self.clip_velocity:
-            v_des = _clip_norm(v_des, self.params.v_max)
+            v_des = _clip_norm(v_des, self.v_max)
         u_f, a = self.port_force(v, v_des)
         rec.update(exit=self.exit.copy(), stage=self.stage, v_des=v_des, a=a)
         self.log.append(rec)
@@ -216,10 +149,10 @@ class PotentialField(StagewiseController):
         P = self.params
         c = np.asarray(ctx.q[:2], float)
         e = self.exit - c
-        v_att = _clip_norm(P.k_att * e, P.v_max)
+        v_att = _clip_norm(P.k_att * e, self.v_max)
         if np.array_equal(self.exit, self.goal):
             v_att = _clip_norm(v_att, float(np.hypot(*self.nominal_velocity(c))))
-        _, d, n, _ = barrier_rows(self.model, ctx.q, ctx.obstacles, P.d0)
+        _, d, n, _ = self.model.clearance_rows(ctx.q, ctx.obstacles, P.d0)
         act = d < P.d0
         dd = np.maximum(d[act], 1e-3)       # floor: a penetrating sample must not flip or blow up the push
         v_rep = ((P.k_rep * (1.0 / dd - 1.0 / P.d0) / dd**2)[:, None] * n[act]).sum(axis=0)
@@ -250,17 +183,18 @@ class CbfFilter(StagewiseController):
 
     def __init__(self, scene, settings, model, params=None):
         super().__init__(scene, settings, model, params)
-        self.qp = CbfQP(self.params.m_max, self.params.v_max)
+        self.qp = CbfQP(self.params.m_max, self.v_max)
         self.statuses: Counter = Counter()
         self.fallbacks = 0
 
     def constraints(self, q, p, obstacles) -> tuple[np.ndarray, np.ndarray]:
         """The barrier rows ``(N (m, 2), lb (m,))`` at state ``(q, p)`` for the sensed ``obstacles``."""
         P = self.params
-        _, d, n, g_s = barrier_rows(self.model, q, obstacles, P.reach)
-        d, n, g_s = d[: P.m_max], n[: P.m_max], g_s[: P.m_max]
-        s_dot = float(p[2]) / float(self.model.mass[2]) if self.model.nq == 3 else 0.0
-        return n, -P.gamma * (d - P.d_safe) - g_s * s_dot
+        robot = self.model
+        _, d, n, g = robot.clearance_rows(q, obstacles, P.reach)
+        d, n, g = d[: P.m_max], n[: P.m_max], g[: P.m_max]
+        shape_rate = np.asarray(p, float)[robot.shape] / robot.mass[robot.shape]   # drift the filter does not command
+        return n, -P.gamma * (d - self.settings.sim.d_safe) - g @ shape_rate
 
     def desired_velocity(self, ctx: Context, v: np.ndarray, rec: dict) -> np.ndarray:
         v_nom = self.nominal_velocity(np.asarray(ctx.q[:2], float))
@@ -315,7 +249,7 @@ class DynamicWindow(StagewiseController):
         P = self.params
         V = v0[None, :] + P.a_max * P.window_T * self._grid
         sp = np.hypot(V[:, 0], V[:, 1])
-        V = V * np.minimum(1.0, P.v_max / np.maximum(sp, 1e-12))[:, None]
+        V = V * np.minimum(1.0, self.v_max / np.maximum(sp, 1e-12))[:, None]
         # the window's sample nearest rest (for braking); (0, 0) itself if it is reachable
         brake = _clip_norm(-v0, P.a_max * P.window_T) + v0
         return np.vstack([V, brake[None]])
@@ -326,13 +260,12 @@ class DynamicWindow(StagewiseController):
         c = np.asarray(q[:2], float)
         V = self.candidates(v)
         X = c[None, None, :] + V[:, None, :] * self._t[None, :, None]               # (n, T, 2)
-        s = float(q[2]) if self.model.nq == 3 else 1.0
-        r_now = s * self.stages.r_rest
+        r_now = self.model.scale(q) * self.stages.r_rest
         r_min = self.stages.r_pass
         obs = ctx.obstacles
         if len(obs):
             dc = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
-            o = obs[dc <= P.v_max * P.horizon + r_now + P.reach]
+            o = obs[dc <= self.v_max * P.horizon + r_now + P.reach]
         else:
             o = obs
         if len(o):
@@ -343,7 +276,7 @@ class DynamicWindow(StagewiseController):
             gap = np.full(len(V), np.inf)
         clr_now, clr_min = gap - r_now, gap - r_min
         speed = np.hypot(V[:, 0], V[:, 1])
-        ok = (clr_min >= P.d_safe) & (speed <= np.sqrt(2.0 * P.a_max * np.maximum(clr_min - P.d_safe, 0.0)) + 1e-9)
+        ok = (clr_min >= self.settings.sim.d_safe) & (speed <= np.sqrt(2.0 * P.a_max * np.maximum(clr_min - self.settings.sim.d_safe, 0.0)) + 1e-9)
         d0 = math.hypot(*(self.exit - c))
         end = X[:, -1]
         progress = d0 - np.hypot(end[:, 0] - self.exit[0], end[:, 1] - self.exit[1])
@@ -351,7 +284,7 @@ class DynamicWindow(StagewiseController):
             out = np.maximum(-tile_depth(self.stages.tiles[self.stage], end), 0.0)
         else:
             out = np.zeros(len(V))
-        J = (P.w_goal * progress / (P.v_max * P.horizon) + P.w_speed * speed / P.v_max
+        J = (P.w_goal * progress / (self.v_max * P.horizon) + P.w_speed * speed / self.v_max
              + P.w_clear * np.minimum(np.maximum(clr_now, 0.0), P.clear_cap) / P.clear_cap - P.w_stage * out)
         rec["n_admissible"] = int(ok.sum())
         if not ok.any():
@@ -372,7 +305,7 @@ def run_controller(cls, scene: Scene, settings: Settings | None = None, model=No
                    params: LocalControlSettings | None = None) -> Episode:
     """Run one episode of ``scene`` under controller class ``cls``; extras hold its records."""
     settings = settings or Settings()
-    model = model or make_model(scene, settings)
+    model = model or robot_for(scene, settings)
     ctrl = cls(scene, settings, model, params)
     ep = simulate(scene, policy=ctrl, settings=settings, known_obstacles=ctrl.known_obstacles, model=model)
     ep.extras.update(ctrl.extras())

@@ -39,57 +39,42 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
 from ocp_snam.geometry.astar import PlannedPath, cell_path, move_graph, polyline_length, refine_grid, shortest_path
-from ocp_snam.settings import Settings
+from ocp_snam.settings import PlannerSettings, Settings
 from ocp_snam.geometry.gridmap import clearance_field, fan_clearance, free_mask, segment_clearance
 from ocp_snam.sim.policy import Context, Weights
 from ocp_snam.scene import Scene
-from ocp_snam.sim.simulate import Episode, initial_state, make_model, simulate
-
-
-@dataclass(frozen=True)
-class PlannerSettings:
-    """Grid planners and path tracker. Lengths in m, speeds in m/s, forces in N."""
-
-    h: float = 0.05              # grid cell (the scene generator's certification grid)
-    refinements: int = 2         # when no plan exists at h, retry at h/2, h/4 (a gap may fall between cell centres;
-                                 # the same refinement as the L_ref of ocp_snam.evaluation.metrics)
-    squeeze_weight: float = 2.0  # w: squeezing all the way to r_min costs 1 + w per metre (deformable A*)
-    v_nom: float = 0.5           # nominal speed (eps_prog of the online loop, 0.015 m per 0.03 s step)
-    lookahead: float = 0.3       # pure-pursuit lookahead along the path: short, so corners are cut by little
-    k_v: float = 5.0             # 1/s, velocity-error gain
-    u_max: float = 5.0           # N, port force clip (|u_f| <= u_max); mu v_nom = 2 N leaves room for the feedback
-    margin: float = 0.0          # m added to every planning radius. 0 keeps the paper's radii; the plans then graze
-                                 # obstacles tangentially and pure pursuit cuts corners by ~lookahead sin(turn/2)/2,
-                                 # which the ring absorbs by shrinking near obstacles but a rigid point agent does not
+from ocp_snam.robots import robot_for
+from ocp_snam.sim.episode import Episode, EpisodeRecorder
+from ocp_snam.sim.simulate import initial_state, simulate
 
 
 # --------------------------------------------------------------------------- planners
 
-def _rest_and_min_radius(scene: Scene, s_min: float, margin: float = 0.0) -> tuple[float, float]:
-    """``(r, r_min)`` (m) plus ``margin``; ``r_min = s_min r`` for a ring, ``r`` for a point agent (rigid)."""
-    r = float(scene.robot_radius)
-    return r + margin, (s_min * r if scene.robot_kind == "ring" else r) + margin
+def _rest_and_min_radius(robot, margin: float) -> tuple[float, float]:
+    """``(r, r_min)`` (m) plus ``margin``: the robot's rest radius and its smallest (``s_min r`` for the ring)."""
+    return robot.rest_radius + margin, robot.min_radius + margin
 
 
-def plan_rigid(scene: Scene, s_min: float = 0.6, ps: PlannerSettings | None = None) -> tuple[PlannedPath | None, float]:
-    """Rigid A*: shortest path for a rigid disc of the rest radius; ``(path or None, h used)``."""
-    ps = ps or PlannerSettings()
-    r = float(scene.robot_radius) + ps.margin
+def plan_rigid(scene: Scene, robot, ps: PlannerSettings | None = None) -> tuple[PlannedPath | None, float]:
+    """Rigid A*: shortest path for a rigid disc of the rest radius; ``(path or None, h used)``. ``ps`` defaults to
+    ``robot.settings.planners``."""
+    ps = ps or robot.settings.planners
+    r = robot.rest_radius + ps.margin
     return refine_grid(lambda h: shortest_path(scene, r, h, "conservative"), ps.h, ps.refinements)
 
 
-def plan_grid(scene: Scene, ps: PlannerSettings | None = None) -> tuple[PlannedPath | None, float]:
-    """Grid A*: raw 8-connected octile path on the point-robot occupancy grid; ``(path or None, h used)``.
+def plan_grid(scene: Scene, robot, ps: PlannerSettings | None = None) -> tuple[PlannedPath | None, float]:
+    """Grid A*: raw 8-connected octile path on the occupancy grid inflated by ``robot.occupancy_radius`` (a rigid
+    agent's radius, 0 for the ring); ``(path or None, h used)``.
 
     ``xy`` is the start, the cell centres and the goal (no string pulling); ``grid_length`` the octile length (m)."""
-    ps = ps or PlannerSettings()
-    rho = (float(scene.robot_radius) if scene.robot_kind == "point" else 0.0) + ps.margin
+    ps = ps or robot.settings.planners
+    rho = robot.occupancy_radius + ps.margin
 
     return refine_grid(lambda h: cell_path(scene, rho, h, "conservative"), ps.h, ps.refinements)
 
@@ -104,13 +89,13 @@ def squeeze_penalty(clr: np.ndarray, r: float, r_min: float) -> np.ndarray:
 _TIE = 1e-7
 
 
-def deformable_grid_path(scene: Scene, s_min: float, h: float, w: float, margin: float = 0.0):
+def deformable_grid_path(scene: Scene, robot, h: float, w: float, margin: float = 0.0):
     """Dijkstra of the deformable A* cost on the grid of cell ``h``.
 
     Returns ``(grid, clr, cells (n, 2) int, cost (m), octile length (m))`` or None when start/goal is not free or
     the goal is unreachable at the minimum radius. ``cost`` is the penalised length of the returned cell path; it
     is optimal up to the relative tie-break ``_TIE`` (1e-7)."""
-    r, r_min = _rest_and_min_radius(scene, s_min, margin)
+    r, r_min = _rest_and_min_radius(robot, margin)
     grid, clr = clearance_field(scene, h)
     free = free_mask(clr, r_min, h, "conservative")
     s, t = grid.cell_of(scene.start), grid.cell_of(scene.goal)
@@ -190,18 +175,18 @@ def penalised_shortcut(scene: Scene, grid, clr: np.ndarray, pts: np.ndarray, r: 
     return pts[keep]
 
 
-def plan_deformable(scene: Scene, s_min: float = 0.6, ps: PlannerSettings | None = None) -> tuple[PlannedPath | None, float]:
+def plan_deformable(scene: Scene, robot, ps: PlannerSettings | None = None) -> tuple[PlannedPath | None, float]:
     """Deformable A*: least squeeze-penalised path down to ``r_min = s_min r``; ``(path or None, h used)``.
 
     ``grid_length`` is the octile length (m) of the optimal cell path; the path's penalised cost (m) is not kept
     here (see :func:`deformable_grid_path`). None also when the start or goal cannot be joined to its cell centre
     with clearance ``>= r_min``."""
-    ps = ps or PlannerSettings()
-    r, r_min = _rest_and_min_radius(scene, s_min, ps.margin)
+    ps = ps or robot.settings.planners
+    r, r_min = _rest_and_min_radius(robot, ps.margin)
     start, goal = np.asarray(scene.start, float), np.asarray(scene.goal, float)
 
     def attempt(h: float) -> PlannedPath | None:
-        out = deformable_grid_path(scene, s_min, h, ps.squeeze_weight, ps.margin)
+        out = deformable_grid_path(scene, robot, h, ps.squeeze_weight, ps.margin)
         if out is None:
             return None
         grid, clr, cells, _, octile = out
@@ -231,8 +216,8 @@ class PathTracker:
     other forces ``dv/dt = (mu / M_o + k_v) (v_des - v)``: a first-order lag of time constant ``1/(mu/M_o + k_v)``
     (0.13 s at the defaults). The weights are ``beta = 0``, ``alpha = 0`` (C,), ``lam``, ``mu``."""
 
-    def __init__(self, path: np.ndarray, mass_o: float, mu: float, lam: float, ps: PlannerSettings | None = None):
-        self.ps = ps or PlannerSettings()
+    def __init__(self, path: np.ndarray, mass_o: float, mu: float, lam: float, ps: PlannerSettings):
+        self.ps = ps
         self.xy = np.asarray(path, float)
         self.a, self.d = self.xy[:-1], np.diff(self.xy, axis=0)          # segment starts and vectors (m-1, 2)
         self.seg_len = np.linalg.norm(self.d, axis=1)
@@ -284,25 +269,27 @@ def _no_path_episode(scene: Scene, settings: Settings, model, wall: float) -> Ep
     lam, mu = settings.weights.lam, settings.weights.mu
     R, _, clr = model.value_grad(q, scene.obstacles, beta=0.0, lam=lam, alpha=np.zeros(len(scene.obstacles)),
                                  goal=np.asarray(scene.goal, float))
-    return Episode(q[None], p[None], np.zeros(1), np.array([R]), np.array([clr]), np.zeros(1), np.array([lam]),
-                   np.array([mu]), np.zeros((1, 2)), [np.zeros(len(scene.obstacles))], "no_path", wall,
-                   np.asarray(scene.goal, float))
+    rec = EpisodeRecorder(settings.sim.tau)
+    rec.state(q, p, clr)
+    rec.step(Weights(0.0, lam, np.zeros(len(scene.obstacles)), mu, np.zeros(2)), R)
+    return rec.finish("no_path", wall, scene.goal)
 
 
 def track(scene: Scene, path: np.ndarray, settings: Settings | None = None, model=None,
           ps: PlannerSettings | None = None) -> Episode:
     """Simulate the robot of ``scene`` following ``path`` (n, 2) with :class:`PathTracker` (true-map energies)."""
     settings = settings or Settings()
-    model = model or make_model(scene, settings)
-    tracker = PathTracker(path, float(model.mass[0]), settings.weights.mu, settings.weights.lam, ps)
+    model = model or robot_for(scene, settings)
+    tracker = PathTracker(path, float(model.mass[0]), settings.weights.mu, settings.weights.lam, ps or settings.planners)
     return simulate(scene, tracker, settings, model=model)
 
 
 def _run(name: str, planner, scene: Scene, settings: Settings | None, model, ps: PlannerSettings | None) -> Episode:
     settings = settings or Settings()
-    model = model or make_model(scene, settings)
+    model = model or robot_for(scene, settings)
+    ps = ps or settings.planners
     t0 = time.perf_counter()
-    path, h = planner(scene, settings.ring.s_min, ps)
+    path, h = planner(scene, model, ps)
     t_plan = time.perf_counter() - t0
     if path is None:
         ep = _no_path_episode(scene, settings, model, t_plan)
@@ -322,11 +309,12 @@ def run_astar_rigid(scene: Scene, settings: Settings | None = None, model=None,
 
 def run_astar_deformable(scene: Scene, settings: Settings | None = None, model=None,
                          ps: PlannerSettings | None = None) -> Episode:
-    """Deformable A* plan (down to ``s_min r``) tracked by :class:`PathTracker`; ``"no_path"`` when none exists."""
+    """Deformable A* plan (down to the robot's smallest radius) tracked by :class:`PathTracker`; ``"no_path"`` when
+    none exists."""
     return _run("astar-deformable", plan_deformable, scene, settings, model, ps)
 
 
 def run_astar_grid(scene: Scene, settings: Settings | None = None, model=None,
                    ps: PlannerSettings | None = None) -> Episode:
-    """Grid A* plan (point-robot grid) tracked by :class:`PathTracker`; ``"no_path"`` when none exists."""
-    return _run("astar-grid", lambda sc, s_min, p: plan_grid(sc, p), scene, settings, model, ps)
+    """Grid A* plan (occupancy grid) tracked by :class:`PathTracker`; ``"no_path"`` when none exists."""
+    return _run("astar-grid", plan_grid, scene, settings, model, ps)

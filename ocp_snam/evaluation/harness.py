@@ -15,8 +15,8 @@
 * ``paths.png`` (fig:exp1_paths): every method's rollout on one scene (the first with a rigid-infeasible
   bottleneck, else the first).
 
-``d_thr``: the paper's grazing threshold is 1.5 in its own units; in metres that would flag every episode, so
-the default is 0.05 m (documented in docs/evaluation.md).
+``evaluation.d_thr``: the paper's grazing threshold is 1.5 in its own units; in metres that would flag every
+episode, so the default is 0.05 m (documented in docs/evaluation.md). ``evaluation.pairs``: 50, the paper's.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ import numpy as np
 
 from ocp_snam.io import atomic_path, write_json
 
-D_THR = 0.05   # m, grazing threshold
 #: the metric columns of episodes.csv after the identifiers, in order
 COLUMNS = ("success", "status", "spl", "detour", "path_length", "L_ref", "L_rigid", "min_clearance",
            "mean_clearance", "collisions", "barrier_violations", "grazing", "mapping_ratio", "smoothness",
@@ -44,21 +43,21 @@ def scene_id(scene) -> str:
     return f"{scene.split}_env{scene.meta['env_index']:04d}_pair{scene.meta['pair_index']:02d}"
 
 
-def episode_task(method: str, scene_dict: dict, settings, d_thr: float) -> dict:
-    """Run one episode (a picklable task): its row of episodes.csv."""
+def episode_task(method: str, scene_dict: dict, settings) -> dict:
+    """Run one episode (a picklable task): its row of episodes.csv (grazing: ``min_clearance <= evaluation.d_thr``)."""
     from ocp_snam.evaluation.methods import method_metrics, runner
     from ocp_snam.scene import Scene
-    from ocp_snam.sim.simulate import make_model
+    from ocp_snam.robots import robot_for
 
     scene = Scene.from_dict(scene_dict)
-    model = make_model(scene, settings)
+    model = robot_for(scene, settings)
     ep = runner(method)(scene, settings, model)
     m = method_metrics(method, ep, scene, settings)
     row = dict(method=method, scene=scene_id(scene), env=int(scene.meta["env_index"]),
                pair=int(scene.meta["pair_index"]), split=scene.split)
     for k in COLUMNS:
         if k == "grazing":
-            row[k] = bool(m["min_clearance"] <= d_thr)
+            row[k] = bool(m["min_clearance"] <= settings.evaluation.d_thr)
         elif k == "compute_time_s":
             row[k] = float(m["wall_time_s"])
         else:
@@ -66,11 +65,10 @@ def episode_task(method: str, scene_dict: dict, settings, d_thr: float) -> dict:
     return row
 
 
-def evaluate(split: str, n_envs: int, methods, out, pairs: int = 50, seed: int = 0, workers: int = 2,
-             executor: str = "process", settings=None, d_thr: float = D_THR, progress: bool = True,
-             figures: bool = True) -> list[dict]:
-    """Evaluate ``methods`` on ``n_envs`` environments x ``pairs`` start-goal pairs of ``split``; writes the files
-    of the module docstring under ``out`` and returns the episode rows (sorted by method, then scene)."""
+def evaluate(split: str, n_envs: int, methods, out, seed: int = 0, workers: int = 2, executor: str = "process",
+             settings=None, progress: bool = True, figures: bool = True) -> list[dict]:
+    """Evaluate ``methods`` on ``n_envs`` environments x ``evaluation.pairs`` start-goal pairs of ``split``; writes
+    the files of the module docstring under ``out`` and returns the episode rows (sorted by method, then scene)."""
     from tqdm import tqdm
 
     from ocp_snam.settings import Settings
@@ -82,12 +80,13 @@ def evaluate(split: str, n_envs: int, methods, out, pairs: int = 50, seed: int =
     unknown = [m for m in methods if m not in available()]
     if unknown:
         raise ValueError(f"--methods: unknown {unknown} (available: {', '.join(available())})")
+    settings = settings or Settings()
+    pairs, d_thr = settings.evaluation.pairs, settings.evaluation.d_thr
     if n_envs < 1 or pairs < 1:
         raise ValueError(f"--n and --pairs must be >= 1, got {n_envs}, {pairs}")
     check_executor(executor, workers)
-    settings = settings or Settings()
     out = Path(out)
-    scenes = generate_scenes(split, n_envs * pairs, seed, pairs_per_env=pairs)
+    scenes = generate_scenes(split, n_envs * pairs, seed, pairs_per_env=pairs, settings=settings)
     rows: dict[tuple, dict] = {}
     todo = {}
     for m in methods:
@@ -96,7 +95,7 @@ def evaluate(split: str, n_envs: int, methods, out, pairs: int = 50, seed: int =
             if f.exists():   # written by write_json, which stores NaN as null
                 rows[(m, scene_id(sc))] = {k: math.nan if v is None else v for k, v in json.loads(f.read_text()).items()}
             else:
-                todo[(m, scene_id(sc))] = (m, sc.to_dict(), settings, d_thr)
+                todo[(m, scene_id(sc))] = (m, sc.to_dict(), settings)
     bar = tqdm(total=len(methods) * len(scenes), initial=len(rows), unit="episode", disable=not progress,
                desc=f"evaluate {split}")
 
@@ -118,7 +117,7 @@ def evaluate(split: str, n_envs: int, methods, out, pairs: int = 50, seed: int =
     write_json(out / "config.json", dict(split=split, n_envs=n_envs, pairs=pairs, seed=seed, methods=methods,
                                          d_thr=d_thr, workers=workers, executor=executor))
     if figures:
-        from ocp_snam.plotting import plot_dashboard, plot_paths
+        from ocp_snam.plotting.evaluation import plot_dashboard, plot_paths
 
         plot_dashboard(table, methods, out / "dashboard.png", title=f"{split}: {n_envs} environments x {pairs} pairs",
                        d_thr=d_thr)
@@ -132,11 +131,11 @@ def showcase(scene, methods, settings) -> tuple[dict, dict]:
     """Every method's episode on ``scene`` (in this process), for the qualitative figure: ``({method: (episode,
     metrics)}, {method: model})``."""
     from ocp_snam.evaluation.methods import method_metrics, runner
-    from ocp_snam.sim.simulate import make_model
+    from ocp_snam.robots import robot_for
 
     runs, models = {}, {}
     for m in methods:
-        models[m] = make_model(scene, settings)
+        models[m] = robot_for(scene, settings)
         ep = runner(m)(scene, settings, models[m])
         runs[m] = (ep, method_metrics(m, ep, scene, settings))
     return runs, models

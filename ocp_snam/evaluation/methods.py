@@ -1,7 +1,7 @@
 """The navigation methods users name (DESIGN.md §3), each a runner ``(scene, settings, model) -> Episode``.
 
 Runners live in the modules of their family and are imported on first use, so that naming a method costs
-nothing until it runs. Every runner drives the same robot model (``simulate.make_model``) through the same
+nothing until it runs. Every runner drives the same robot model (``simulate.robot_for``) through the same
 port-Hamiltonian step: GRL-SNAM and ``fixed`` through their weights, the baselines through the frame port.
 """
 
@@ -44,12 +44,14 @@ FULL_MAP = ("fixed", "astar-rigid", "astar-deformable", "astar-grid")
 
 
 def method_metrics(method: str, episode, scene, settings) -> dict:
-    """The metrics.json dictionary of one episode of ``method`` (ocp_snam.evaluation.metrics.episode_metrics, SPL against
-    rigid A*; a full-map method's mapping ratio is 1)."""
+    """The metrics.json dictionary of one episode of ``method`` (ocp_snam.evaluation.metrics.episode_metrics, SPL
+    against the robot's smallest-radius path; a full-map method's mapping ratio is 1)."""
     from ocp_snam.evaluation.metrics import episode_metrics, reference_lengths
+    from ocp_snam.robots import robot_for
 
-    L_ref, L_rigid = reference_lengths(scene, settings.ring.s_min)
-    m = episode_metrics(episode, scene, L_ref, L_rigid, settings.sim.d_safe, settings.sim.window_half)
+    robot = robot_for(scene, settings)
+    L_ref, L_rigid = reference_lengths(scene, robot)
+    m = episode_metrics(episode, scene, robot, L_ref, L_rigid)
     m["method"] = method
     if method in FULL_MAP:
         m["mapping_ratio"] = 1.0

@@ -62,26 +62,27 @@ def mapping_ratio(centres: np.ndarray, half: float, workspace: Workspace) -> flo
     return area / workspace.area
 
 
-def reference_lengths(scene: Scene, s_min: float, h: float = 0.05) -> tuple[float, float]:
-    """``(L_ref, L_rigid)`` in metres: shortest paths for discs of radius ``s_min r`` and ``r`` (NaN if none).
+def reference_lengths(scene: Scene, robot) -> tuple[float, float]:
+    """``(L_ref, L_rigid)`` in metres: shortest paths for discs of the robot's smallest radius (``s_min r`` for the
+    ring) and of its rest radius r (NaN if none), on the grid of ``planners.h`` with ``planners.refinements``.
 
     Uses the lengths the scene generator recorded in ``scene.meta`` when present (same definition)."""
     meta = scene.meta or {}
+    ps = robot.settings.planners
     fields: dict = {}    # clearance fields by cell size, shared by the two radii
-    r = scene.robot_radius
-    r_min = s_min * r if scene.robot_kind == "ring" else r
+    r, r_min = robot.rest_radius, robot.min_radius
     if "L_ref" in meta and meta.get("certified_radius") is not None and abs(meta["certified_radius"] - r_min) < 1e-12:
         l_ref = meta["L_ref"]
     else:
-        l_ref = _length(scene, r_min, h, fields=fields)
+        l_ref = _length(scene, r_min, ps.h, ps.refinements, fields)
     if "L_rigid" in meta:
         l_rigid = meta["L_rigid"] if meta["L_rigid"] is not None else math.nan
     else:
-        l_rigid = _length(scene, r, h, fields=fields)
+        l_rigid = _length(scene, r, ps.h, ps.refinements, fields)
     return float(l_ref), float(l_rigid)
 
 
-def _length(scene: Scene, radius: float, h: float, refinements: int = 2, fields: dict | None = None) -> float:
+def _length(scene: Scene, radius: float, h: float, refinements: int, fields: dict | None = None) -> float:
     """Conservative shortest-path length (m); the grid is halved when a passage falls between cell centres.
     ``fields``: a cache ``{h: clearance_field(scene, h)}`` to share between radii (filled here)."""
     fields = {} if fields is None else fields
@@ -95,15 +96,16 @@ def _length(scene: Scene, radius: float, h: float, refinements: int = 2, fields:
     return path.length if path is not None else math.nan
 
 
-def barrier_violations(clearance, d_safe: float = 0.02) -> float:
+def barrier_violations(clearance, d_safe: float) -> float:
     """Fraction of steps whose true clearance (m, (N+1,)) is below ``d_safe`` (m); 0 for an empty episode."""
     clr = np.asarray(clearance, float)
     return float(np.mean(clr < d_safe)) if len(clr) else 0.0
 
 
-def episode_metrics(episode, scene: Scene, L_ref: float, L_rigid: float = math.nan, d_safe: float = 0.02,
-                    window_half: float = 1.0) -> dict:
-    """The metrics.json dictionary of one episode (lengths in m, angles in rad, times in s)."""
+def episode_metrics(episode, scene: Scene, robot, L_ref: float, L_rigid: float = math.nan) -> dict:
+    """The metrics.json dictionary of one episode of ``robot`` (lengths in m, angles in rad, times in s); the
+    violation threshold is ``sim.d_safe`` and the sensing window ``sim.window_half`` of ``robot.settings``."""
+    sim = robot.settings.sim
     xy = episode.q[:, :2]
     L = path_length(xy)
     success = bool(episode.success)
@@ -123,10 +125,10 @@ def episode_metrics(episode, scene: Scene, L_ref: float, L_rigid: float = math.n
         "min_clearance": float(clr[finite].min()) if finite.any() else math.inf,
         "mean_clearance": float(clr[finite].mean()) if finite.any() else math.inf,
         "collisions": collisions,
-        "barrier_violations": barrier_violations(clr, d_safe),
-        "mapping_ratio": mapping_ratio(xy, window_half, scene.workspace),
+        "barrier_violations": barrier_violations(clr, sim.d_safe),
+        "mapping_ratio": mapping_ratio(xy, sim.window_half, scene.workspace),
         "smoothness": smoothness(xy),
         "steps": int(episode.steps),
         "wall_time_s": float(episode.wall_time_s),
-        "min_scale": float(episode.q[:, 2].min()) if episode.q.shape[1] > 2 else math.nan,
+        "min_scale": min(robot.scale(q) for q in episode.q) if robot.has_shape else math.nan,
     }

@@ -14,6 +14,10 @@ Per step n, with the phases that ``bench/online_step.py`` times:
   zeta = [beta, lambda, alpha_I, mu] and the port correction from the residual (:mod:`ocp_snam.nav.adaptation`);
   commit.
 
+Each phase is a method of :class:`OnlineNavigator` (:meth:`~OnlineNavigator.sense`,
+:meth:`~OnlineNavigator.query_modules`, :meth:`~OnlineNavigator.propose`, :meth:`~OnlineNavigator.take_step`,
+:meth:`~OnlineNavigator.adapt`); :meth:`~OnlineNavigator.step` runs them in order.
+
 The navigator sees the world only through the :class:`~ocp_snam.nav.sensing.WindowSensor`. The true map is used by
 the environment side of :func:`navigate` alone, to end the episode on penetration and to record the true
 clearance for the metrics.
@@ -24,24 +28,62 @@ from __future__ import annotations
 import math
 import time
 from collections import defaultdict
+from dataclasses import dataclass
 
 import numpy as np
 
 from ocp_snam.nav.adaptation import SecantAdapter, desired_increment, port_sensitivity
-from ocp_snam.settings import Settings
+from ocp_snam.nav.sensing import SensedMap, WindowSensor
+from ocp_snam.nav.stages import navigator_stages
 from ocp_snam.physics.dynamics import PortParams, integrator, kinetic, symplectic_euler
 from ocp_snam.physics.energy import PreparedObstacles
-from ocp_snam.sim.policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
+from ocp_snam.robots import robot_for
 from ocp_snam.scene import Scene, Workspace
-from ocp_snam.nav.sensing import SensedMap, WindowSensor
-from ocp_snam.sim.simulate import Episode, initial_state, make_model, terminal_status
-from ocp_snam.nav.stages import navigator_stages
+from ocp_snam.settings import Settings, replace
+from ocp_snam.sim.episode import Episode, EpisodeRecorder
+from ocp_snam.sim.policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
+from ocp_snam.sim.simulate import initial_state, terminal_status
 
 PHASES = ("sense", "modules", "policy", "step", "adapt")
 
 
+@dataclass(frozen=True)
+class Sensed:
+    """Phase (A): ``delta`` (k, 4) the obstacles newly sensed at this step, ``active`` the indices of the active
+    set C_n = {i : d_i(q_n) <= dhat} in the sensed map."""
+
+    delta: np.ndarray
+    active: np.ndarray
+
+
+@dataclass(frozen=True)
+class ModuleQuery:
+    """Phase (B), with the committed weights ``weights`` (eta_n, padded to the sensed map): R(q_n), its gradient
+    and d_min there, and the shape module's clearances along its rollout ``shape_clr`` (T_o + 1,) (only d_min for a
+    rigid robot). The frame module's velocities are kept in :attr:`OnlineNavigator.frame_v`."""
+
+    weights: Weights
+    R: float
+    grad: np.ndarray
+    d_min: float
+    shape_clr: np.ndarray
+
+
+@dataclass(frozen=True)
+class Previous:
+    """What the adaptation remembers of step n-1: the weights used (``alpha`` by obstacle identity), the
+    distance to the exit (m) and that exit (2,)."""
+
+    beta: float
+    lam: float
+    mu: float
+    alpha: np.ndarray
+    dist: float
+    exit: np.ndarray
+
+
 class OnlineNavigator:
-    """The navigator side of the loop: a robot model, the goal, a weight policy and a sensor; no map.
+    """The navigator side of the loop: a robot, the goal, a weight policy and a sensor; no map.
 
     :meth:`step` advances ``(q, p)`` by one step and returns the next state with a record of the step.
     ``timings`` accumulates seconds per phase when ``timed`` is set.
@@ -66,7 +108,7 @@ class OnlineNavigator:
         self.adapter: SecantAdapter | None = None
         self.d: np.ndarray | None = None          # d_i(q_n) per sensed obstacle
         self.frame_v = np.zeros((0, 2))
-        self.prev = None                          # (zeta by obstacle identity, dist to exit, exit) at n-1
+        self.prev: Previous | None = None
         self._port, self._port_key = None, None
 
     # ---------------------------------------------------------------- helpers
@@ -85,7 +127,7 @@ class OnlineNavigator:
     def _port_params(self, mu: float, u_f) -> PortParams:
         key = (mu, float(u_f[0]), float(u_f[1]))
         if key != self._port_key:
-            self._port = PortParams.frame(self.model.nq, mu, u_f, self.settings.ring.gamma_s)
+            self._port = self.model.port(mu, u_f)
             self._port_key = key
         return self._port
 
@@ -111,13 +153,27 @@ class OnlineNavigator:
         z[2 : 2 + len(ids)] = w.alpha[ids]
         return z
 
-    # ---------------------------------------------------------------- the step
+    # ---------------------------------------------------------------- the step, phase by phase
     def step(self, n: int, q: np.ndarray, p: np.ndarray):
         """One pass of the algorithm's loop body at step n; returns ``(q_{n+1}, p_{n+1}, record)``."""
-        s, sim, model = self.s, self.settings.sim, self.model
-        t0 = time.perf_counter()
         rec: dict = {}
-        # (A) sensor refresh, active-set discovery, stage signal
+        t0 = time.perf_counter()
+        sensed = self.sense(n, q, rec)
+        t0 = self._tick("sense", t0)
+        query = self.query_modules(n, q, p, sensed)
+        t0 = self._tick("modules", t0)
+        prop, w = self.propose(n, q, p, sensed, query)
+        t0 = self._tick("policy", t0)
+        q1, p1 = self.take_step(q, p, w, query, sensed, rec)
+        t0 = self._tick("step", t0)
+        self.adapt(q1, p1, w, prop, query, rec)
+        self._tick("adapt", t0)
+        return q1, p1, rec
+
+    def sense(self, n: int, q: np.ndarray, rec: dict) -> Sensed:
+        """(A) Every T_y steps, or at the exit: sense the window, grow E_n, update the stage signal and exit;
+        then the active set."""
+        s, sim = self.s, self.settings.sim
         delta = np.zeros((0, 4))
         if n % s.T_y == 0 or np.hypot(*(q[:2] - self.exit)) < sim.eps_goal:
             delta = self.sensor.sense(q[:2])
@@ -127,13 +183,15 @@ class OnlineNavigator:
             self.exit, self.stage = sig.exit, sig.index
             rec["replanned"] = sig.replanned
         if self.d is None or len(self.d) != len(self.known):
-            self.d = model.near_clearances(q, self.known.prepared, self.settings.barrier.dhat)
-        active = np.flatnonzero(self.d <= self.settings.barrier.dhat)
-        t0 = self._tick("sense", t0)
+            self.d = self.model.near_clearances(q, self.known.prepared, self.settings.barrier.dhat)
+        return Sensed(delta, np.flatnonzero(self.d <= self.settings.barrier.dhat))
 
-        # (B) module queries with the committed parameters eta_n
+    def query_modules(self, n: int, q: np.ndarray, p: np.ndarray, sensed: Sensed) -> ModuleQuery:
+        """(B) With the committed weights eta_n: the frame module's rollout (every T_f steps) and the shape
+        module's (every step, robots with a shape block)."""
+        s, sim, model = self.s, self.settings.sim, self.model
         if self.committed is None:   # Init: meta state from the policy
-            self.committed = self.policy(Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, active,
+            self.committed = self.policy(Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, sensed.active,
                                                  stage=self.stage))
             self.offset = dict(beta=0.0, lam=0.0, mu=0.0, alpha=np.zeros(len(self.known)), u_f=np.zeros(2))
         w_n = self._pad_alpha(self.committed)
@@ -141,17 +199,21 @@ class OnlineNavigator:
         if n % s.T_f == 0 or len(self.frame_v) == 0:
             _, Pf = self._rollout(q, p, w_n, s.T_f, slice(0, 2), w_n.beta, 0.0)
             self.frame_v = Pf[:, :2] * self.m_inv[:2]
-        if model.nq == 3:
-            Qo, _ = self._rollout(q, p, w_n, s.T_o, slice(2, 3), 0.0, w_n.lam, g0=g)
+        if model.has_shape:
+            Qo, _ = self._rollout(q, p, w_n, s.T_o, model.shape, 0.0, w_n.lam, g0=g)
             shape_clr = np.array([d_min] + [model.min_clearance(qq, self.known.prepared) for qq in Qo[1:]])
         else:
             shape_clr = np.array([d_min])
-        t0 = self._tick("modules", t0)
+        return ModuleQuery(w_n, R, g, d_min, shape_clr)
 
-        # (C) tokens and the policy's proposal; the adapted offsets ride on top of it
-        tokens = build_tokens(q, p * self.m_inv, self.exit, self.known.obstacles, self.d, active, self.frame_v, shape_clr)
-        ctx = Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, active, tokens, self.stage,
-                      {"y": delta, "f": self.frame_v, "o": shape_clr})
+    def propose(self, n: int, q: np.ndarray, p: np.ndarray, sensed: Sensed, query: ModuleQuery):
+        """(C) Tokens and the weight policy's proposal; returns ``(proposal, weights)`` with the adapted offsets
+        riding on top of the proposal."""
+        sim = self.settings.sim
+        tokens = build_tokens(q, p * self.m_inv, self.exit, self.known.obstacles, self.d, sensed.active, self.frame_v,
+                              query.shape_clr, self.model.scale(q))
+        ctx = Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, sensed.active, tokens, self.stage,
+                      {"y": sensed.delta, "f": self.frame_v, "o": query.shape_clr})
         prop = self._pad_alpha(self.policy(ctx))
         off = self.offset
         if len(off["alpha"]) < len(self.known):
@@ -159,28 +221,34 @@ class OnlineNavigator:
         w = Weights(max(prop.beta + off["beta"], 0.0), max(prop.lam + off["lam"], 0.0),
                     np.maximum(prop.alpha + off["alpha"], 0.0), max(prop.mu + off["mu"], 0.0),
                     np.asarray(prop.u_f, float) + off["u_f"])
-        t0 = self._tick("policy", t0)
+        return prop, w
 
-        # (D, E) assemble R(q; eta, E_n) and take one port-Hamiltonian step
-        same = (w.beta == w_n.beta and w.lam == w_n.lam and np.array_equal(w.alpha, w_n.alpha))
-        if not same:
-            R, g, d_min = self._value_grad(q, w)
+    def take_step(self, q: np.ndarray, p: np.ndarray, w: Weights, query: ModuleQuery, sensed: Sensed, rec: dict):
+        """(D, E) Assemble R(q; eta, E_n) and take one port-Hamiltonian step; returns ``(q_{n+1}, p_{n+1})``."""
+        w_n = query.weights
+        R, g = query.R, query.grad
+        if not (w.beta == w_n.beta and w.lam == w_n.lam and np.array_equal(w.alpha, w_n.alpha)):
+            R, g, _ = self._value_grad(q, w)
         port = self._port_params(w.mu, w.u_f)
         grad = lambda qq, _g=g, _q=q: _g if qq is _q else self._value_grad(qq, w)[1]
-        out = self.step_fn(q, p, grad, self.m_inv, sim.tau, port)
-        q1, p1 = out[0], out[1]
+        out = self.step_fn(q, p, grad, self.m_inv, self.settings.sim.tau, port)
         rec.update(H=kinetic(p, self.m_inv) + R, weights=w, exit=self.exit.copy(), stage=self.stage,
-                   n_known=len(self.known.revealed), n_active=len(active))
-        t0 = self._tick("step", t0)
+                   n_known=len(self.known.revealed), n_active=len(sensed.active))
+        return out[0], out[1]
 
-        # (F) observables at z_{n+1};  (G, H) adaptation and port correction;  (I) commit
+    def adapt(self, q1: np.ndarray, p1: np.ndarray, w: Weights, prop: Weights, query: ModuleQuery, rec: dict) -> None:
+        """(F) Observables at z_{n+1}; (G, H) the secant update of zeta and the port correction; (I) commit."""
+        s, sim, model = self.s, self.settings.sim, self.model
+        shape_clr = query.shape_clr
         self.d = model.near_clearances(q1, self.known.prepared, self.settings.barrier.dhat)
-        clr = min(float(self.d.min()) if len(self.d) else math.inf, float(shape_clr[1:].min()) if len(shape_clr) > 1 else math.inf)
+        clr = min(float(self.d.min()) if len(self.d) else math.inf,
+                  float(shape_clr[1:].min()) if len(shape_clr) > 1 else math.inf)
         v1 = p1[:2] * self.m_inv[:2]
         dist = float(np.hypot(*(q1[:2] - self.exit)))
         speed = float(np.hypot(*v1))
         y = np.array([-min(clr, 10.0), dist, -speed])
-        prev_dist = self.prev[1] if (self.prev is not None and np.array_equal(self.prev[2], self.exit)) else math.nan
+        prev = self.prev
+        prev_dist = prev.dist if (prev is not None and np.array_equal(prev.exit, self.exit)) else math.nan
         final = self.exit[0] == self.goal[0] and self.exit[1] == self.goal[1]
         ease = min(1.0, dist / s.approach) if final else 1.0
         dy_des = desired_increment(clr, prev_dist - dist, speed, s, ease)
@@ -193,12 +261,11 @@ class OnlineNavigator:
                 z0 = np.concatenate([[prop.beta, prop.lam], np.full(s.k_alpha, self.settings.weights.alpha), [prop.mu]])
                 self.adapter = SecantAdapter(s, z0)
             zeta_prev = None
-            if self.prev is not None:
-                pa = self.prev[0]
+            if prev is not None:
                 zeta_prev = zeta.copy()   # obstacles sensed since n-1 count as unchanged
-                zeta_prev[0], zeta_prev[1], zeta_prev[-1] = pa["beta"], pa["lam"], pa["mu"]
-                old = ids[ids < len(pa["alpha"])]
-                zeta_prev[2 : 2 + len(ids)][ids < len(pa["alpha"])] = pa["alpha"][old]
+                zeta_prev[0], zeta_prev[1], zeta_prev[-1] = prev.beta, prev.lam, prev.mu
+                old = ids[ids < len(prev.alpha)]
+                zeta_prev[2 : 2 + len(ids)][ids < len(prev.alpha)] = prev.alpha[old]
             cols = self._cols(len(ids))
             P_bar = port_sensitivity(*self._directions(q1, v1), sim.tau, s.T_f, float(model.mass[0]))
             res = self.adapter.step(y, dy_des, zeta, zeta_prev, cols, w.u_f - prop.u_f, P_bar, self._zeta(prop, ids))
@@ -206,15 +273,13 @@ class OnlineNavigator:
             new_alpha[ids] = res.zeta[2 : 2 + len(ids)]
             self.committed = Weights(float(res.zeta[0]), float(res.zeta[1]), new_alpha, float(res.zeta[-1]),
                                      np.asarray(prop.u_f, float) + res.u_f)
-            off.update(beta=self.committed.beta - prop.beta, lam=self.committed.lam - prop.lam,
-                       mu=self.committed.mu - prop.mu, alpha=new_alpha - prop.alpha, u_f=res.u_f)
+            self.offset.update(beta=self.committed.beta - prop.beta, lam=self.committed.lam - prop.lam,
+                               mu=self.committed.mu - prop.mu, alpha=new_alpha - prop.alpha, u_f=res.u_f)
             rec.update(event=self._is_event(dy_des), residual=res.residual)
         else:
             self.committed = w
             rec.update(event=self._is_event(dy_des), residual=dy_des)
-        self.prev = (dict(beta=w.beta, lam=w.lam, mu=w.mu, alpha=w.alpha.copy()), dist, self.exit.copy())
-        self._tick("adapt", t0)
-        return q1, p1, rec
+        self.prev = Previous(w.beta, w.lam, w.mu, w.alpha.copy(), dist, self.exit.copy())
 
     def _is_event(self, dy_des) -> bool:
         """A correction event: clearance below its setpoint, a stall (progress short of half its setpoint), or
@@ -264,48 +329,43 @@ def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Setting
     re-plans, the sensed obstacles, ``n_prior`` (the known wall discs that come first in every ``alpha`` row)
     and, with ``timed``, seconds per phase.
     """
-    from ocp_snam.settings import replace
-
     settings = settings or Settings()
     if adapt is not None:
         settings = replace(settings, {"online.adapt": bool(adapt)})
     sim = settings.sim
     policy = policy or FixedWeights(settings.weights)
-    model = model or make_model(scene, settings)
+    model = model or robot_for(scene, settings)
     q, p = initial_state(scene, model)
+    goal = np.asarray(scene.goal, float)
     nav = OnlineNavigator(model, scene.workspace, scene.goal, policy, settings,
                           WindowSensor(scene.obstacles, sim.window_half), timed)
     truth = PreparedObstacles.of(scene.obstacles)   # environment side only
-    Q, P, T, CL, recs = [], [], [], [], []
+    rec = EpisodeRecorder(sim.tau)
+    steps: list[dict] = []
     status = "timeout"
     t_start = time.perf_counter()
     for n in range(sim.n_max + 1):
         clr = model.min_clearance(q, truth)
-        Q.append(q), P.append(p), T.append(n * sim.tau), CL.append(clr)
-        end = terminal_status(scene, model, sim, Q, clr)
+        rec.state(q, p, clr)
+        end = terminal_status(scene, model, sim, rec.q, clr)
         if end is not None:
             status = end
             break
-        q, p, rec = nav.step(n, q, p)
-        recs.append(rec)
+        q, p, r = nav.step(n, q, p)
+        rec.step(r["weights"], r["H"])
+        steps.append(r)
     wall = time.perf_counter() - t_start
-    if not recs:   # ended at n = 0: record the initial weights
-        recs.append(dict(H=math.nan, weights=policy(Context(Q[0], P[0], np.asarray(scene.goal, float), np.zeros((0, 4)))),
-                         exit=np.asarray(scene.goal, float), stage=-1, n_known=0, n_active=0, y=np.full(3, np.nan),
-                         dy_des=np.zeros(3), event=False, residual=np.zeros(3)))
-    recs.append(recs[-1])    # the last row repeats the previous parameters (Episode's convention)
-    recs = recs[: len(Q)]
+    if not steps:   # ended at n = 0: the initial weights, and no observables
+        steps.append(dict(exit=goal, stage=-1, n_known=0, n_active=0, y=np.full(3, np.nan), dy_des=np.zeros(3),
+                          event=False))
+    steps = (steps + steps[-1:] * len(rec))[: len(rec)]    # the last row repeats the previous step's
 
     def column(key):
-        return np.array([r[key] for r in recs])
+        return np.array([r[key] for r in steps])
 
-    ws = [r["weights"] for r in recs]
     extras = dict(y=column("y"), dy_des=column("dy_des"), events=column("event"), stage=column("stage"),
                   exit=column("exit"), n_known=column("n_known"), n_active=column("n_active"),
                   replans=nav.stages.replans, sensed=nav.known.revealed.copy(), n_prior=nav.known.n_prior,
-                  path=nav.stages.path.copy(),
-                  timings=dict(nav.timings))
-    return Episode(np.array(Q), np.array(P), np.array(T), column("H"), np.array(CL),
-                   np.array([w.beta for w in ws]), np.array([w.lam for w in ws]), np.array([w.mu for w in ws]),
-                   np.array([np.asarray(w.u_f, float) for w in ws]), [np.asarray(w.alpha, float) for w in ws],
-                   status, wall, np.asarray(scene.goal, float), extras)
+                  path=nav.stages.path.copy(), timings=dict(nav.timings))
+    initial = None if rec.weights else policy(Context(rec.q[0], rec.p[0], goal, np.zeros((0, 4))))
+    return rec.finish(status, wall, goal, extras, initial=initial)

@@ -54,13 +54,11 @@ def tile_depth(tiles: np.ndarray, p) -> np.ndarray:
     return np.minimum.reduce([x - t[..., 0], t[..., 1] - x, y - t[..., 2], t[..., 3] - y])
 
 
-def navigator_stages(model, workspace: Workspace, goal, settings) -> "StageManager":
-    """The stage manager of a navigator driving ``model`` (GRL-SNAM's loop and the staged baselines alike):
-    routes for the smallest admissible radius (``s_min r`` for the ring, ``r`` for a point agent), exits for
-    the rest radius ``r`` (m); ``settings`` is the full :class:`~ocp_snam.settings.Settings`."""
-    r = model.r_robot if model.nq == 2 else model.geom.rho_max
-    r_pass = r if model.nq == 2 else settings.ring.s_min * r
-    return StageManager(workspace, goal, r_pass, r, settings.stages)
+def navigator_stages(robot, workspace: Workspace, goal, settings) -> "StageManager":
+    """The stage manager of a navigator driving ``robot`` (GRL-SNAM's loop and the staged baselines alike):
+    routes for the robot's smallest radius (``Robot.min_radius``: ``s_min r`` for the ring), exits for its rest
+    radius r (m); ``settings`` is the full :class:`~ocp_snam.settings.Settings`."""
+    return StageManager(workspace, goal, robot.min_radius, robot.rest_radius, settings.stages)
 
 
 @dataclass(frozen=True)
@@ -81,8 +79,8 @@ class StageManager:
     is still taken (``feasible`` is then False): the map is partial and the inflation conservative.
     """
 
-    def __init__(self, workspace: Workspace, goal, r_pass: float, r_rest: float, settings: StageSettings | None = None):
-        self.settings = s = settings or StageSettings()
+    def __init__(self, workspace: Workspace, goal, r_pass: float, r_rest: float, settings: StageSettings):
+        self.settings = s = settings
         self.workspace = workspace
         self.goal = np.asarray(goal, float)
         self.r_pass, self.r_rest = float(r_pass), float(r_rest)

@@ -1,26 +1,24 @@
-"""The stagewise navigation OCP (DESIGN.md §2) on the OCP layer, for the point agent and the ring: kinematic
-``qdot = u``, effort ``1/2 u^T M u``, state constraints ``d(q) >= 0`` and a fixed stage target for the centre.
+"""The stagewise navigation OCP (docs/conventions.md) on the OCP layer, for any robot: kinematic ``qdot = u``,
+effort ``1/2 u^T M u`` (M the robot's mass), state constraints ``d(q) >= 0`` and a fixed stage target for the centre.
 
-One NLP serves every stage of a shape: the data vector (:func:`stage_params`) is
+One NLP serves every stage of a robot class, settings and obstacle count: the data vector (:func:`stage_params`) is
 
     p = [q_start (nx), c_target (2), r_robot, xmin, xmax, ymin, ymax, (x_i, y_i, r_i) for i = 1..C]
 
-Constraints, in this order (``m = C + 4`` for the point, ``C + 5`` for the ring):
+Constraints, in this order (``m = C + 4 + len(robot.ocp_extra_names)``):
 
-* obstacle i: ``|c - c_i| - r_i - rho(q)``, with ``rho = r_robot`` (point) or ``s r_robot`` (ring);
+* obstacle i: ``|c - c_i| - r_i - rho(q)``, with ``rho = Robot.ocp_body_radius(q, r_robot)`` (``r`` for the point
+  agent, ``s r`` for the ring);
 * the four walls: ``c_x - xmin - rho``, ``xmax - c_x - rho``, ``c_y - ymin - rho``, ``ymax - c_y - rho``;
-* ring only: ``s - s_min`` (the admissible squeeze, RingSettings.s_min).
+* the robot's own: ``Robot.ocp_extra_constraints`` (the ring's ``s - s_min``).
 
-The ring is ``q = (c_x, c_y, s)``. Its rest boundary is a B-spline whose samples lie within ``r_robot`` of the
-centre (RingGeometry.rho_max = r_robot), so ``|c - c_i| - r_i - s r_robot`` is a smooth lower bound of the
-sampled clearance ``min_j d_ji``, exact up to ``s (rho_max - rho_min)`` (below 1e-3 r_robot for n_ctrl = 20):
-the OCP keeps C constraints per node instead of K C. Its running cost adds the shape energy
-``lam k_bulk / 2 (A_ref (s^2 - 1))^2`` (the bulk energy of energy.bulk_energy about the rest area), so the ring
-squeezes only where it must. M = diag(M_o, M_o, M_s) (DESIGN.md §2).
+The running cost adds the robot's potential ``Robot.ocp_potential`` with weight lambda (the ring's shape energy
+about its rest area, so it squeezes only where it must). The robot's methods read the radius from the data vector,
+never from the robot, so one NLP serves every radius.
 
-The initial guess is an A* detour for a slightly inflated disc (the squeezed ring's ``s_min r_robot`` for the
-ring), resampled by arc length; the ring's guessed scale follows the clearance. It is strictly feasible, as the
-barrier relaxations need.
+The initial guess is an A* detour for a slightly inflated disc of the robot's smallest radius, resampled by arc
+length, with the robot's guessed shape (``Robot.guess_shape``: the ring's scale follows the clearance). It is
+strictly feasible, as the barrier relaxations need.
 """
 
 from __future__ import annotations
@@ -30,26 +28,23 @@ from functools import lru_cache
 
 import numpy as np
 
-from ocp_snam.settings import RingSettings
 from ocp_snam.ocp.solver import OCP
 from ocp_snam.scene import Scene, Workspace
-
-KINDS = ("point", "ring")
-#: (margin m, A* grid m) for detour guesses, tried in turn: a coarse grid is 4x faster where the corridors are
-#: wide; a certified squeeze leaves room only for a thin margin on a fine one
-GUESS_MARGINS = ((0.05, 0.1), (0.05, 0.05), (0.02, 0.05), (0.01, 0.025), (0.005, 0.025))
 
 
 @dataclass(frozen=True)
 class StageLayout:
-    """Where things sit in a stage OCP's data vector and constraint vector (see the module docstring)."""
+    """Where things sit in a stage OCP's data vector and constraint vector (see the module docstring): ``nx``
+    states, ``C`` obstacles and ``n_extra`` constraints of the robot's own."""
 
-    kind: str
+    nx: int
     C: int
+    n_extra: int = 0
 
-    @property
-    def nx(self) -> int:
-        return 3 if self.kind == "ring" else 2
+    @classmethod
+    def of(cls, robot, C: int) -> "StageLayout":
+        """The layout of ``robot``'s stage OCP with C obstacles."""
+        return cls(robot.nq, int(C), len(robot.ocp_extra_names))
 
     @property
     def n_p(self) -> int:
@@ -57,7 +52,7 @@ class StageLayout:
 
     @property
     def n_c(self) -> int:
-        return self.C + 4 + (self.kind == "ring")
+        return self.C + 4 + self.n_extra
 
     def obstacles(self, p: np.ndarray) -> np.ndarray:
         """(C, 3) obstacle rows ``(x, y, r)`` of a data vector."""
@@ -70,53 +65,51 @@ class StageLayout:
         return Workspace(*map(float, p[self.nx + 3 : self.nx + 7]))
 
 
-@lru_cache(maxsize=None)
-def _area_ratio(n_ctrl: int, K: int) -> float:
-    """A_ref / (pi r^2) of the B-spline ring (independent of r)."""
-    from ocp_snam.robots.ring import RingGeometry
-
-    return RingGeometry.make(1.0, n_ctrl, K).A_ref / np.pi
+def _unit(cls, settings):
+    """The robot class ``cls`` under ``settings`` at a unit radius: the stage OCP takes r from its data vector."""
+    return cls(1.0, settings)
 
 
-def _terms(kind: str, C: int, ring: RingSettings, lam: float):
-    """The stage OCP's CasADi expressions: ``constraints(x, p) -> (m,)`` and ``shape(x, p)`` (the ring's shape
-    energy with its weight ``lam``; 0 for the point). One definition, shared by the OCP and the features."""
+def _terms(robot, C: int, lam: float):
+    """The stage OCP's CasADi expressions: ``constraints(x, p) -> (m,)`` and ``shape(x, p)`` (the robot's
+    running potential with its weight ``lam``). One definition, shared by the OCP and the features."""
     import casadi as ca
 
-    nx = StageLayout(kind, C).nx
-    a_ratio = _area_ratio(ring.n_ctrl, ring.K)
+    L = StageLayout.of(robot, C)
+    nx = L.nx
 
     def constraints(x, p):
         r = p[nx + 2]
-        rho = x[2] * r if kind == "ring" else r
+        rho = robot.ocp_body_radius(x, r)
         o = ca.reshape(p[nx + 7 :], 3, C)      # column i = (x_i, y_i, r_i)
         d = [ca.sqrt((x[0] - o[0, i]) ** 2 + (x[1] - o[1, i]) ** 2) - o[2, i] - rho for i in range(C)]
         d += [x[0] - p[nx + 3] - rho, p[nx + 4] - x[0] - rho, x[1] - p[nx + 5] - rho, p[nx + 6] - x[1] - rho]
-        if kind == "ring":
-            d.append(x[2] - ring.s_min)
+        d += robot.ocp_extra_constraints(x)
         return ca.vertcat(*d)
 
     def shape(x, p):
-        if kind == "point":
-            return 0.0 * x[0]
-        A_ref = a_ratio * np.pi * p[nx + 2] ** 2
-        return lam * 0.5 * ring.k_bulk * (A_ref * (x[2] ** 2 - 1.0)) ** 2
+        return robot.ocp_potential(x, p[nx + 2], lam)
 
     return constraints, shape
 
 
-def stage_ocp(kind: str, n_obstacles: int, N: int = 60, T: float = 6.0, ring: RingSettings | None = None,
-              lam: float = 10.0, mass: float = 1.5) -> OCP:
-    """The stage OCP of ``kind`` ("point" or "ring") with ``n_obstacles`` discs over ``N`` intervals of ``T`` s.
+def _lam(robot, lam):
+    return float(robot.settings.weights.lam if lam is None else lam)
 
-    The point agent has mass ``mass`` (kg); the ring takes masses, ``k_bulk`` and ``s_min`` from ``ring`` and the
-    shape weight ``lam`` (WeightSettings.lam)."""
-    if kind not in KINDS:
-        raise ValueError(f"unknown robot kind {kind!r}; expected one of {KINDS}")
-    L = StageLayout(kind, int(n_obstacles))
-    nx, g = L.nx, ring or RingSettings()
-    Mdiag = stage_mass(kind, g, mass)
-    constraints, shape = _terms(kind, L.C, g, lam)
+
+def stage_ocp(robot, n_obstacles: int, N: int, T: float, lam: float | None = None) -> OCP:
+    """The stage OCP of ``robot``'s class and settings with ``n_obstacles`` discs over ``N`` intervals of ``T`` s;
+    the shape weight ``lam`` defaults to ``weights.lam``. Cached per (class, settings, C, N, T, lam)."""
+    return _stage_ocp(type(robot), robot.settings, int(n_obstacles), int(N), float(T), _lam(robot, lam))
+
+
+@lru_cache(maxsize=64)
+def _stage_ocp(cls, settings, C: int, N: int, T: float, lam: float) -> OCP:
+    robot = _unit(cls, settings)
+    L = StageLayout.of(robot, C)
+    nx = L.nx
+    Mdiag = robot.mass
+    constraints, shape = _terms(robot, C, lam)
 
     def running(x, u, p):
         return 0.5 * sum(float(m) * u[j] ** 2 for j, m in enumerate(Mdiag)) + shape(x, p)
@@ -127,19 +120,15 @@ def stage_ocp(kind: str, n_obstacles: int, N: int = 60, T: float = 6.0, ring: Ri
 
 
 @lru_cache(maxsize=64)
-def stage_feature_jacobian(kind: str, n_obstacles: int, N: int, relax: str = "ipc", ring: RingSettings | None = None,
-                           lam: float = 10.0):
-    """A CasADi function ``(X (nx, N), p, dhat) -> J (n_f, nx N)``: the gradients, at N states, of the stage's
-    potential features ``[|c - c_target|^2, shape, phi(c_1), ..., phi(c_m)]`` with ``phi`` the relaxation's
-    barrier (``-log c`` or the IPC barrier); column block k is state k. Identification regresses on these.
-    Built once per argument set (cached)."""
+def _feature_jacobian(cls, settings, C: int, N: int, relax: str, lam: float):
     import casadi as ca
 
     from ocp_snam.physics.barriers import relaxation_barrier
     from ocp_snam.physics.xp import CasadiOps
 
-    L = StageLayout(kind, int(n_obstacles))
-    constraints, shape = _terms(kind, L.C, ring or RingSettings(), lam)
+    robot = _unit(cls, settings)
+    L = StageLayout.of(robot, C)
+    constraints, shape = _terms(robot, C, lam)
     x, p, dhat = ca.SX.sym("x", L.nx), ca.SX.sym("p", L.n_p), ca.SX.sym("dhat")
     phi = relaxation_barrier(relax)[0](CasadiOps(), constraints(x, p), dhat)
     goal = (x[0] - p[L.nx]) ** 2 + (x[1] - p[L.nx + 1]) ** 2
@@ -148,48 +137,42 @@ def stage_feature_jacobian(kind: str, n_obstacles: int, N: int, relax: str = "ip
     return f.map(N)
 
 
-def feature_columns(kind: str, C: int, X: np.ndarray, p: np.ndarray, relax: str = "ipc", dhat: float = 0.3,
-                    lam: float = 10.0, ring: RingSettings | None = None) -> np.ndarray:
+def stage_feature_jacobian(robot, n_obstacles: int, N: int, relax: str = "ipc", lam: float | None = None):
+    """A CasADi function ``(X (nx, N), p, dhat) -> J (n_f, nx N)``: the gradients, at N states, of the stage's
+    potential features ``[|c - c_target|^2, shape, phi(c_1), ..., phi(c_m)]`` with ``phi`` the relaxation's
+    barrier (``-log c`` or the IPC barrier); column block k is state k. Identification regresses on these.
+    Built once per argument set (cached)."""
+    return _feature_jacobian(type(robot), robot.settings, int(n_obstacles), int(N), relax, _lam(robot, lam))
+
+
+def feature_columns(robot, C: int, X: np.ndarray, p: np.ndarray, relax: str = "ipc", dhat: float | None = None,
+                    lam: float | None = None) -> np.ndarray:
     """(n, nx, n_f) gradients of the stage features (:func:`stage_feature_jacobian`; column 1 is the shape
-    energy, the running potential) at the states ``X`` (n, nx); the mapped function is built once per shape."""
+    energy, the running potential) at the states ``X`` (n, nx); ``dhat`` defaults to ``barrier.dhat``; the
+    mapped function is built once per shape."""
     n, nx = X.shape
-    f = stage_feature_jacobian(kind, C, n, relax, ring, float(lam))
+    f = stage_feature_jacobian(robot, C, n, relax, lam)
+    dhat = robot.settings.barrier.dhat if dhat is None else dhat
     J = np.asarray(f(np.asarray(X, float).T, p, dhat))                  # (n_f, nx n)
     return J.reshape(-1, n, nx).transpose(1, 2, 0)
 
 
 @lru_cache(maxsize=64)
-def _constraint_fn(kind: str, C: int, ring: RingSettings):
+def _constraint_fn(cls, settings, C: int):
     import casadi as ca
 
-    L = StageLayout(kind, C)
-    constraints, _ = _terms(kind, C, ring, 1.0)        # the constraints do not depend on lam
+    robot = _unit(cls, settings)
+    L = StageLayout.of(robot, C)
+    constraints, _ = _terms(robot, C, 1.0)        # the constraints do not depend on lam
     x, p = ca.SX.sym("x", L.nx), ca.SX.sym("p", L.n_p)
     return ca.Function("c", [x, p], [constraints(x, p)])
 
 
-def constraint_values(kind: str, C: int, X: np.ndarray, p: np.ndarray, ring: RingSettings | None = None) -> np.ndarray:
-    """(n, n_c) values of the stage constraints (obstacles, walls, the ring's ``s - s_min``; > 0 is strictly
-    feasible) at the states ``X`` (n, nx); the CasADi function is built once per ``(kind, C, ring)``."""
-    f = _constraint_fn(kind, int(C), ring or RingSettings())
+def constraint_values(robot, C: int, X: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(n, n_c) values of the stage constraints (obstacles, walls, the robot's own; > 0 is strictly feasible) at
+    the states ``X`` (n, nx); the CasADi function is built once per robot class, settings and C."""
+    f = _constraint_fn(type(robot), robot.settings, int(C))
     return np.asarray(f(np.asarray(X, float).T, np.asarray(p, float))).T
-
-
-def point_stage_ocp(n_obstacles: int, N: int = 60, T: float = 6.0, mass: float = 1.5) -> OCP:
-    """The point agent's stage OCP (:func:`stage_ocp` with kind "point")."""
-    return stage_ocp("point", n_obstacles, N, T, mass=mass)
-
-
-def ring_stage_ocp(n_obstacles: int, N: int = 60, T: float = 6.0, ring: RingSettings | None = None,
-                   lam: float = 10.0) -> OCP:
-    """The ring's stage OCP (:func:`stage_ocp` with kind "ring")."""
-    return stage_ocp("ring", n_obstacles, N, T, ring, lam)
-
-
-def stage_mass(kind: str, ring: RingSettings | None = None, mass: float = 1.5) -> np.ndarray:
-    """Diagonal of M (nx,) for a stage OCP of ``kind``."""
-    g = ring or RingSettings()
-    return np.array([g.M_o, g.M_o, g.M_s]) if kind == "ring" else np.array([mass, mass])
 
 
 def stage_params(start, target, obstacles: np.ndarray, r_robot: float, workspace: Workspace) -> np.ndarray:
@@ -201,24 +184,21 @@ def stage_params(start, target, obstacles: np.ndarray, r_robot: float, workspace
                  ws.xmin, ws.xmax, ws.ymin, ws.ymax, obs[:, :3].ravel()]
 
 
-def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, radius: float, N: int, T: float,
-                 margin: float = 0.05, h: float = 0.05, ring: RingSettings | None = None, fields: dict | None = None):
-    """A strictly feasible guess ``(x (N+1, nx), u (N, nx))``: the A* path for a disc of ``radius + margin``
-    (``s_min radius + margin`` for a ring, whose start state ``start`` has 3 entries), resampled at N+1 equal
-    arc-length points and traversed at constant speed over T. A ring's guessed scale is the largest one in
-    ``[s_min + margin / radius, 1]`` that keeps ``margin / 2`` of clearance, and starts at the start's scale.
-    ``fields``: a cache ``{h: clearance_field}`` of this workspace and these obstacles, shared between calls
-    (filled here). Raises ValueError when no such path exists."""
+def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, robot, N: int, T: float,
+                 margin: float, h: float, fields: dict | None = None):
+    """A strictly feasible guess ``(x (N+1, nx), u (N, nx))``: the A* path on an ``h`` grid for a disc of
+    ``robot.min_radius + margin`` (m), resampled at N+1 equal arc-length points and traversed at constant speed
+    over T, with the robot's guessed shape (``Robot.guess_shape``) starting at the start state's. ``fields``: a
+    cache ``{h: clearance_field}`` of this workspace and these obstacles, shared between calls (filled here).
+    Raises ValueError when no such path exists."""
     from ocp_snam.geometry.astar import shortest_path
     from ocp_snam.geometry.gridmap import clearance_field
 
     start = np.asarray(start, float)
-    is_ring = len(start) == 3
-    g = ring or RingSettings()
-    rad = (g.s_min * radius if is_ring else radius) + margin
+    rad = robot.min_radius + margin
     obs = np.asarray(obstacles, float).reshape(len(obstacles), -1)
     obs = np.c_[obs[:, :3], np.ones(len(obs))]
-    sc = Scene(workspace, obs, start[:2], np.asarray(target, float)[:2], "ring" if is_ring else "point", radius)
+    sc = Scene(workspace, obs, start[:2], np.asarray(target, float)[:2], robot.kind, robot.radius)
     fields = {} if fields is None else fields
     if h not in fields:
         fields[h] = clearance_field(sc, h)
@@ -227,10 +207,10 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rad
         raise ValueError(f"no detour for a disc of radius {rad} between {start[:2]} and {target}")
     arc = arc_lengths(path.xy)
     x = resample(path.xy, arc, 0.0, arc[-1], N + 1)
-    if is_ring:
-        sc_ = scale_guess(np.minimum(sc.point_clearance(x), workspace.boundary_distance(x)), radius, g, margin)
-        sc_[0] = start[2]
-        x = np.c_[x, sc_]
+    if robot.has_shape:
+        shape = robot.guess_shape(np.minimum(sc.point_clearance(x), workspace.boundary_distance(x)), margin)
+        shape[0] = start[2:]
+        x = np.c_[x, shape]
     return x, np.diff(x, axis=0) / (T / N)
 
 
@@ -246,46 +226,26 @@ def resample(xy: np.ndarray, arc: np.ndarray, a: float, b: float, n: int) -> np.
     return np.c_[np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1])]
 
 
-def scale_guess(clearance: np.ndarray, r_robot: float, ring: RingSettings, margin: float = 0.05) -> np.ndarray:
-    """A ring's guessed scale (n,) at centres with ``clearance`` (n,) m: the largest in
-    ``[s_min + margin / r_robot, 1]`` that keeps ``margin / 2`` of clearance."""
-    return np.clip((np.asarray(clearance, float) - margin / 2) / r_robot, ring.s_min + margin / r_robot, 1.0)
-
-
-def segment_clearances(x: np.ndarray, obstacles: np.ndarray, r_robot: float = 0.0, samples: int = 16) -> np.ndarray:
-    """(N,) minimum clearance (m) of each straight segment ``x_k -> x_{k+1}`` to the discs (C, >= 3): exact for a
-    disc robot of radius ``r_robot`` (``x`` (N+1, 2)); for a ring (``x`` (N+1, 3), radius ``s r_robot`` with s
-    interpolated along the segment) the minimum over ``samples`` equally spaced points per segment."""
-    from ocp_snam.geometry.gridmap import segment_disc_clearance
-
-    x = np.asarray(x, float)
-    obs = np.asarray(obstacles, float)
-    if len(obs) == 0:
-        return np.full(len(x) - 1, np.inf)
-    if x.shape[1] == 2:
-        return segment_disc_clearance(x[:-1], x[1:], obs) - r_robot
-    t = np.linspace(0.0, 1.0, samples + 1)[None, :, None]
-    z = x[:-1, None, :] + t * (x[1:] - x[:-1])[:, None, :]             # (N, samples + 1, 3)
-    d = np.linalg.norm(z[:, :, None, :2] - obs[None, None, :, :2], axis=3) - obs[None, None, :, 2] \
-        - r_robot * z[:, :, 2:3]
-    return d.min(axis=(1, 2))
-
-
-def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, r_robot: float, relax: str = "hard",
-                             tol: float = 1e-4, max_substeps: int = 16, build=None, substeps: int = 1, **kw):
-    """Solve the stage OCP and check every segment between knots exactly; where a segment penetrates (clearance
-    below ``-tol``) although the constraint points are feasible, re-solve with twice the constraint sub-steps,
-    from the last solution as the primal guess (a new NLP shape: its multipliers do not carry over), starting
-    at ``substeps`` and up to ``max_substeps``. ``build(S)`` returns the solver with S sub-steps (default: a new
-    ``OCPSolver``; pass a cached one for batches). Returns ``(solution, solver, substeps)``; the solution's
-    ``stats["tunnelling"]`` lists the offending intervals of the first solve, ``stats["substeps"]`` the last S."""
+def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, robot, relax: str = "hard",
+                             tol: float | None = None, max_substeps: int | None = None, build=None, substeps: int = 1,
+                             **kw):
+    """Solve the stage OCP and check every segment between knots (``Robot.segment_clearances``); where a segment
+    penetrates (clearance below ``-tol``, default ``robot.tunnel_tol``) although the constraint points are feasible,
+    re-solve with twice the constraint sub-steps, from the last solution as the primal guess (a new NLP shape: its
+    multipliers do not carry over), starting at ``substeps`` and up to ``max_substeps`` (default
+    ``ocp.max_substeps``). ``robot`` is the robot of
+    the data vector's radius. ``build(S)`` returns the solver with S sub-steps (default: a new ``OCPSolver``; pass a
+    cached one for batches). Returns ``(solution, solver, substeps)``; the solution's ``stats["tunnelling"]`` lists
+    the offending intervals of the first solve, ``stats["substeps"]`` the last S."""
     from ocp_snam.ocp.solver import OCPSolver
 
+    tol = robot.tunnel_tol if tol is None else tol
+    max_substeps = robot.settings.ocp.max_substeps if max_substeps is None else max_substeps
     S, first = int(substeps), None
     while True:
         solver = build(S) if build is not None else OCPSolver(ocp, relax, substeps=S)
         sol = solver.solve(p, x_guess, u_guess, **kw)
-        bad = np.flatnonzero(segment_clearances(sol.x, obstacles, r_robot) < -tol)
+        bad = np.flatnonzero(robot.segment_clearances(sol.x, obstacles) < -tol)
         if first is None:
             first = bad.tolist()
         if len(bad) == 0 or S >= max_substeps:

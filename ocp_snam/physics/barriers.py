@@ -21,6 +21,11 @@ import numpy as np
 from ocp_snam.settings import BarrierSettings
 
 
+def knee(bs: BarrierSettings) -> tuple[float, float]:
+    """``(d_c, b(d_c))`` of ``bs``: where the IPC slope reaches ``-g_max`` (:func:`ipc_knee`, cached)."""
+    return ipc_knee(bs.dhat, bs.g_max)
+
+
 def ipc_raw(xp, d, dhat: float):
     """Unclamped IPC barrier for ``0 < d``; 0 for ``d >= dhat``. ``d`` any shape; returns the same shape."""
     x = xp.minimum(d, dhat)
@@ -51,7 +56,7 @@ def ipc_knee(dhat: float, g_max: float) -> tuple[float, float]:
 
 def ipc_barrier(xp, d, bs: BarrierSettings):
     """Clamped IPC barrier (see module doc). ``d``: clearances of any shape; returns the same shape."""
-    d_c, b_c = bs.knee
+    d_c, b_c = knee(bs)
     x = xp.clip(d, d_c, bs.dhat)  # keeps log() finite on every branch, so torch's where() has finite gradients
     inner = -((x - bs.dhat) ** 2) * xp.log(x / bs.dhat)
     tangent = xp.minimum(b_c - bs.g_max * (d - d_c), bs.v_penalty)
@@ -60,7 +65,7 @@ def ipc_barrier(xp, d, bs: BarrierSettings):
 
 def ipc_barrier_slope(d: np.ndarray, bs: BarrierSettings) -> np.ndarray:
     """Hand-written derivative of :func:`ipc_barrier` with respect to ``d`` (numpy)."""
-    d_c, b_c = bs.knee
+    d_c, b_c = knee(bs)
     x = np.clip(d, d_c, bs.dhat)
     inner = -2.0 * (x - bs.dhat) * np.log(x / bs.dhat) - (x - bs.dhat) ** 2 / x
     tangent = np.where(b_c - bs.g_max * (d - d_c) < bs.v_penalty, -bs.g_max, 0.0)
@@ -72,7 +77,7 @@ def ipc_value_slope(d: np.ndarray, bs: BarrierSettings, d_min: float | None = No
 
     The simulator's hot path; ``d_min`` (= d.min(), if known) skips the tangent branch when no entry needs it.
     Tested against both."""
-    d_c, b_c = bs.knee
+    d_c, b_c = knee(bs)
     x = np.minimum(np.maximum(d, d_c), bs.dhat)
     t = x - bs.dhat
     lg = np.log(x * (1.0 / bs.dhat))

@@ -34,10 +34,11 @@ class PortParams:
     force: np.ndarray
 
     @classmethod
-    def frame(cls, nq: int, mu: float, u_f=(0.0, 0.0), gamma_s: float = 0.0) -> "PortParams":
+    def frame(cls, nq: int, mu: float, u_f=(0.0, 0.0), gamma_s=0.0) -> "PortParams":
         """``Gamma(mu) = blkdiag(mu I_2, gamma_s)`` and ``G u_f`` for a configuration whose first two entries
-        are the frame (eq. impl:block_selectors)."""
-        damp = np.full(nq, float(gamma_s))
+        are the frame (eq. impl:block_selectors); ``gamma_s`` (kg/s) a scalar or one entry per shape coordinate."""
+        damp = np.zeros(nq)
+        damp[2:] = gamma_s
         damp[:2] = mu
         force = np.zeros(nq)
         force[:2] = u_f
@@ -95,7 +96,7 @@ def module_hamiltonians(model, q, p, terms: Terms) -> dict[str, float]:
     m_inv = 1.0 / model.mass
     p = np.asarray(p, float)
     k_c = 0.5 * float(p[:2] @ (m_inv[:2] * p[:2]))
-    k_s = 0.5 * float(p[2:] @ (m_inv[2:] * p[2:])) if len(p) > 2 else 0.0
+    k_s = 0.5 * float(p[2:] @ (m_inv[2:] * p[2:]))      # 0 for a rigid robot (no shape block)
     bar = float(terms.barrier)
     return {
         "H": k_c + k_s + float(terms.total),

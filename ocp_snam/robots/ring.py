@@ -1,4 +1,5 @@
-"""Geometry of the hyperelastic ring: a periodic cubic B-spline boundary (app:hyperelastic_model).
+"""The hyperelastic ring robot, ``q = (c_x, c_y, s)``: its B-spline geometry (app:hyperelastic_model), its energy
+and its stage-OCP constraints.
 
 Control points ``P_i = c + s P0_i`` with ``P0_i = r_base (cos 2 pi i/n, sin 2 pi i/n)``. Because the B-spline
 basis is a partition of unity, boundary samples are ``X_j = c + s X0_j`` with ``X0 = B P0`` and tangents
@@ -6,13 +7,31 @@ basis is a partition of unity, boundary samples are ``X_j = c + s X0_j`` with ``
 boundary (s = 1) just fits in the disc of radius ``r_robot`` (max_j |X0_j| = r_robot): the ring at rest and
 the rigid disc of the same radius are then compared on equal terms. Rotation is not a coordinate: the rest
 ring is rotationally symmetric, so a rotation changes no energy term.
+
+The energy (eq. impl:surrogate_energy) is ``R = E_sensor + beta E_goal + lambda E_obj + sum_i alpha_i B_i`` with
+``B_i = w_i sum_j omega_j ell_j b(d_ji)``, the arc-length quadrature of the clamped IPC barrier along the boundary,
+and ``E_obj = k_bulk/2 (A(s) - A(s_target(d_min)))^2 + k_floor b(s - s_floor)`` (:mod:`ocp_snam.physics.energy`).
+
+In the stage OCP the ring is the disc of radius ``s r`` about its centre: the rest samples lie within ``r`` of
+the centre (``rho_max = r``), so ``|c - c_i| - r_i - s r`` is a smooth lower bound of the sampled clearance
+``min_j d_ji``, exact up to ``s (rho_max - rho_min)`` (below 1e-3 r for n_ctrl = 20): the OCP keeps C constraints per
+node instead of K C. It adds ``s >= s_min`` and the running potential ``lambda k_bulk / 2 (A_ref (s^2 - 1))^2``
+(the bulk energy about the rest area), so the ring squeezes only where it must.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
 
 import numpy as np
+
+from ocp_snam.physics.barriers import ipc_barrier, ipc_value_slope
+from ocp_snam.physics.energy import (PreparedObstacles, Terms, _floor_barrier, area_energy, bulk_energy,
+                                     goal_energy, goal_value_grad, nonzero, scale_floor_energy, sensor_term,
+                                     sensor_value_grad)
+from ocp_snam.robots.base import Robot
 
 
 def bspline_matrices(n_ctrl: int, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -87,3 +106,207 @@ class RingGeometry:
     def control_points(self, q: np.ndarray) -> np.ndarray:
         """World control points (n_ctrl, 2) for ``q``."""
         return q[:2] + q[2] * self.P0
+
+
+@lru_cache(maxsize=None)
+def area_ratio(n_ctrl: int, K: int) -> float:
+    """A_ref / (pi r^2) of the B-spline ring (independent of r)."""
+    return RingGeometry.make(1.0, n_ctrl, K).A_ref / np.pi
+
+
+class Ring(Robot):
+    """The hyperelastic ring of rest radius ``radius`` (m); masses, damping and geometry from ``settings.ring``."""
+
+    kind = "ring"
+    state_names = ("c_x", "c_y", "s")
+    ocp_extra_names = ("s >= s_min",)
+
+    def __init__(self, radius: float, settings=None):
+        super().__init__(radius, settings)
+        self.ring = self.settings.ring
+
+    @classmethod
+    def radius_error(cls, radius: float) -> str | None:
+        return None if radius > 0 else f"must be positive, got {radius}"
+
+    @cached_property
+    def geom(self) -> RingGeometry:
+        """The rest ring's spline data."""
+        return RingGeometry.make(self.radius, self.ring.n_ctrl, self.ring.K)
+
+    @cached_property
+    def mass(self) -> np.ndarray:
+        """Diagonal of M = diag(M_o, M_o, M_s)."""
+        return np.array([self.ring.M_o, self.ring.M_o, self.ring.M_s])
+
+    @property
+    def intrinsic_damping(self) -> np.ndarray:
+        return np.array([0.0, 0.0, self.ring.gamma_s])
+
+    def scale(self, q) -> float:
+        return float(q[2])
+
+    @property
+    def min_radius(self) -> float:
+        return self.ring.s_min * self.radius
+
+    @property
+    def occupancy_radius(self) -> float:
+        """0: the grid A* baseline plans for a point on a ring scene (it ignores the ring's size, by design)."""
+        return 0.0
+
+    def extent(self, q) -> float:
+        return float(q[2]) * self.geom.rho_max
+
+    def boundary(self, q) -> np.ndarray:
+        return self.geom.boundary(np.asarray(q, float))
+
+    def boundary_shape_derivative(self, q) -> np.ndarray:
+        return self.geom.X0[:, :, None]
+
+    def body_radius(self, x) -> np.ndarray:
+        return np.asarray(x, float)[:, 2] * self.radius
+
+    # ---- the energy on any backend (numpy / CasADi / torch)
+    def clearances(self, xp, q, obs: np.ndarray):
+        """Sample-obstacle clearances ``d_ji = |X_j - c_i| - r_i`` (K, C) on backend ``xp``."""
+        X0 = self.geom.X0
+        Xx = q[0] + q[2] * xp.const(X0[:, 0])
+        Xy = q[1] + q[2] * xp.const(X0[:, 1])
+        dx = xp.outer_sub(Xx, xp.const(obs[:, 0]))
+        dy = xp.outer_sub(Xy, xp.const(obs[:, 1]))
+        return xp.sub_row(xp.sqrt(dx * dx + dy * dy), obs[:, 2])
+
+    def terms(self, xp, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf) -> Terms:
+        """Weighted terms of R(q; eta) on backend ``xp``; ``alpha`` (C,) may be symbolic."""
+        g = self.ring
+        goal_e = goal_energy(xp, q[0], q[1], goal, goal_saturation)
+        if len(obs):
+            d = self.clearances(xp, q, obs)
+            per_obs = xp.wsum_rows(self.geom.quad_w, ipc_barrier(xp, d, self.barrier)) * q[2]
+            bar = xp.dot(per_obs, xp.const(obs[:, 3]) * alpha)
+            d_min = xp.amin(d)
+        else:
+            bar, d_min = 0.0 * q[0], math.inf
+        obj = bulk_energy(xp, q[2], d_min, self.geom.A_ref, g.k_bulk, g.s_min, g.delta) + scale_floor_energy(xp, q[2], g)
+        return Terms(sensor_term(xp, q, anchor, sensor_S), beta * goal_e, lam * obj, bar)
+
+    # ---- fast numpy value and hand-written gradient
+    def value_grad(self, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf):
+        """R(q; eta), its gradient (3,) and the minimum clearance d_min (m, +inf without obstacles), with numpy.
+
+        Exact: obstacles that can neither be within ``dhat`` of a sample nor hold the minimum clearance
+        are skipped (their terms are exactly zero). The simulator's hot path: its cost is numpy call overhead,
+        so it works on complex (K, m) arrays with as few calls as possible."""
+        cx, cy, s = (float(v) for v in q)
+        val, gx, gy, gs = goal_value_grad(cx, cy, goal, beta, goal_saturation)
+        if nonzero(sensor_S):
+            sv, sg = sensor_value_grad(q, anchor, sensor_S)
+            val, gx, gy = val + sv, gx + sg[0], gy + sg[1]
+        d_min = math.inf
+        if len(obs):
+            geo, bs = self.geom, self.barrier
+            ob = obs if isinstance(obs, PreparedObstacles) else PreparedObstacles.of(obs)
+            cand, diff, dist, d = self._near(cx, cy, s, ob, bs.dhat)
+            k = int(d.argmin())
+            jk, ik = divmod(k, d.shape[1])
+            d_min = float(d[jk, ik])
+            if d_min > 0.0:
+                n_min = diff[jk, ik] / dist[jk, ik]
+                z0 = geo.Z0[jk]
+            if d_min < bs.dhat:
+                b, bp = ipc_value_slope(d, bs, d_min)
+                wa = ob.w[cand] * (alpha[cand] if np.ndim(alpha) else alpha)
+                qw = geo.quad_w
+                bar0 = float(qw @ b @ wa)
+                coef = (qw[:, None] * bp) * (s * wa)          # (k, m) d(barrier)/d(d_ji)
+                nrm = diff / dist
+                gz = np.vdot(coef, nrm)                       # coef is real: sum(coef * nrm)
+                val += s * bar0
+                gx += gz.real
+                gy += gz.imag
+                gs += bar0 + float(np.vdot(coef, (nrm.conj() * geo.Z0[:, None]).real))
+        # bulk energy with the clearance-dependent target (differentiated through d_min)
+        g, A = self.ring, self.geom.A_ref
+        dpos = max(d_min, 0.0)
+        th = math.tanh(g.delta * dpos) if math.isfinite(dpos) else 1.0
+        st = g.s_min + (1.0 - g.s_min) * th
+        gap = A * (s * s - st * st)
+        val += lam * 0.5 * g.k_bulk * gap * gap
+        gs += lam * g.k_bulk * gap * 2.0 * A * s
+        if s - g.s_floor < g.s_floor_dhat:
+            fb, fs = ipc_value_slope(np.array([s - g.s_floor]), _floor_barrier(g))
+            val += lam * g.k_floor * float(fb[0])
+            gs += lam * g.k_floor * float(fs[0])
+        if 0.0 < d_min < math.inf:
+            dE_dd = lam * g.k_bulk * gap * (-2.0 * A * st) * (1.0 - g.s_min) * g.delta * (1.0 - th * th)
+            gx += dE_dd * n_min.real
+            gy += dE_dd * n_min.imag
+            gs += dE_dd * (n_min.conjugate() * z0).real
+        return float(val), np.array([gx, gy, gs]), d_min
+
+    def _near(self, cx: float, cy: float, s: float, ob: PreparedObstacles, reach: float):
+        """Obstacles that may be within ``reach`` of a sample or hold the minimum clearance, as
+        ``(cand (m,), diff (K, m) sample minus centre, |diff|, d = |diff| - r)``."""
+        geo = self.geom
+        cz = complex(cx, cy)
+        gap_c = np.abs(ob.z - cz) - ob.r
+        lower = gap_c - s * geo.rho_max                 # no sample is closer than this
+        cand = np.flatnonzero(lower <= max(reach, float((gap_c - s * geo.rho_near).min())))
+        diff = (cz + s * geo.Z0)[:, None] - ob.z[cand]
+        dist = np.abs(diff)
+        return cand, diff, dist, dist - ob.r[cand]
+
+    def near_clearances(self, q, ob: PreparedObstacles, reach: float) -> np.ndarray:
+        """(C,) per-obstacle clearances (m): exact ``d_i(q)`` for every obstacle that may come within ``reach``
+        of a sample or hold the minimum, and a lower bound greater than ``reach`` for the others."""
+        if not len(ob):
+            return np.zeros(0)
+        cx, cy, s = float(q[0]), float(q[1]), float(q[2])
+        cand, _, _, d = self._near(cx, cy, s, ob, reach)
+        out = np.abs(ob.z - complex(cx, cy)) - ob.r - s * self.geom.rho_max
+        out[cand] = d.min(axis=0)
+        return out
+
+    def min_clearance(self, q, obs) -> float:
+        """min over samples and obstacles of d_ji (m); +inf without obstacles. Culls far obstacles
+        (exact) when ``obs`` is a :class:`PreparedObstacles`."""
+        if not len(obs):
+            return math.inf
+        if isinstance(obs, PreparedObstacles):
+            return float(self._near(float(q[0]), float(q[1]), float(q[2]), obs, -math.inf)[3].min())
+        return float(self.obstacle_clearances(q, obs).min())
+
+    # ---- the stage OCP
+    def ocp_body_radius(self, x, r):
+        return x[2] * r
+
+    def ocp_extra_constraints(self, x) -> list:
+        return [x[2] - self.ring.s_min]
+
+    def ocp_potential(self, x, r, lam: float):
+        A_ref = area_ratio(self.ring.n_ctrl, self.ring.K) * np.pi * r ** 2
+        return area_energy(None, x[2], 1.0, A_ref, self.ring.k_bulk, weight=lam)
+
+    def ocp_start(self, start, clearance: float, margin: float) -> np.ndarray:
+        """At scale 1, or at the largest scale that keeps ``margin`` (m) of the start ``clearance``; ValueError if
+        that scale is at most s_min."""
+        s0 = min(1.0, (clearance - margin) / self.radius)
+        if s0 <= self.ring.s_min:
+            raise ValueError(f"the start {np.asarray(start).tolist()} has clearance {clearance:.4g} m: the ring would "
+                             f"need scale {s0:.3g} <= s_min = {self.ring.s_min:g}")
+        return np.r_[np.asarray(start, float), s0]
+
+    def guess_shape(self, clearance: np.ndarray, margin: float) -> np.ndarray:
+        """The largest scale in ``[s_min + margin / r, 1]`` that keeps ``margin / 2`` of clearance, (n, 1)."""
+        return scale_guess(clearance, self.radius, self.ring.s_min, margin)[:, None]
+
+    @property
+    def tunnel_tol(self) -> float:
+        return self.ring.tunnel_tol
+
+
+def scale_guess(clearance: np.ndarray, r_robot: float, s_min: float, margin: float) -> np.ndarray:
+    """A ring's guessed scale (n,) at centres with ``clearance`` (n,) m: the largest in
+    ``[s_min + margin / r_robot, 1]`` that keeps ``margin / 2`` of clearance."""
+    return np.clip((np.asarray(clearance, float) - margin / 2) / r_robot, s_min + margin / r_robot, 1.0)

@@ -40,15 +40,15 @@ class Context:
 TOKEN_FEATURES = 6
 
 
-def build_tokens(q, v, goal, obstacles, clearances, active, frame_v, shape_clr) -> np.ndarray:
+def build_tokens(q, v, goal, obstacles, clearances, active, frame_v, shape_clr, scale: float) -> np.ndarray:
     """Tokens T_n (1 + |C_n|, 6) for the weight policy, all relative to the robot centre ``c = q[:2]``.
 
     Row 0 (the robot): ``(g_x - c_x, g_y - c_y, v_x, v_y, s, min shape-rollout clearance)`` with ``v`` the
-    frame velocity (m/s) averaged over the frame rollout ``frame_v`` (T_f+1, 2) and ``s`` the scale (1 for a
-    point agent). Rows 1.. (one per active obstacle i): ``(x_i - c_x, y_i - c_y, r_i, d_i, w_i, 0)``.
+    frame velocity (m/s) averaged over the frame rollout ``frame_v`` (T_f+1, 2) and ``s`` the robot's ``scale``
+    (``Robot.scale``: 1 for a rigid robot). Rows 1.. (one per active obstacle i): ``(x_i - c_x, y_i - c_y, r_i, d_i, w_i, 0)``.
     """
     cx, cy = float(q[0]), float(q[1])
-    s = float(q[2]) if len(q) > 2 else 1.0
+    s = float(scale)
     vm = frame_v.sum(axis=0) / len(frame_v) if len(frame_v) else np.asarray(v[:2], float)
     out = np.zeros((1 + len(active), TOKEN_FEATURES))
     out[0] = (goal[0] - cx, goal[1] - cy, vm[0], vm[1], s, shape_clr.min() if len(shape_clr) else np.inf)

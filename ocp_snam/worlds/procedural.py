@@ -37,6 +37,7 @@ from scipy import ndimage
 from ocp_snam.geometry.astar import grid_distances, shortest_path
 from ocp_snam.geometry.gridmap import HALF_DIAG, clearance_field, free_mask
 from ocp_snam.scene import Scene, Workspace
+from ocp_snam.settings import GeneratorSettings, Settings
 
 SPLITS = ("train", "test-id", "test-ood")
 LAYOUTS = ("bottleneck", "zigzag", "cul-de-sac")
@@ -47,60 +48,13 @@ GENERATOR_VERSION = "scenegen-1"
 _STREAM_ENV, _STREAM_PAIRS = 0, 1
 
 
-@dataclass(frozen=True)
-class GeneratorSettings:
-    """Statistics of one split. Lengths in metres; ``*_ratio`` are fractions of the rest diameter ``2 r``."""
-
-    L: float = 8.0                                   # workspace side
-    radius_range: tuple = (0.30, 0.50)               # ring rest radius r_robot, uniform per env (tab:hyperparams)
-    s_min: float = 0.6                               # minimum admissible scale; certified radius is s_min * r
-    grid_h: float = 0.05                             # grid cell for certification (160 x 160 for L = 8)
-    layout_weights: tuple = (0.4, 0.3, 0.3)          # probabilities of LAYOUTS
-    # Gap width g / (2 r), uniform on [max(lo, passable floor), hi]. Truncating (not clipping) at the floor
-    # 2 s_min r + gap_margin keeps the distribution free of a point mass at the floor.
-    gap_ratio_range: tuple = (0.75, 1.50)
-    # Grid soundness needs g >= 2 s_min r + h (1 + sqrt 2) = 2 s_min r + 0.121 m for h = 0.05: the best row of cell
-    # centres may sit h/2 off the gap's mid-line and the conservative mask adds h sqrt(2)/2 to the radius.
-    gap_margin: float = 0.13
-    wall_circle_radius: tuple = (0.15, 0.25)         # radii of the circles that make up walls and pocket arms
-    wall_overlap: float = 0.75                       # centre spacing / (r_i + r_j) of neighbouring wall circles (< 1)
-    wall_jitter: float = 0.04                        # perpendicular jitter of wall circles; < 0.1 keeps walls sealed
-    bottleneck_x: tuple = (0.35, 0.65)               # wall position / L
-    gap_y: tuple = (0.20, 0.80)                      # bottleneck gap centre / L
-    zigzag_walls: tuple = (2, 3)                     # inclusive range of the number of walls
-    zigzag_x_first: tuple = (0.25, 0.28)             # first / last zig-zag wall position / L: spacing >= 1.76 m keeps
-    zigzag_x_last: tuple = (0.72, 0.75)              # the corridors wider than 2 r_max + wall circles
-    zigzag_gap_up: tuple = (0.70, 0.85)              # gap centre / L when the gap is on the upper side
-    zigzag_gap_down: tuple = (0.15, 0.30)            # ... on the lower side
-    culdesac_x: tuple = (0.50, 0.62)                 # wall position / L (room for pockets on the start side)
-    culdesac_gap_low: tuple = (0.12, 0.28)           # gap centre / L, lower or upper third (the rest holds pockets)
-    culdesac_gap_high: tuple = (0.72, 0.88)
-    pockets: tuple = (1, 2)                          # inclusive range of pockets per cul-de-sac environment
-    pocket_width_ratio: tuple = (1.3, 2.2)           # inner width / 2 r: wide enough for the rest ring to enter
-    pocket_depth: tuple = (1.0, 1.8)                 # arm length from the wall towards the start
-    clutter_density: tuple = (0.02, 0.05)            # target area fraction of the workspace covered by clutter
-    clutter_radius: tuple = (0.15, 0.45)
-    clutter_gap_keepout: float = 0.2                 # clutter surface stays >= g/2 + 2 r + this from a gap centre
-    clutter_max_tries: int = 600                     # rejection-sampling budget per environment
-    start_band: float = 0.20                         # start / goal x within start_band * L of their side
-    start_margin: float = 0.10                       # start / goal clearance >= r + start_margin (> h sqrt 2)
-    pocket_aim_prob: float = 0.7                     # chance that a start faces a pocket (the trap is on its way)
-    max_pair_tries: int = 40                         # start draws per environment before giving up on it
-    max_env_attempts: int = 25                       # environments drawn per index before generate_scenes fails
-
-
-def split_settings(split: str) -> GeneratorSettings:
-    """Statistics of ``split`` ('train', 'test-id' or 'test-ood'); raises ValueError otherwise.
-
-    'train' and 'test-id' are the defaults (matched statistics). 'test-ood' narrows the gaps from
-    ``g / 2r`` in [0.75, 1.50] to [0.70, 1.00] (a squeeze is needed for most) and raises the clutter's
-    area fraction from [0.02, 0.05] to [0.07, 0.11]; layouts and robot radii keep their distributions.
-    """
+def split_settings(split: str, settings: Settings | None = None) -> GeneratorSettings:
+    """Statistics of ``split`` ('train', 'test-id' or 'test-ood') in ``settings.worlds`` (default: the default
+    tree); raises ValueError otherwise. With the defaults, 'train' and 'test-id' are equal (matched statistics) and
+    'test-ood' narrows the gaps from ``g / 2r`` in [0.75, 1.50] to [0.70, 1.00] (a squeeze is needed for most) and
+    raises the clutter's area fraction from [0.02, 0.05] to [0.07, 0.11]."""
     _split_index(split)
-    base = GeneratorSettings()
-    if split == "test-ood":
-        return dataclasses.replace(base, gap_ratio_range=(0.70, 1.00), clutter_density=(0.07, 0.11))
-    return base
+    return (settings or Settings()).worlds.split(split)
 
 
 def _split_index(split: str) -> int:
@@ -138,6 +92,7 @@ class Environment:
     pockets: tuple
     clutter_density_target: float
     settings: GeneratorSettings
+    s_min: float            # the ring's minimum scale (ring.s_min): the certified radius is s_min r
 
 
 # ----------------------------------------------------------------------------------------------------------- geometry
@@ -147,9 +102,9 @@ def _u(rng: np.random.Generator, lo_hi) -> float:
     return float(rng.uniform(lo_hi[0], lo_hi[1]))
 
 
-def _gap_width(rng: np.random.Generator, r: float, s: GeneratorSettings) -> float:
+def _gap_width(rng: np.random.Generator, r: float, s: GeneratorSettings, s_min: float) -> float:
     """A gap width (m): g / 2r uniform on the split's range truncated below at the passable floor."""
-    floor = (2.0 * s.s_min * r + s.gap_margin) / (2.0 * r)
+    floor = (2.0 * s_min * r + s.gap_margin) / (2.0 * r)
     lo, hi = max(s.gap_ratio_range[0], floor), s.gap_ratio_range[1]
     if hi <= lo:  # the whole range is impassable at this radius: use the floor itself
         return 2.0 * r * floor
@@ -238,14 +193,15 @@ def _place_clutter(rng, s: GeneratorSettings, r: float, circles: list, gaps: lis
     return placed
 
 
-def generate_environment(split: str, seed: int, settings: GeneratorSettings | None = None, *,
+def generate_environment(split: str, seed: int, settings: Settings | None = None, *,
                          env_index: int = 0, attempt: int = 0) -> Environment:
     """One procedural environment of ``split`` (obstacles in metres, ring rest radius, structure tags).
 
-    Deterministic in ``(split, seed, env_index, attempt)``; ``settings`` defaults to :func:`split_settings`.
+    Deterministic in ``(split, seed, env_index, attempt)``; the statistics are ``settings.worlds`` of ``split``.
     Geometry is built with the start on the left and mirrored (x -> L - x) when the start side is 'right'.
     """
-    s = settings if settings is not None else split_settings(split)
+    settings = settings or Settings()
+    s, s_min = split_settings(split, settings), settings.ring.s_min
     rng = _rng(seed, split, env_index, attempt, _STREAM_ENV)
     L = s.L
     r = _u(rng, s.radius_range)
@@ -254,7 +210,7 @@ def generate_environment(split: str, seed: int, settings: GeneratorSettings | No
 
     circles, gaps, pockets = [], [], []
     if layout == "bottleneck":
-        x, gy, g = _u(rng, s.bottleneck_x) * L, _u(rng, s.gap_y) * L, _gap_width(rng, r, s)
+        x, gy, g = _u(rng, s.bottleneck_x) * L, _u(rng, s.gap_y) * L, _gap_width(rng, r, s, s_min)
         circles += _wall(rng, s, x, gy, g)
         gaps.append({"x": x, "y": gy, "width": g})
     elif layout == "zigzag":
@@ -263,7 +219,7 @@ def generate_environment(split: str, seed: int, settings: GeneratorSettings | No
         up = rng.random() < 0.5
         for x in xs:
             gy = _u(rng, s.zigzag_gap_up if up else s.zigzag_gap_down) * L
-            g = _gap_width(rng, r, s)
+            g = _gap_width(rng, r, s, s_min)
             circles += _wall(rng, s, float(x), gy, g)
             gaps.append({"x": float(x), "y": gy, "width": g})
             up = not up  # alternate sides: the corridor between two walls must be travelled end to end
@@ -271,7 +227,7 @@ def generate_environment(split: str, seed: int, settings: GeneratorSettings | No
         x = _u(rng, s.culdesac_x) * L
         low = rng.random() < 0.5
         gy = _u(rng, s.culdesac_gap_low if low else s.culdesac_gap_high) * L
-        g = _gap_width(rng, r, s)
+        g = _gap_width(rng, r, s, s_min)
         circles += _wall(rng, s, x, gy, g)
         gaps.append({"x": x, "y": gy, "width": g})
         n_pk = int(rng.integers(s.pockets[0], s.pockets[1] + 1))
@@ -310,7 +266,7 @@ def generate_environment(split: str, seed: int, settings: GeneratorSettings | No
     if clutter:
         structures.append("clutter")
     return Environment(split, int(seed), int(env_index), int(attempt), Workspace(0.0, L, 0.0, L), obs, r, layout,
-                       tuple(structures), start_side, tuple(gaps), tuple(pockets), target, s)
+                       tuple(structures), start_side, tuple(gaps), tuple(pockets), target, s, s_min)
 
 
 # ------------------------------------------------------------------------------------------------------------- pairs
@@ -334,7 +290,7 @@ def sample_pairs(env: Environment, n_pairs: int, rng: np.random.Generator) -> li
     """
     s = env.settings
     r, h, ws, L = env.robot_radius, s.grid_h, env.workspace, s.L
-    r_cert = s.s_min * r
+    r_cert = env.s_min * r
     need = r + s.start_margin
     template = Scene(ws, env.obstacles, np.zeros(2), np.zeros(2), "ring", r, env.split, env.seed)
     grid, clr = clearance_field(template, h)
@@ -385,7 +341,7 @@ def sample_pairs(env: Environment, n_pairs: int, rng: np.random.Generator) -> li
             "pair_index": len(scenes),
             "env_attempt": env.attempt,
             "start_side": env.start_side,
-            "s_min": s.s_min,
+            "s_min": env.s_min,
             "grid_h": h,
             "certified_radius": r_cert,
             "L_ref": path.length,
@@ -415,7 +371,7 @@ def _plain(obj: Any) -> Any:
 
 
 def generate_scenes(split: str, n: int, seed: int, pairs_per_env: int = 1,
-                    settings: GeneratorSettings | None = None) -> list[Scene]:
+                    settings: Settings | None = None) -> list[Scene]:
     """``n`` certified ring scenes of ``split``: environments 0, 1, ... with ``pairs_per_env`` pairs each.
 
     Environment ``i`` and its pairs depend only on ``(split, seed, i)``, so a shorter call returns a prefix of a
@@ -424,13 +380,13 @@ def generate_scenes(split: str, n: int, seed: int, pairs_per_env: int = 1,
     """
     if n < 0 or pairs_per_env < 1:
         raise ValueError(f"need n >= 0 and pairs_per_env >= 1, got n={n}, pairs_per_env={pairs_per_env}")
-    s = settings if settings is not None else split_settings(split)
-    _split_index(split)
+    settings = settings or Settings()
+    s = split_settings(split, settings)
     scenes: list[Scene] = []
     i = 0
     while len(scenes) < n:
         for attempt in range(s.max_env_attempts):
-            env = generate_environment(split, seed, s, env_index=i, attempt=attempt)
+            env = generate_environment(split, seed, settings, env_index=i, attempt=attempt)
             got = sample_pairs(env, pairs_per_env, _rng(seed, split, i, attempt, _STREAM_PAIRS))
             if len(got) == pairs_per_env:
                 break

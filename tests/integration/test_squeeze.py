@@ -5,7 +5,8 @@ import numpy as np
 
 from ocp_snam.geometry.astar import shortest_path
 from ocp_snam.settings import Settings
-from ocp_snam.sim.simulate import make_model, simulate
+from ocp_snam.robots import robot_for
+from ocp_snam.sim.simulate import simulate
 from ocp_snam.physics.xp import NumpyOps
 from tests.problems import squeeze_scene
 
@@ -21,7 +22,7 @@ def test_rigid_disc_cannot_pass_the_gap():
 def test_ring_squeezes_through_without_penetration():
     scene = squeeze_scene()
     settings = Settings()
-    model = make_model(scene, settings)
+    model = robot_for(scene, settings)
     ep = simulate(scene, settings=settings, model=model)
     assert ep.status == "goal"
     # penetration is checked independently on every boundary sample of every visited state

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from ocp_snam.physics.barriers import (
+    knee,
     ipc_barrier,
     ipc_barrier_slope,
     ipc_knee,
@@ -212,6 +213,6 @@ def test_fused_value_slope_equals_the_separate_functions(dhat):
     bs = BarrierSettings(dhat=dhat)
     d = np.r_[np.linspace(-2.0, 2.0, 4001), np.geomspace(1e-9, dhat, 500)]
     b, bp = ipc_value_slope(d, bs)
-    assert np.any(d < bs.knee[0]) and np.any(d > dhat)
+    assert np.any(d < knee(bs)[0]) and np.any(d > dhat)
     np.testing.assert_allclose(b, ipc_barrier(NumpyOps(), d, bs), rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(bp, ipc_barrier_slope(d, bs), rtol=1e-15, atol=1e-15)

@@ -12,7 +12,8 @@ from ocp_snam.baselines.cbf import SPEED_ROWS, CbfQP
 from ocp_snam.settings import Settings
 from ocp_snam.baselines.local_control import CbfFilter, LocalControlSettings, barrier_rows
 from ocp_snam.sim.policy import Context
-from ocp_snam.sim.simulate import make_model, simulate
+from ocp_snam.robots import robot_for
+from ocp_snam.sim.simulate import simulate
 from tests.problems import bottleneck_scene, open_scene, random_obstacles_near, squeeze_scene
 
 SET = Settings()
@@ -32,7 +33,7 @@ class Recording(CbfFilter):
 
 def recorded_run(sc):
     """``(episode, per-step records)`` of the recording CBF controller on ``sc``."""
-    model = make_model(sc, SET)
+    model = robot_for(sc, SET)
     ctrl = Recording(sc, SET, model)
     ep = simulate(sc, policy=ctrl, settings=SET, known_obstacles=ctrl.known_obstacles, model=model)
     ep.extras.update(ctrl.extras())
@@ -98,7 +99,7 @@ def test_long_random_sequence_solved_steps_are_feasible():
     """2000 random QPs near obstacles (one warm-started solver): solved => every row holds; the infeasible
     ones (rows pushing both ways) are reported unsolved."""
     rng = np.random.default_rng(7)
-    model = make_model(open_scene(), SET)
+    model = robot_for(open_scene(), SET)
     qp = CbfQP(PAR.m_max, PAR.v_max)
     n_solved = 0
     for k in range(2000):
@@ -124,7 +125,7 @@ def test_direct_and_public_osqp_paths_give_the_same_iterates():
     fed the same 300 random QPs (infeasible ones included), give bit-identical commands, statuses and
     iteration counts, and the returned command is not overwritten by the next solve."""
     rng = np.random.default_rng(11)
-    model = make_model(open_scene(), SET)
+    model = robot_for(open_scene(), SET)
     fast, public = CbfQP(PAR.m_max, PAR.v_max), CbfQP(PAR.m_max, PAR.v_max, direct=False)
     assert fast.direct and not public.direct
     statuses, kept = set(), []
@@ -164,7 +165,7 @@ def test_infeasible_qp_is_not_solved_and_the_controller_brakes():
     """A ring pressed between two discs deeper than d_safe on opposite sides: the rows n v >= +0.2 and
     -n v >= +0.2 cannot both hold; OSQP says so, the controller brakes and counts the fallback."""
     sc = open_scene([(3.0, 2.0 + 0.85, 0.5), (3.0, 2.0 - 0.85, 0.5)], start=(3.0, 2.0), goal=(5.0, 2.0))
-    model = make_model(sc, SET)
+    model = robot_for(sc, SET)
     ctrl = CbfFilter(sc, SET, model)
     q, p = np.array([3.0, 2.0, 1.0]), np.zeros(3)
     obs = ctrl.known_obstacles(0, q)

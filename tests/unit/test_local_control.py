@@ -20,7 +20,7 @@ from ocp_snam.baselines.local_control import (
 )
 from ocp_snam.evaluation.methods import runner
 from ocp_snam.nav.sensing import window_hits
-from ocp_snam.sim.simulate import make_model
+from ocp_snam.robots import robot_for
 from tests.problems import bottleneck_scene, open_scene, squeeze_scene, unseen_disc, with_obstacles
 
 SET = Settings()
@@ -41,14 +41,14 @@ def bottleneck():
 
 @pytest.fixture(scope="module")
 def runs(bottleneck):
-    return {name: fn(bottleneck, SET, make_model(bottleneck, SET)) for name, fn in RUNNERS.items()}
+    return {name: fn(bottleneck, SET, robot_for(bottleneck, SET)) for name, fn in RUNNERS.items()}
 
 
 # ------------------------------------------------------------------------------------ reaching the goal
 @pytest.mark.parametrize("name", ["pf", "cbf", "dwa"])
 def test_reaches_the_goal_on_an_easy_scene(name):
     sc = easy_scene()
-    ep = RUNNERS[name](sc, SET, make_model(sc, SET))
+    ep = RUNNERS[name](sc, SET, robot_for(sc, SET))
     assert ep.status == "goal"
     assert ep.clearance.min() > 0.0
     L = float(np.linalg.norm(np.diff(ep.q[:, :2], axis=0), axis=1).sum())
@@ -69,7 +69,7 @@ def test_squeeze_cbf_and_dwa_pass_pf_stalls():
     greedy PF balances attraction against the two walls' repulsion in front of the gap (the classical local
     minimum) and is declared stuck, having made measured progress first."""
     sc = squeeze_scene()
-    model = make_model(sc, SET)
+    model = robot_for(sc, SET)
     for fn in (run_cbf, run_dwa):
         ep = fn(sc, SET, model)
         assert ep.status == "goal" and ep.clearance.min() > 0.0 and ep.q[:, 2].min() < 0.75
@@ -100,7 +100,7 @@ def test_port_force_makes_the_frame_a_bounded_double_integrator():
     """u_f = mu v + M_o a with a = clip(k_v (v_des - v), a_max): one step of the PH dynamics (no potential)
     moves the frame velocity by exactly tau a; at v = v_des the force is the damping's mu v_des."""
     sc = easy_scene()
-    model = make_model(sc, SET)
+    model = robot_for(sc, SET)
     ctrl = PotentialField(sc, SET, model)
     m_inv = 1.0 / model.mass
     for v, v_des in (([0.0, 0.0], [0.8, 0.0]), ([0.3, -0.1], [0.32, -0.12]), ([0.5, 0.5], [-0.5, 0.2])):
@@ -124,7 +124,7 @@ def test_barrier_rows_are_clearances_and_their_gradients():
     rng = np.random.default_rng(3)
     obs = np.c_[rng.uniform(1, 5, 8), rng.uniform(1, 3, 8), rng.uniform(0.2, 0.5, 8), np.ones(8)]
     for kind in ("ring", "point"):
-        model = make_model(open_scene(kind=kind), SET)
+        model = robot_for(open_scene(kind=kind), SET)
         q = np.array([3.0, 2.0, 0.8]) if kind == "ring" else np.array([3.0, 2.0])
         idx, d, n, g_s = barrier_rows(model, q, obs, 10.0)
         assert len(idx) == len(obs) and np.all(np.diff(d) >= 0)
@@ -147,7 +147,7 @@ def test_barrier_rows_are_clearances_and_their_gradients():
 
 def test_dwa_samples_stay_in_the_dynamic_window():
     sc = easy_scene()
-    ctrl = DynamicWindow(sc, SET, make_model(sc, SET))
+    ctrl = DynamicWindow(sc, SET, robot_for(sc, SET))
     for v0 in ([0.0, 0.0], [0.7, 0.2], [-0.3, 0.75]):
         v0 = np.array(v0)
         V = ctrl.candidates(v0)
@@ -196,6 +196,6 @@ def test_an_obstacle_inside_a_window_changes_the_run(runs, bottleneck):
 
 
 def test_deterministic(runs, bottleneck):
-    ep = run_dwa(bottleneck, SET, make_model(bottleneck, SET))
+    ep = run_dwa(bottleneck, SET, robot_for(bottleneck, SET))
     np.testing.assert_array_equal(ep.q, runs["dwa"].q)
     assert math.isfinite(ep.extras["no_admissible"])

@@ -7,7 +7,7 @@ import pytest
 
 from ocp_snam.settings import Settings
 from ocp_snam.plotting import active_alphas, event_bands, known_rows, plot_online_correction
-from ocp_snam.sim.simulate import make_model
+from ocp_snam.robots import robot_for
 from tests.problems import open_scene
 
 
@@ -33,7 +33,7 @@ def pair():
 
     scene = open_scene([(2.6, 2.15, 0.45), (3.9, 1.55, 0.35)], start=(0.8, 2.0), goal=(5.2, 2.0), radius=0.35)
     settings = Settings()
-    model = make_model(scene, settings)
+    model = robot_for(scene, settings)
     return scene, settings, model, navigate(scene, settings=settings, adapt=True), navigate(scene, settings=settings, adapt=False)
 
 

@@ -5,7 +5,8 @@ import pytest
 
 from ocp_snam.settings import build
 from ocp_snam.sim.policy import Context, Weights
-from ocp_snam.sim.simulate import make_model, simulate
+from ocp_snam.robots import robot_for
+from ocp_snam.sim.simulate import simulate
 from ocp_snam.physics.xp import NumpyOps
 from tests.problems import open_scene
 
@@ -40,7 +41,7 @@ class NoBarrier:
 
 def test_penetration_is_detected_on_the_boundary_samples():
     scene = open_scene([(3.0, 2.3, 0.3)])   # off-centre: the centre's path misses it, the boundary does not
-    model = make_model(scene, build())
+    model = robot_for(scene, build())
     ep = simulate(scene, policy=NoBarrier(), model=model)
     assert ep.status == "collision"
     d_last = model.clearances(NumpyOps(), ep.q[-1], scene.obstacles)
@@ -76,7 +77,7 @@ def test_leapfrog_integrator_reaches_the_goal():
 def test_obstacle_clearances_are_the_per_obstacle_minimum_over_samples():
     """d_i(q) = min_j d_ji: for a ring at rest the closest sample to a far obstacle is about r_robot closer."""
     scene = open_scene([(3.0, 2.0, 0.3), (1.0, 3.5, 0.2)])
-    model = make_model(scene, build())
+    model = robot_for(scene, build())
     q = np.array([1.5, 2.0, 1.0])
     d = model.obstacle_clearances(q, scene.obstacles)
     full = model.clearances(NumpyOps(), q, scene.obstacles)

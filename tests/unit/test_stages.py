@@ -74,7 +74,7 @@ def test_tiling_of_a_small_workspace_is_one_tile_and_bad_sizes_raise():
 def test_stage_signal_switches_half_way_through_the_overlap_before_the_old_border():
     """Deepest-tile rule: moving right along y = 1 in the bottom row, tile 0 (x <= 2.6) hands over to tile 1
     (x >= 1.82) where both depths are equal, x = (1.82 + 2.6) / 2 = 2.21, before the border at 2.6."""
-    sm = StageManager(WS, (7.0, 1.0), 0.24, 0.4)
+    sm = StageManager(WS, (7.0, 1.0), 0.24, 0.4, StageSettings())
     xs = np.linspace(0.5, 3.0, 2501)                          # steps of 1 mm
     idx = np.array([sm.stage_of((x, 1.0)) for x in xs])
     switch = xs[np.argmax(idx != 0)]
@@ -93,7 +93,7 @@ def test_stage_signal_switches_half_way_through_the_overlap_before_the_old_borde
 
 # ---------------------------------------------------------------------------------------------- exits
 def test_free_workspace_gives_a_straight_path_and_the_goal_as_exit_in_its_stage():
-    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4)
+    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4, StageSettings())
     c = np.array([1.0, 4.05])
     sig = sm.update(c, np.zeros((0, 4)), 0)
     assert sig.replanned and sm.replans == 1
@@ -117,7 +117,7 @@ def test_free_workspace_gives_a_straight_path_and_the_goal_as_exit_in_its_stage(
 
 
 def test_one_gap_wall_routes_through_the_gap_and_width_is_its_inflated_half_clearance():
-    sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4)
+    sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4, StageSettings())
     xs, ys = sm.grid.centers()
     x_wall, y_gap, g = xs[40], ys[50], 0.6              # the gap's centre on a cell centre (4.05, 5.05)
     obs = disc_wall(x_wall, [(y_gap, g)], R=0.25, spacing=0.3, lo=WS.ymin, hi=WS.ymax)
@@ -135,7 +135,7 @@ def test_one_gap_wall_routes_through_the_gap_and_width_is_its_inflated_half_clea
     assert inflated_clearance(mids, obs, S.r_inflate).min() >= sm.width - S.h * HALF_DIAG - 1e-12
 
     # an off-grid gap: the width is that value to within the grid resolution h
-    sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4)
+    sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4, StageSettings())
     obs = disc_wall(4.0, [(5.0, g)], R=0.25, spacing=0.3, lo=WS.ymin, hi=WS.ymax)
     sm.update((1.0, 4.0), obs, 1)
     assert abs(sm.width - expected) <= S.h
@@ -147,7 +147,7 @@ def test_two_gaps_the_path_takes_the_one_wider_than_the_rest_diameter():
     r_rest = 0.4
     narrow, wide = 0.7, 1.2                      # < 2 r_rest on the straight line, > 2 (r_rest + r_inflate) off it
     obs = disc_wall(4.0, [(4.0, narrow), (6.5, wide)], R=0.25, spacing=0.3, lo=WS.ymin, hi=WS.ymax)
-    sm = StageManager(WS, (7.0, 4.0), 0.24, r_rest)
+    sm = StageManager(WS, (7.0, 4.0), 0.24, r_rest, StageSettings())
     sm.update((1.0, 4.0), obs, 1)
     assert sm.width == r_rest                    # the wide gap passes the capped threshold
     cross = crossing_y(sm.path, 4.0)
@@ -155,14 +155,14 @@ def test_two_gaps_the_path_takes_the_one_wider_than_the_rest_diameter():
     assert inflated_clearance(sm.path[1:-1], obs, S.r_inflate).min() >= r_rest - 1e-12
     # without the wide gap the narrow one is taken, at its own (smaller) width
     obs1 = disc_wall(4.0, [(4.0, narrow)], R=0.25, spacing=0.3, lo=WS.ymin, hi=WS.ymax)
-    sm1 = StageManager(WS, (7.0, 4.0), 0.24, r_rest)
+    sm1 = StageManager(WS, (7.0, 4.0), 0.24, r_rest, StageSettings())
     sm1.update((1.0, 4.0), obs1, 1)
     assert abs(crossing_y(sm1.path, 4.0)[0] - 4.0) < narrow / 2
     assert abs(sm1.width - (narrow / 2 - S.r_inflate)) <= S.h and sm1.width < r_rest
 
 
 def test_replans_when_a_new_obstacle_cuts_the_path_and_not_for_a_far_one():
-    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4)
+    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4, StageSettings())
     c = np.array([1.0, 4.05])
     sm.update(c, np.zeros((0, 4)), 0)
     old = sm.path.copy()

@@ -1,0 +1,239 @@
+"""The subcommands ``ocp_snam`` contributes to the CLI (entry point ``core`` of the group ``ocp_snam.commands``):
+``demo``, ``scenes generate``, ``navigate``, ``ocp solve`` and ``evaluate`` (docs/cli.md).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ocp_snam.cli import add_parallel_args, add_settings_args, positive, settings_of, table
+from ocp_snam.errors import InputError
+
+
+def load_scene(path):
+    """A scene file whose robot is registered and admissible (InputError otherwise)."""
+    from ocp_snam.robots import check_robot
+    from ocp_snam.scene import Scene
+
+    scene = Scene.load(path)
+    check_robot(scene.robot_kind, scene.robot_radius)
+    return scene
+
+
+def _check_split(split: str) -> None:
+    from ocp_snam.worlds.procedural import SPLITS
+
+    if split not in SPLITS:
+        raise InputError("--split", f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+
+
+def run_episode(scene, method: str, settings, out: Path | None = None, title: str | None = None,
+                adapt: bool | None = None) -> dict:
+    """Simulate ``scene`` with ``method`` and return its metrics; with ``out``, write the episode files there:
+    ``metrics.json``, ``trajectory.npz`` (states, energies, parameter history; for ``grl-snam`` also the
+    observables, correction events, stage signal and exits) and ``rollout.png``. ``adapt`` (``grl-snam``
+    only) overrides ``online.adapt``."""
+    from ocp_snam.evaluation.methods import available, method_metrics, runner
+    from ocp_snam.io import atomic_path, write_json
+    from ocp_snam.plotting.rollout import plot_rollout
+    from ocp_snam.robots import robot_for
+    from ocp_snam.settings import replace
+
+    if method not in available():
+        raise InputError("--method", f"unknown method {method!r} (available: {', '.join(available())})")
+    if adapt is not None:   # an override of the settings, so every runner keeps the registry's one signature
+        settings = replace(settings, {"online.adapt": bool(adapt)})
+    model = robot_for(scene, settings)
+    episode = runner(method)(scene, settings, model)
+    metrics = method_metrics(method, episode, scene, settings)
+    if method == "grl-snam":
+        metrics["adapt"] = bool(settings.online.adapt)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "metrics.json", metrics)
+        with atomic_path(out / "trajectory.npz") as tmp:
+            with open(tmp, "wb") as fh:
+                extra = {k: v for k, v in episode.extras.items() if isinstance(v, np.ndarray)}
+                np.savez_compressed(fh, **episode.arrays(), **extra)
+        plot_rollout(scene, episode, model, out / "rollout.png",
+                     title=title or f"{method}: {episode.status}, SPL {metrics['spl']:.2f}")
+    return metrics
+
+
+def cmd_navigate(args) -> int:
+    from ocp_snam.evaluation.methods import available
+
+    if str(args.scene).lower().endswith(".png"):
+        raise InputError("scene", "dungeon maps are not supported yet; give a scene JSON file")
+    scene = load_scene(args.scene)
+    settings = settings_of(args)
+    if args.method not in available():
+        raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(available())})")
+    if args.no_adapt and args.method != "grl-snam":
+        raise InputError("--no-adapt", "applies to --method grl-snam only")
+    m = run_episode(scene, args.method, settings, Path(args.out), adapt=False if args.no_adapt else None)
+    print(table([m], ["status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
+    return 0
+
+
+def cmd_scenes_generate(args) -> int:
+    from ocp_snam.worlds.procedural import generate_scenes
+
+    _check_split(args.split)   # before anything is written
+    positive(args.n, "--n", integer=True, minimum=1)
+    positive(args.pairs, "--pairs", integer=True, minimum=1)
+    settings = settings_of(args)
+    out = Path(args.out)
+    scenes = generate_scenes(args.split, args.n * args.pairs, args.seed, pairs_per_env=args.pairs, settings=settings)
+    out.mkdir(parents=True, exist_ok=True)
+    for sc in scenes:
+        sc.save(out / f"{args.split}_env{sc.meta['env_index']:04d}_pair{sc.meta['pair_index']:02d}.json")
+    rigid = sum(not sc.meta["rigid_feasible"] for sc in scenes)
+    print(f"wrote {len(scenes)} scenes to {out} ({rigid} rigid-infeasible)")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """Squeeze scene plus a few generated test-id scenes with the online GRL-SNAM loop (fixed initial weights,
+    online adaptation); writes under --out."""
+    from tqdm import tqdm
+
+    from ocp_snam.scene import squeeze_scene
+    from ocp_snam.worlds.procedural import generate_scenes
+
+    settings = settings_of(args)
+    out = Path(args.out)
+    rows = []
+    m = run_episode(squeeze_scene(), "grl-snam", settings, out / "squeeze", title="grl-snam: squeeze through a 0.6 m gap")
+    rows.append({"scene": "squeeze", **m})
+    scenes = generate_scenes("test-id", args.n, args.seed, settings=settings)
+    for sc in tqdm(scenes, desc="demo episodes", leave=False):
+        name = f"test-id_env{sc.meta['env_index']:04d}"
+        sc.save(out / name / "scene.json")
+        m = run_episode(sc, "grl-snam", settings, out / name)
+        rows.append({"scene": name, **m})
+    print(table(rows, ["scene", "status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
+    print(f"outputs in {out}/<scene>/ (metrics.json, trajectory.npz, rollout.png)")
+    return 0
+
+
+def cmd_ocp_solve(args) -> int:
+    """Solve a scene's start-to-goal OCP; write ``solution.npz``, ``diagnostics.json`` and ``solution.png``
+    into ``--out`` (only ``diagnostics.json`` and the figure when IPOPT fails: exit 1)."""
+    from ocp_snam.io import write_json
+    from ocp_snam.ocp.scene_ocp import InfeasibleSceneError, solve_scene
+    from ocp_snam.ocp.solver import RELAXATIONS
+    from ocp_snam.plotting.ocp_solution import plot_ocp_solution
+
+    scene = load_scene(args.scene)
+    if args.relax not in RELAXATIONS:
+        raise InputError("--relax", f"unknown relaxation {args.relax!r} (available: {', '.join(RELAXATIONS)})")
+    if args.mu is not None and args.relax == "hard":
+        raise InputError("--mu", "applies to --relax log|ipc only")
+    positive(args.mu, "--mu")
+    settings = settings_of(args, {"ocp.mu": args.mu})
+    N = positive(args.nodes, "--nodes", integer=True, minimum=2)
+    T = positive(args.horizon, "--horizon")
+    try:
+        result = solve_scene(scene, args.relax, N=N, T=T, settings=settings)
+    except InfeasibleSceneError as exc:
+        raise InputError("scene", str(exc)) from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    diag = dict(scene=str(args.scene), **result.diagnostics)
+    plot_ocp_solution(scene, result, out / "solution.png")
+    if result.success:
+        result.solution.save(out / "solution.npz")
+    elif (out / "solution.npz").exists():     # a previous run's solution would pass for this one's
+        (out / "solution.npz").unlink()
+    write_json(out / "diagnostics.json", diag)
+    cols = ["relax", "status", "iterations", "cost", "kkt", "complementarity", "min_segment_clearance", "N", "substeps"]
+    if "dist_hard" in diag:
+        cols.append("dist_hard")
+    print(table([{k: f"{diag[k]:.3g}" if isinstance(diag.get(k), float) else diag.get(k) for k in cols}], cols))
+    if not result.success:
+        hs = diag.get("hard", {}).get("status")
+        print(f"error: IPOPT failed ({diag['status']}" + (f"; hard reference: {hs}" if hs else "") + f"); wrote {out}",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    """Methods x split x environments x pairs: episodes.csv, summary.csv/.md, dashboard.png, paths.png."""
+    from ocp_snam.evaluation.harness import evaluate
+    from ocp_snam.evaluation.methods import available
+
+    _check_split(args.split)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in available()]
+    if not methods or bad:
+        raise InputError("--methods", f"unknown {bad or 'empty list'} (available: {', '.join(available())})")
+    for name, v in (("--n", args.n), ("--pairs", args.pairs), ("--workers", args.workers)):
+        positive(v, name, integer=True, minimum=1)
+    if args.d_thr is not None and not (math.isfinite(args.d_thr) and args.d_thr >= 0):
+        raise InputError("--d-thr", f"must be a finite number >= 0, got {args.d_thr}")
+    settings = settings_of(args, {"evaluation.d_thr": args.d_thr, "evaluation.pairs": args.pairs})
+    rows = evaluate(args.split, args.n, methods, args.out, seed=args.seed, workers=args.workers,
+                    executor=args.executor, settings=settings)
+    print(Path(args.out, "summary.md").read_text())
+    print(f"wrote {len(rows)} episodes to {args.out}")
+    return 0
+
+
+def register(sub) -> None:
+    """Add this package's subcommands to the ``ocp-snam`` parser's ``sub`` (argparse subparsers)."""
+    p = sub.add_parser("demo", help="the main job, small and complete, on the embedded defaults")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--n", type=int, default=3, help="generated scenes to run besides the squeeze scene")
+    p.add_argument("--seed", type=int, default=0)
+    add_settings_args(p)
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("scenes", help="scene files")
+    ssub = p.add_subparsers(dest="scenes_command", required=True)
+    g = ssub.add_parser("generate", help="procedural ring workspaces")
+    g.add_argument("--split", required=True, help="train | test-id | test-ood")
+    g.add_argument("--n", type=int, required=True, help="number of environments")
+    g.add_argument("--pairs", type=int, default=1, help="start-goal pairs per environment")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--out", required=True)
+    add_settings_args(g)
+    g.set_defaults(func=cmd_scenes_generate)
+
+    p = sub.add_parser("navigate", help="run one episode on a scene")
+    p.add_argument("scene", help="scene JSON file")
+    p.add_argument("--method", default="fixed", help="fixed, grl-snam or a baseline (astar-rigid, pf, cbf, ...)")
+    p.add_argument("--no-adapt", action="store_true", help="grl-snam: keep the initial weights (no online adaptation)")
+    p.add_argument("--out", required=True)
+    add_settings_args(p)
+    p.set_defaults(func=cmd_navigate)
+
+    p = sub.add_parser("ocp", help="optimal-control problems")
+    osub = p.add_subparsers(dest="ocp_command", required=True)
+    o = osub.add_parser("solve", help="solve a scene's start-to-goal OCP (hard or relaxed) and certify it")
+    o.add_argument("scene", help="scene JSON file")
+    o.add_argument("--relax", default="hard", metavar="{hard,log,ipc}",
+                   help="hard constraints, or the log / IPC barrier relaxation (default: hard)")
+    o.add_argument("--mu", type=float, default=None, help="barrier weight of a relaxation (default: ocp.mu)")
+    o.add_argument("--nodes", type=int, default=None, help="intervals N (default: from the guess path length)")
+    o.add_argument("--horizon", type=float, default=None, help="horizon T in s (default: path length / ocp.speed)")
+    o.add_argument("--out", required=True)
+    add_settings_args(o)
+    o.set_defaults(func=cmd_ocp_solve)
+
+    p = sub.add_parser("evaluate", help="methods x split x environments x start-goal pairs")
+    p.add_argument("--split", required=True, help="train, test-id or test-ood")
+    p.add_argument("--n", type=int, required=True, help="environments")
+    p.add_argument("--pairs", type=int, default=None, help="start-goal pairs per environment (evaluation.pairs)")
+    p.add_argument("--methods", required=True, help="comma-separated, e.g. grl-snam,astar-rigid,cbf")
+    p.add_argument("--seed", type=int, default=0)
+    add_parallel_args(p)
+    p.add_argument("--d-thr", type=float, default=None, help="grazing threshold on clr_min, m (evaluation.d_thr)")
+    p.add_argument("--out", required=True)
+    add_settings_args(p)
+    p.set_defaults(func=cmd_evaluate)
