@@ -112,14 +112,16 @@ def per_step_us(solver, seq, repeat: int) -> np.ndarray:
 
 def main(argv=None) -> None:
     from ocp_snam.baselines.cbf import CbfQP
-    from ocp_snam.baselines.local_control import LocalControlSettings
+    from ocp_snam.settings import Settings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=400, help="QPs per solver timing pass (from the recorded sequence)")
     ap.add_argument("--repeat", type=int, default=3, help="timing passes")
     args = ap.parse_args(argv)
 
-    P = LocalControlSettings()
+    S = Settings()
+    P = S.local
+    v_max = S.online.v_max                    # the controllers' speed limit
     seq_all = record_sequence()
     seq = seq_all[: args.steps]
     rows = np.array([len(N) for _, N, _ in seq])
@@ -127,8 +129,8 @@ def main(argv=None) -> None:
           f"(rows per QP: median {np.median(rows):.0f}, max {rows.max()}; m_max = {P.m_max})")
 
     eps = 1e-6
-    osq, cvx, slq = CbfQP(P.m_max, P.v_max, eps=eps), CvxpyQP(P.m_max, P.v_max, eps), SlsqpQP(P.v_max)
-    pub = CbfQP(P.m_max, P.v_max, eps=eps, direct=False)
+    osq, cvx, slq = CbfQP(P.m_max, v_max, eps=eps), CvxpyQP(P.m_max, v_max, eps), SlsqpQP(v_max)
+    pub = CbfQP(P.m_max, v_max, eps=eps, direct=False)
     assert osq.direct and not pub.direct
     d_pub = 0.0
     # 1. the same answers
@@ -152,10 +154,10 @@ def main(argv=None) -> None:
 
     # 2. timing, fresh solvers (so the warm start is the sequence's own)
     t = {}
-    for name, make in (("osqp", lambda: CbfQP(P.m_max, P.v_max, eps=eps)),
-                       ("osqp-public", lambda: CbfQP(P.m_max, P.v_max, eps=eps, direct=False)),
-                       ("cvxpy", lambda: CvxpyQP(P.m_max, P.v_max, eps)),
-                       ("slsqp", lambda: SlsqpQP(P.v_max))):
+    for name, make in (("osqp", lambda: CbfQP(P.m_max, v_max, eps=eps)),
+                       ("osqp-public", lambda: CbfQP(P.m_max, v_max, eps=eps, direct=False)),
+                       ("cvxpy", lambda: CvxpyQP(P.m_max, v_max, eps)),
+                       ("slsqp", lambda: SlsqpQP(v_max))):
         s = make()
         per_step_us(s, seq[:20], 1)   # warm-up (imports, first canonicalisation)
         t[name] = per_step_us(s, seq, args.repeat)

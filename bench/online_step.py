@@ -26,7 +26,8 @@ from ocp_snam.sim.policy import FixedWeights
 from ocp_snam.scene import Scene
 from ocp_snam.worlds.procedural import generate_scenes
 from ocp_snam.nav.sensing import WindowSensor
-from ocp_snam.sim.simulate import initial_state, robot_for, simulate, terminal_status
+from ocp_snam.robots import robot_for
+from ocp_snam.sim.simulate import initial_state, simulate, terminal_status
 
 
 def bench_scene(seed: int, n_obs: int = 20) -> Scene:

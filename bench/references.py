@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 
 from references.solve import ReferenceConfig  # noqa: E402
 
-CFG = ReferenceConfig(N=60, C=10, per_scene=4, relax="ipc")
+CFG = ReferenceConfig.of()       # the defaults: N = 60, C = 10, 4 problems per scene, the IPC relaxation
 
 
 def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
@@ -36,16 +36,16 @@ def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
     then the identification. Returns ``{ok, status_hard, status_relax, seconds}``."""
     import casadi as ca
 
+    from ocp_snam.ocp.stage_ocp import feature_columns
+    from ocp_snam.robots.ring import area_ratio
     from references.identify import fit_nnls
-    from ocp_snam.settings import RingSettings
-    from ocp_snam.ocp.stage_ocp import _area_ratio, feature_columns, stage_mass
 
     t0 = time.perf_counter()
     N, h, C = cfg.N, cfg.T / cfg.N, len(prob.obstacles)
     r, box, obs = prob.r_robot, prob.box, prob.obstacles
-    g = RingSettings()                    # the same ring as the pipeline's OCP: masses, k_bulk, s_min, area
-    M = stage_mass("ring", g)
-    A_ref = np.pi * r ** 2 * _area_ratio(g.n_ctrl, g.K)
+    g = prob.robot.ring                   # the same ring as the pipeline's OCP: masses, k_bulk, s_min, area
+    M = prob.robot.mass
+    A_ref = np.pi * r ** 2 * area_ratio(g.n_ctrl, g.K)
     straight = np.linspace(np.r_[prob.start[:2], 1.0], np.r_[prob.target, 1.0], N + 1)
     straight[0, 2] = prob.start[2]
 
@@ -92,7 +92,7 @@ def naive_solve(prob, cfg: ReferenceConfig = CFG) -> dict:
     ok = status["hard"] == "Solve_Succeeded" and status["ipc"] == "Solve_Succeeded"
     if sol_r is not None:
         x, u = sol_r
-        A = feature_columns("ring", C, x[1:-1], prob.params, "ipc", cfg.dhat, cfg.lam)
+        A = feature_columns(prob.robot, C, x[1:-1], prob.params, "ipc", cfg.dhat, cfg.lam)
         fit_nnls(A, (u[:-1] * M - u[1:] * M) / h, [str(j) for j in range(A.shape[2])])
     return dict(ok=ok, status_hard=status["hard"], status_relax=status["ipc"], seconds=time.perf_counter() - t0)
 
@@ -131,7 +131,7 @@ def main() -> None:
     probs = []
     for i, f in enumerate(files):
         got, _ = sample_scene(Scene.load(f), f.name, i, CFG.per_scene, CFG.seed, CFG.N, CFG.T, CFG.C,
-                              stage_length=CFG.stage_length, box_margin=CFG.box_margin)
+                              settings=CFG.settings)
         probs += got
     sub = probs[: a.naive]
     t0 = time.perf_counter()

@@ -1,6 +1,6 @@
 """Benchmark: one ring step (K = 240 samples, C = 20 obstacles): energy, gradient and the symplectic-Euler update.
 
-The fast path (``RingModel.value_grad``: obstacle culling, complex (K, m) arrays) is timed beside a
+The fast path (``Ring.value_grad``: obstacle culling, complex (K, m) arrays) is timed beside a
 straightforward (K, C, 2)-broadcasting transcription of the same step, in the same process, on the same
 states: 200 collision-free ring states in a seeded 8 m x 8 m scene with 20 obstacles, half of them with an
 obstacle inside the barrier range. Prints the median microseconds per step for each and their ratio, after
@@ -19,14 +19,15 @@ import numpy as np
 
 from ocp_snam.physics.barriers import ipc_barrier, ipc_barrier_slope
 from ocp_snam.settings import Settings
-from ocp_snam.physics.dynamics import PortParams, symplectic_euler
-from ocp_snam.physics.energy import PreparedObstacles, RingModel
+from ocp_snam.physics.dynamics import symplectic_euler
+from ocp_snam.physics.energy import PreparedObstacles
+from ocp_snam.robots.ring import Ring
 from ocp_snam.physics.xp import NumpyOps
 
 NP = NumpyOps()
 
 
-def naive_value_grad(model: RingModel, q, obs, beta, lam, alpha, goal, goal_saturation):
+def naive_value_grad(model: Ring, q, obs, beta, lam, alpha, goal, goal_saturation):
     """The same R and grad R, written the obvious way on (K, C, 2) arrays over every obstacle."""
     geo, bs, g = model.geom, model.barrier, model.ring
     c, s = q[:2], q[2]
@@ -85,14 +86,14 @@ def main() -> None:
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     st = Settings()
-    model = RingModel.make(0.4, st.ring, st.barrier)
+    model = Ring(0.4, st)
     obs = np.c_[rng.uniform(0, 8, (20, 2)), rng.uniform(0.2, 0.6, 20), np.ones(20)]
     prep = PreparedObstacles.of(obs)
     states = make_states(model, obs, args.states, rng)
     w = st.weights
     kw = dict(beta=w.beta, lam=w.lam, alpha=np.full(20, w.alpha), goal=np.array([7.0, 7.0]), goal_saturation=w.goal_saturation)
     m_inv = 1.0 / model.mass
-    port = PortParams.frame(3, w.mu, (0.0, 0.0), st.ring.gamma_s)
+    port = model.port(w.mu, (0.0, 0.0))
     p = np.array([0.3, -0.2, 0.05])
 
     def fast(q):

@@ -1,6 +1,6 @@
 """Independent tasks in parallel processes: in this process (one worker), a ``spawn`` process pool, or Ray.
 
-IPOPT must never be called from two threads of one process (DESIGN.md §4), so there are no thread pools here.
+IPOPT must never be called from two threads of one process (docs/architecture.md), so there are no thread pools here.
 Results come back to the calling process, which handles each one as it arrives (writes a shard, a row, a
 progress bar), in completion order; callers that need determinism key their results, never rely on order.
 """

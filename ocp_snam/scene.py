@@ -1,6 +1,6 @@
 """Scenes: a rectangular workspace with circular obstacles, a start, a goal and a robot.
 
-The JSON layout (DESIGN.md §3)::
+The JSON layout (docs/cli.md)::
 
     {"workspace": {"xmin", "xmax", "ymin", "ymax"},
      "obstacles": [{"x", "y", "r", "w"}, ...],

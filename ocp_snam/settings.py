@@ -64,8 +64,6 @@ class RingSettings:
     K: int = setting(240, "boundary samples", symbol="K", lo=4)
     M_o: float = setting(1.5, "frame (centre) mass", unit="kg", symbol="M_o", lo=0.0, lo_open=True)
     M_s: float = setting(1.0, "scale mass", unit="kg", symbol="M_s", lo=0.0, lo_open=True)
-    gamma_o: float = setting(4.0, "nominal frame damping: the initial mu (weights.mu)", unit="kg/s", symbol="gamma_o",
-                             lo=0.0)
     gamma_s: float = setting(2.0, "intrinsic scale damping of the material, not adapted", unit="kg/s",
                              symbol="gamma_s", lo=0.0)
     k_bulk: float = setting(1.5, "area stiffness of the bulk energy", unit="J/m^4", symbol="k_bulk", lo=0.0)
@@ -99,7 +97,8 @@ class WeightSettings:
     lam: float = setting(10.0, "bulk / deformation weight; also the shape weight of the stage OCP's running cost",
                          symbol="lambda", lo=0.0)
     alpha: float = setting(10.0, "barrier weight, the same for every obstacle", symbol="alpha_i", lo=0.0)
-    mu: float = setting(4.0, "frame damping (gamma_o)", unit="kg/s", symbol="mu", lo=0.0)
+    mu: float = setting(4.0, "frame damping, the ring's nominal gamma_o (tab:hyperparams); the online loop's initial "
+                              "mu", unit="kg/s", symbol="mu", lo=0.0)
     sensor_S: float = setting(0.0, "sensor-cost weight, S = sensor_S I (docs/conventions.md)", unit="J/m^2",
                               symbol="S", lo=0.0)
     goal_saturation: float = setting(1.5, "beyond this distance the goal energy grows linearly (Huber)", unit="m",
@@ -515,3 +514,22 @@ def overrides(obj: Any, default: Any = None, prefix: str = "") -> dict[str, Any]
         elif v != d:
             out[prefix + f.name] = list(v) if isinstance(v, tuple) else v
     return out
+
+
+def markdown() -> str:
+    """``docs/settings.md``: every leaf of the default tree with its default, unit, symbol, range and meaning."""
+    lines = ["# Settings", "",
+             "Every tunable number of `ocp_snam`, generated from `ocp_snam/settings.py` by `ocp_snam.settings.markdown()`",
+             "(a test keeps this file current). Override any of them in any command with `--set KEY=VALUE` or a",
+             "JSON/YAML `--config` file of the same nesting; a value outside its range is refused (exit 2).", ""]
+    branch_name = None
+    for row in describe():
+        head = row["key"].rsplit(".", 1)[0]
+        if head != branch_name:
+            branch_name = head
+            lines += ["", f"## `{head}`", "", "| key | default | unit | symbol | range | meaning |", "|---|---|---|---|---|---|"]
+        d = row["default"]
+        d = json.dumps(list(d) if isinstance(d, tuple) else d)
+        lines.append(f"| `{row['key']}` | `{d}` | {row['unit']} | {row['symbol']} | {row['range']} | "
+                     f"{row['doc'].replace('|', '/')} |")
+    return "\n".join(lines) + "\n"

@@ -25,13 +25,14 @@ def _run(job):
     from ocp_snam.settings import build
     from ocp_snam.evaluation.metrics import episode_metrics, reference_lengths
     from ocp_snam.nav.online import navigate
+    from ocp_snam.robots import robot_for
     from ocp_snam.worlds.procedural import generate_scenes
 
     settings = build(overrides=list(overrides))
-    scene = generate_scenes(split, n, seed)[index]
+    scene = generate_scenes(split, n, seed, settings=settings)[index]
     ep = navigate(scene, settings=settings, adapt=adapt)
-    L_ref, L_rigid = reference_lengths(scene, settings.ring.s_min)
-    m = episode_metrics(ep, scene, L_ref, L_rigid, settings.sim.d_safe, settings.sim.window_half)
+    robot = robot_for(scene, settings)
+    m = episode_metrics(ep, scene, robot, *reference_lengths(scene, robot))
     m.update(scene=index, adapt=adapt, events=float(np.mean(ep.extras["events"])))
     return m
 

@@ -61,12 +61,12 @@ def main(argv=None) -> int:
     from ocp_snam.io import write_json
     from ocp_snam.evaluation.methods import method_metrics
     from ocp_snam.evaluation.metrics import barrier_violations
-    from ocp_snam.plotting import plot_online_correction
+    from ocp_snam.plotting.online_correction import plot_online_correction
     from ocp_snam.worlds.procedural import generate_scenes
     from ocp_snam.robots import robot_for
 
     settings = build(overrides=list(args.set))
-    scenes = generate_scenes(args.split, args.n, args.seed)
+    scenes = generate_scenes(args.split, args.n, args.seed, settings=settings)
     d_safe = settings.sim.d_safe
     rows, pairs = [], {}
     indices = range(args.n) if args.scene_index is None else [args.scene_index]

@@ -14,7 +14,7 @@ For each :class:`~references.problems.StageProblem`:
      ``grad |c - c_target|^2`` (beta), ``grad shape`` (lambda; ring), ``grad phi(d_i)`` (alpha_i, the C obstacles)
      and the frame velocity (mu), by NNLS; the Gram matrix's smallest eigenvalue, its condition number and the
      residual, whose frame part, negated, is the port reference ``u_f``. The OCP's Euler-Lagrange flow is
-     ``M qddot = +grad V`` (DESIGN.md §2): its optimal paths bend *towards* the obstacles they pass, which no
+     ``M qddot = +grad V`` (docs/conventions.md): its optimal paths bend *towards* the obstacles they pass, which no
      nonnegative repulsion reproduces, so that share lands in the residual, i.e. in the port;
    * the PMP certificate: ``(p_{k+1} - p_k) / h = grad V`` with the OCP's own potential ``V = shape + mu sum_j
      alpha_j phi(c_j)``. NNLS on these columns must give back weights 1 (shape) and ``mu alpha_j`` (every

@@ -9,7 +9,7 @@ Per step the filter solves, for the commanded frame velocity ``v`` (2,) in m/s::
 The last four rows are the regular octagon whose vertices lie on the circle ``|v| = v_max``: the QP stays
 linear and its answer never exceeds the speed limit, so the caller applies it without a clip (clipping could
 break a barrier row with a positive bound). The barrier rows come from ``h_i = d_i - d_safe`` and ``dh_i/dt + gamma h_i >= 0`` with
-``dh_i/dt = n_i^T v + g_s,i s_dot`` (:func:`ocp_snam.baselines.local_control.barrier_rows`), i.e.
+``dh_i/dt = n_i^T v + g_s,i s_dot`` (:meth:`ocp_snam.robots.base.Robot.clearance_rows`), i.e.
 ``lb_i = -gamma h_i - g_s,i s_dot``. The problem has a fixed size: ``m_max`` barrier rows always exist; unused
 rows are padded with the unit row ``(1, 0)`` and bounds ``(-inf, +inf)`` so that the sparsity pattern (and
 OSQP's symbolic factorisation) never changes and each step is one ``update(q, l, Ax)`` plus a warm-started

@@ -17,7 +17,7 @@ Planners (all on the true map, grid cell ``h`` in m, 8-connected moves without c
   (:func:`penalised_shortcut`): the path keeps preferring wide passages and keeps clearance ``>= r_min``.
   Dijkstra's ties between equally short octile paths are broken towards low clearance (relative 1e-7), so the
   string pulling starts from the taut cell path. Walls count as obstacles here, but the ring's scale target sees
-  obstacles only (``RingModel.value_grad``): a squeeze between a wall and nothing would not shrink the ring; the
+  obstacles only (``Ring.value_grad``): a squeeze between a wall and nothing would not shrink the ring; the
   penalty keeps such paths rare (none in the generated scenes, whose gaps lie between circles).
 * **Grid A*** (:func:`plan_grid`): the point-robot occupancy grid (``clr >= rho + h sqrt(2)/2`` with ``rho = 0``
   for a ring scene, the agent radius for a point scene), raw octile cell path (no string pulling), as the dungeon
@@ -25,7 +25,7 @@ Planners (all on the true map, grid cell ``h`` in m, 8-connected moves without c
 
 Tracker (:class:`PathTracker`): a weight policy with ``beta = 0`` and ``alpha = 0`` (no goal or barrier force),
 ``lam`` from the settings (the ring's scale follows its own bulk dynamics: ``E_obj``'s scale target
-``s_target(d_min)`` is computed from the clearance on the true map in :meth:`RingModel.value_grad`, so the ring
+``s_target(d_min)`` is computed from the clearance on the true map in :meth:`ocp_snam.robots.ring.Ring.value_grad`, so the ring
 shrinks as it enters a narrow passage) and the frame damping ``mu``; the frame port ``u_f`` does the tracking,
 by pure pursuit (see :class:`PathTracker`).
 

@@ -119,8 +119,8 @@ def evaluate(split: str, n_envs: int, methods, out, seed: int = 0, workers: int 
     if figures:
         from ocp_snam.plotting.evaluation import plot_dashboard, plot_paths
 
-        plot_dashboard(table, methods, out / "dashboard.png", title=f"{split}: {n_envs} environments x {pairs} pairs",
-                       d_thr=d_thr)
+        plot_dashboard(table, methods, out / "dashboard.png", d_thr,
+                       title=f"{split}: {n_envs} environments x {pairs} pairs")
         show = next((sc for sc in scenes if not sc.meta.get("rigid_feasible", True)), scenes[0])
         runs, models = showcase(show, methods, settings)
         plot_paths(show, runs, out / "paths.png", models)

@@ -1,4 +1,4 @@
-"""The navigation methods users name (DESIGN.md §3), each a runner ``(scene, settings, model) -> Episode``.
+"""The navigation methods users name (docs/cli.md), each a runner ``(scene, settings, model) -> Episode``.
 
 Runners live in the modules of their family and are imported on first use, so that naming a method costs
 nothing until it runs. Every runner drives the same robot model (``simulate.robot_for``) through the same

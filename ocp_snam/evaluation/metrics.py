@@ -1,4 +1,4 @@
-"""Episode metrics (DESIGN.md §2, subsec:metrics_protocol).
+"""Episode metrics (docs/conventions.md, subsec:metrics_protocol).
 
 * ``spl = S L_ref / max(L, L_ref)``; ``detour = L / L_ref`` on successes (NaN otherwise).
 * ``L_ref``: shortest path on the true map for the ring at its minimum admissible scale (a disc of radius
@@ -23,10 +23,10 @@ from ocp_snam.scene import Scene, Workspace
 path_length = polyline_length   # the polyline length (m) of an (N, 2) path, under the metrics' name
 
 
-def smoothness(xy: np.ndarray, min_step: float = 1e-6) -> float:
-    """Mean absolute heading change per step (rad) over steps longer than ``min_step`` (m)."""
+def smoothness(xy: np.ndarray, min_move: float = 1e-6) -> float:
+    """Mean absolute heading change per step (rad) over steps longer than ``min_move`` (m)."""
     d = np.diff(np.asarray(xy, float), axis=0)
-    d = d[np.linalg.norm(d, axis=1) > min_step]
+    d = d[np.linalg.norm(d, axis=1) > min_move]
     if len(d) < 2:
         return 0.0
     h = np.arctan2(d[:, 1], d[:, 0])

@@ -201,7 +201,7 @@ def cell_path(scene: Scene, radius: float, h: float, mode: str = "conservative",
     return PlannedPath(xy, polyline_length(xy), gp.length * h)
 
 
-def shortest_path(scene: Scene, radius: float, h: float = 0.05, mode: str = "conservative",
+def shortest_path(scene: Scene, radius: float, h: float, mode: str = "conservative",
                   field: tuple | None = None) -> PlannedPath | None:
     """Shortest path (m) for a disc of ``radius`` (m) from ``scene.start`` to ``scene.goal``.
 

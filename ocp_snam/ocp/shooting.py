@@ -9,7 +9,7 @@ The flow is that of ``H(q, p) = 1/2 p^T M^-1 p + U(q)`` with a diagonal mass, di
 eq. def:reduced:hamiltonian:grl-snam, ``U = R`` (the repulsive energy). For the PMP Hamiltonian of the OCP
 ``min int 1/2 u^T M u + V(q) dt, qdot = u`` (cor. mechanical_reduced_hamiltonian), ``H_PMP = 1/2 p^T M^-1 p - V``,
 so pass the *inverted* potential ``U = -V`` (``grad_U = lambda q: -grad_V(q)``): the Euler-Lagrange flow is
-``M qddot = +grad V`` (DESIGN.md §2) and the PMP costate is the momentum ``p = M u``.
+``M qddot = +grad V`` (docs/conventions.md) and the PMP costate is the momentum ``p = M u``.
 
 The shooting map (prop. lem:symplectic_flow_shooting) is ``S(p0) = q(T; q0, p0)``; the fixed-endpoint TPBVP
 (eq. tpbvp_fixed_endpoint) is ``S(p0) = qT``, solved by :func:`shoot`. Its Jacobian ``dS/dp0`` is the

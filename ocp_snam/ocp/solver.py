@@ -33,7 +33,7 @@ RELAXATIONS = ("hard", "log", "ipc")
 
 def ipopt_options(max_iter: int = 3000, tol: float = 1e-10, warm: bool = False, mu_init: float | None = None,
                   fast: bool = False) -> dict:
-    """IPOPT options of DESIGN.md §4 (MUMPS, quiet, timed); ``warm`` adds the primal-dual warm start settings.
+    """IPOPT options of docs/architecture.md (MUMPS, quiet, timed); ``warm`` adds the primal-dual warm start settings.
 
     ``fast`` (for batches of small stage problems) turns MUMPS' own scaling off and uses IPOPT's adaptive barrier
     update: on the ring's stage OCP (N = 60, C = 10) that cuts the hard solve from ~52 to ~27 ms, with the same

@@ -263,7 +263,7 @@ def stage_diagnostics(solver, sol, p, mass, reference=None, mu: float = 0.0, alp
     * ``kkt``: stationarity of the NLP Lagrangian, ``|grad f + J_g^T lam_g + lam_x|_inf``;
     * ``complementarity``: ``sum c nu`` (0 at a hard optimum; ``mu alpha T`` per obstacle for the log barrier);
     * ``max_condition``: ``max_k |p_k - M u_k|`` with the momentum ``p_k = lam_dyn[k]`` (the PMP costate is
-      ``-p``; DESIGN.md §2): the maximum condition of the Hamiltonian, discrete;
+      ``-p``; docs/conventions.md): the maximum condition of the Hamiltonian, discrete;
     * ``adjoint``: ``max |p_k - p_{k-1} - h grad V(x_k)|`` over nodes where no constraint point is active: the
       discrete adjoint equation on interior arcs, with ``grad_v`` (N-1, nx) the running potential's gradient at
       ``x_1..x_{N-1}`` (the ring's shape energy; default 0, free flight keeps the momentum);

@@ -12,7 +12,7 @@ from ocp_snam.plotting.style import draw_obstacles, draw_workspace, outline_step
 from ocp_snam.scene import Scene
 
 
-def plot_dashboard(rows: list[dict], methods, path: str | os.PathLike, title: str = "", d_thr: float = 0.05) -> None:
+def plot_dashboard(rows: list[dict], methods, path: str | os.PathLike, d_thr: float, title: str = "") -> None:
     """fig:exp1_comparison for one split: (1) success rate, (2) SPL distribution (0 = failure), (3) mean path
     length (successful episodes), (4) per-episode minimum clearance (m), (5) grazing rate
     P(clr_min <= d_thr), (6) mean compute time per episode (s). ``rows``: the episodes.csv rows."""

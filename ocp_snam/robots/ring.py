@@ -76,7 +76,7 @@ class RingGeometry:
     rho_near: float      # every direction has a sample within rho_min - rho_near of radius rho_min (see make)
 
     @classmethod
-    def make(cls, r_robot: float, n_ctrl: int = 20, K: int = 240) -> "RingGeometry":
+    def make(cls, r_robot: float, n_ctrl: int, K: int) -> "RingGeometry":
         """Build the geometry; ``r_robot`` > 0 (m), ``n_ctrl`` >= 4, ``K`` >= n_ctrl."""
         if not (0 < r_robot < float("inf")):
             raise ValueError(f"r_robot must be positive, got {r_robot}")

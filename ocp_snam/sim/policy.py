@@ -1,4 +1,4 @@
-"""The weight-policy interface: a callable from the sensed context to ``(eta, mu, u_f)`` (DESIGN.md §1).
+"""The weight-policy interface: a callable from the sensed context to ``(eta, mu, u_f)`` (docs/architecture.md).
 
 Fixed weights, the reference oracle and the learned navigator all plug into the same navigation loop
 through :class:`WeightPolicy`.

@@ -401,7 +401,7 @@ def generate_scenes(split: str, n: int, seed: int, pairs_per_env: int = 1,
 # -------------------------------------------------------------------------------------------------------- statistics
 
 
-def obstacle_density(scene: Scene, h: float = 0.05) -> float:
+def obstacle_density(scene: Scene, h: float) -> float:
     """Fraction of the workspace covered by obstacles (union of discs), from the cell centres of an ``h`` grid."""
     ws = scene.workspace
     xs = ws.xmin + h * (np.arange(math.ceil((ws.xmax - ws.xmin) / h)) + 0.5)
@@ -412,7 +412,7 @@ def obstacle_density(scene: Scene, h: float = 0.05) -> float:
     return float(inside.mean())
 
 
-def bottleneck_clearance(scene: Scene, h: float = 0.05) -> float:
+def bottleneck_clearance(scene: Scene, h: float) -> float:
     """Largest ``t`` (m) such that the cells with clearance >= ``t`` connect the start and goal cells.
 
     This is the grid's widest-path value: a disc of radius ``rho`` has a grid path iff the mask threshold

@@ -11,6 +11,7 @@ import pytest
 from ocp_snam.settings import build
 from ocp_snam.evaluation.metrics import episode_metrics, reference_lengths
 from ocp_snam.nav.online import navigate
+from ocp_snam.robots import robot_for
 from ocp_snam.worlds.procedural import generate_scenes
 
 
@@ -18,9 +19,10 @@ def _arms(overrides, n=20, seed=2026):
     settings = build(overrides=overrides)
     rows = []
     for sc in generate_scenes("test-ood", n, seed):
-        L_ref, L_rigid = reference_lengths(sc, settings.ring.s_min)
-        rows.append([episode_metrics(navigate(sc, settings=settings, adapt=a), sc, L_ref, L_rigid,
-                                     settings.sim.d_safe, settings.sim.window_half) for a in (False, True)])
+        robot = robot_for(sc, settings)      # d_safe and window_half: robot.settings.sim
+        L_ref, L_rigid = reference_lengths(sc, robot)
+        rows.append([episode_metrics(navigate(sc, settings=settings, adapt=a), sc, robot, L_ref, L_rigid)
+                     for a in (False, True)])
     return rows
 
 

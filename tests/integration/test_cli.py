@@ -1,5 +1,5 @@
 """The ocp-snam CLI: bad input exits 2 with one line naming the field and writes nothing; navigate and
-scenes generate write what DESIGN.md §3 promises."""
+scenes generate write what docs/cli.md promises."""
 
 import json
 import math

@@ -7,13 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from ocp_snam.cli import (
-    build_parser,
-    cmd_references_check,
-    cmd_references_generate,
-    main,
-)
+from ocp_snam.cli import build_parser, main
 from ocp_snam.ocp.solver import OCPSolution
+from references.cli import check_command, generate_command
 from tests.problems import base_scene_dict, edited, write_scene
 
 NODES = {"point": 30, "ring": 30}
@@ -161,16 +157,29 @@ def test_a_missing_scene_file_exits_2(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_references_parsers_keep_their_defaults():
+def test_references_parsers_keep_their_defaults(monkeypatch):
+    """The options left out fall back to the settings tree (references.*, ocp.mu): the configuration the command
+    hands to ``references.generate.generate`` (stubbed here) holds the documented defaults."""
+    import references.generate
+
+    got = {}
+
+    def fake_generate(scenes, out, cfg, workers, executor, resume):
+        got.update(scenes=scenes, out=out, cfg=cfg, workers=workers, executor=executor, resume=resume)
+        return dict(n_problems=0, n_failed=0, n_scenes=0, solved_now=0)
+
+    monkeypatch.setattr(references.generate, "generate", fake_generate)
     ap = build_parser()
     a = ap.parse_args(["references", "generate", "--scenes", "S", "--out", "r.h5"])
-    assert a.func is cmd_references_generate
-    assert (a.scenes, a.out, a.workers, a.executor, a.resume, a.seed, a.per_scene, a.relax, a.mu, a.nodes,
-            a.obstacles, a.horizon) == ("S", "r.h5", 2, "process", False, 0, 4, "ipc", 1e-3, 60, 10, 6.0)
+    assert a.func is generate_command
+    assert a.func(a) == 0
+    cfg = got["cfg"]
+    assert (got["scenes"], got["out"], got["workers"], got["executor"], got["resume"], cfg.seed, cfg.per_scene,
+            cfg.relax, cfg.mu, cfg.N, cfg.C, cfg.T) == ("S", "r.h5", 2, "process", False, 0, 4, "ipc", 1e-3, 60, 10, 6.0)
     a = ap.parse_args(["references", "generate", "--scenes", "S", "--out", "r.h5", "--workers", "3", "--executor",
                        "ray", "--resume", "--relax", "log", "--per-scene", "2"])
     assert (a.workers, a.executor, a.resume, a.relax, a.per_scene) == (3, "ray", True, "log", 2)
     a = ap.parse_args(["references", "check", "r.h5", "--json"])
-    assert a.func is cmd_references_check and a.path == "r.h5" and a.json
+    assert a.func is check_command and a.path == "r.h5" and a.json
     with pytest.raises(SystemExit):
         ap.parse_args(["references", "generate", "--scenes", "S", "--out", "r.h5", "--executor", "threads"])

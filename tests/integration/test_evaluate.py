@@ -93,9 +93,10 @@ def test_ray_executor_gives_the_same_rows(run, tmp_path):
     """The same episodes on a local Ray cluster (ocp_snam.parallel) give the same rows as one process."""
     pytest.importorskip("ray")
     from ocp_snam.evaluation.harness import evaluate
+    from ocp_snam.settings import build
 
-    rows = evaluate("test-id", 1, ["fixed", "grl-snam"], tmp_path, pairs=2, workers=2, executor="ray",
-                    progress=False, figures=False)
+    rows = evaluate("test-id", 1, ["fixed", "grl-snam"], tmp_path, workers=2, executor="ray",
+                    settings=build(overrides={"evaluation.pairs": 2}), progress=False, figures=False)
     ref = {(r["method"], r["scene"]): r for r in _rows(run / "episodes.csv")}
     assert len(rows) == len(ref) == 4
     for r in rows:

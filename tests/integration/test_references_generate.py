@@ -14,9 +14,10 @@ import pytest
 from ocp_snam.cli import main
 from references.dataset import content_hash, parts_dir
 from references.generate import generate
+from ocp_snam.settings import build
 from references.solve import ReferenceConfig
 
-CFG = ReferenceConfig(N=30, per_scene=2)
+CFG = ReferenceConfig.of(build(overrides={"references.N": 30, "references.per_scene": 2}))
 ARGS = ["--nodes", "30", "--per-scene", "2"]
 
 

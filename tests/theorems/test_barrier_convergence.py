@@ -26,7 +26,13 @@ import numpy as np
 import pytest
 
 from ocp_snam.ocp.solver import OCPSolver, barrier_homotopy
-from tests.problems import bryson_denham, bryson_denham_solution, loglog_slope, reporter, ten_obstacle_stage_ocp
+from tests.problems import (
+    bryson_denham,
+    bryson_denham_solution,
+    loglog_slope,
+    reporter,
+    ten_obstacle_stage_ocp,
+)
 
 L = 1.0 / 9.0                                   # Bryson-Denham's bound x <= l
 BD = bryson_denham_solution(L)                  # closed form: cost, junction atom mass, x*, u*
@@ -117,7 +123,7 @@ def test_strict_feasibility_for_every_mu(bd, bd_log, stage, stage_log, record_pr
     own path does the same (-1.6e-8, -2.8 mm). Asserted: the BD dip is below 1e-7 (<< h^2 = 1.1e-5), and the
     stage's is no deeper than the hard solution's.
     """
-    from ocp_snam.ocp.stage_ocp import segment_clearances
+    from ocp_snam.robots.point import Point
 
     ocp, _, _, ref, _ = bd
     mins = []
@@ -136,8 +142,9 @@ def test_strict_feasibility_for_every_mu(bd, bd_log, stage, stage_log, record_pr
     bd_gap_hard = _bd_between_knots(ref, ocp.h)
     assert min(bd_gap) > -1e-7
     _, _, _, _, sref, obs, rr, _ = stage
-    seg = [float(segment_clearances(s.solution.x, obs, rr).min()) for s in stage_log]
-    seg_hard = float(segment_clearances(sref.x, obs, rr).min())
+    robot = Point(rr)
+    seg = [float(robot.segment_clearances(s.solution.x, obs).min()) for s in stage_log]
+    seg_hard = float(robot.segment_clearances(sref.x, obs).min())
     assert min(seg) >= seg_hard
     _report(record_property, "bd_between_knots_min_clearance", (min(bd_gap), bd_gap_hard))
     _report(record_property, "stage_between_knots_min_clearance", (min(seg), seg_hard))

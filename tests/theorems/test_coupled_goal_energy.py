@@ -13,7 +13,7 @@ deployed step of eqs. impl:ph_euler_p/q; stage horizon 50 steps = 1.5 s):
 * (i) holds: the Jacobian of the stage map w.r.t. the selected weights, by CasADi AD through the unrolled
   rollout, equals central finite differences of the numpy simulator and is nonsingular (sigma_min reported);
 * the inner solve (a root-finder on the terminal error) returns weights whose rollout -- re-simulated
-  independently by ``ocp_snam.physics.dynamics.symplectic_euler`` on ``PointModel.value_grad`` -- hits the target to 1e-10,
+  independently by ``ocp_snam.physics.dynamics.symplectic_euler`` on ``Point.value_grad`` -- hits the target to 1e-10,
   and the solver's own rollout and the induced flow agree along the whole trajectory;
 * the bilevel inner problem with ``Reg = rho |eta - eta_ref|^2`` (three weights, under-determined): its first-order
   condition holds at the solution, the terminal miss is O(rho) and -> 0 with rho;
@@ -37,10 +37,10 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares, root
 
-from ocp_snam.settings import BarrierSettings
 from ocp_snam.physics.dynamics import PortParams, symplectic_euler
-from ocp_snam.physics.energy import PointModel
 from ocp_snam.physics.xp import CasadiOps
+from ocp_snam.robots.point import Point
+from ocp_snam.settings import BarrierSettings, PointSettings, Settings
 
 TAU = 0.03
 N_STAGE = 50
@@ -48,7 +48,7 @@ MU = 2.0                                   # frame damping (fixed; not selected)
 SEED = 20240692  # prop:coupled_goal_and_energy sits at line 2692 of the paper's source
 OBS = np.array([[1.2, 0.47, 0.3, 1.0], [1.2, -0.47, 0.3, 1.0]])   # a gap the stage passes through
 GOAL = np.array([3.0, 0.0])
-MODEL = PointModel(0.1, BarrierSettings(dhat=0.3), 1.5)
+MODEL = Point(0.1, Settings(barrier=BarrierSettings(dhat=0.3), point=PointSettings(mass=1.5)))
 M_INV = 1.0 / MODEL.mass
 X0 = np.array([0.0, 0.0, 0.6, 0.0])         # (q, p): the inherited state of stage 0, moving
 ETA_REF = np.array([1.0, 3.0, 3.0])         # (beta, alpha_1, alpha_2): the nominal weights
@@ -89,7 +89,7 @@ class StageMap:
         return np.array(self._J(x0, eta))
 
     def np(self, x0, eta, n=N_STAGE):
-        """(Q, P) (n+1, 2) from ``ocp_snam.physics.dynamics.symplectic_euler`` on ``PointModel.value_grad``."""
+        """(Q, P) (n+1, 2) from ``ocp_snam.physics.dynamics.symplectic_euler`` on ``Point.value_grad``."""
         port = PortParams.frame(2, MU)
         alpha = np.asarray(eta, float)[1 + self.groups]
         q, p = x0[:2].copy(), x0[2:].copy()

@@ -5,7 +5,7 @@ Setting (paper, app:learnability): the surrogate ``H_eta = 1/2 p^T M^-1 p + eta^
 Euler (eq. disc_costate_model, ``eps_t = 0``); the regression target (eq. regression_target)
 ``y_t = (p_t - p_{t+1}) / dt = sum_j eta_j g_{t,j}``, ``g_{t,j} = grad phi_j(q_t)``; the Gram matrix
 ``G = sum_t [<g_{t,i}, g_{t,j}>]`` (ass:PE). Here phi = (E_goal, E_obj, B_1, B_2) of the ring's surrogate
-(eq. impl:surrogate_energy; ``RingModel.value_grad`` with unit weights), eta = (beta, lambda, alpha_1, alpha_2).
+(eq. impl:surrogate_energy; ``Ring.value_grad`` with unit weights), eta = (beta, lambda, alpha_1, alpha_2).
 
 Checked beyond tests/unit/test_identify.py (point agent, NNLS with the damping column):
 * the ring's four weights from plain least squares to 1e-8 for several seeded eta, G built exactly as ass:PE

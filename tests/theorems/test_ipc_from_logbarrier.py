@@ -21,9 +21,15 @@ import math
 import numpy as np
 import pytest
 
-from ocp_snam.physics.barriers import ipc_raw, ipc_raw_slope
 from ocp_snam.ocp.solver import OCPSolver, barrier_homotopy
-from tests.problems import bryson_denham, bryson_denham_solution, loglog_slope, reporter, ten_obstacle_stage_ocp
+from ocp_snam.physics.barriers import ipc_raw, ipc_raw_slope
+from tests.problems import (
+    bryson_denham,
+    bryson_denham_solution,
+    loglog_slope,
+    reporter,
+    ten_obstacle_stage_ocp,
+)
 
 L = 1.0 / 9.0
 BD = bryson_denham_solution(L)

@@ -34,13 +34,13 @@ import numpy as np
 import pytest
 
 from ocp_snam.ocp.solver import OCP, OCPSolver
-from ocp_snam.scene import Workspace
 from ocp_snam.ocp.stage_ocp import (
     detour_guess,
-    ring_stage_ocp,
-    stage_mass,
+    stage_ocp,
     stage_params,
 )
+from ocp_snam.robots.ring import Ring
+from ocp_snam.scene import Workspace
 from tests.problems import central_fd, ten_obstacle_stage_ocp
 
 KKT_TOL = 1e-8        # IPOPT runs with tol = 1e-10; the KKT identities below hold to ~1e-11
@@ -258,7 +258,7 @@ def ring_squeeze_stage():
     start-target line, with two more discs around: ``(ocp, p, obstacles (4, 3))``."""
     ws = Workspace(0.0, 6.0, 0.0, 4.0)
     obs = np.array([[3.0, 2.3 + 0.65, 0.3], [3.0, 2.3 - 0.70, 0.35], [1.8, 3.3, 0.35], [4.3, 0.8, 0.3]])
-    ocp = ring_stage_ocp(len(obs), N=60, T=6.0)
+    ocp = stage_ocp(Ring(0.4), len(obs), N=60, T=6.0)
     return ocp, stage_params([0.8, 2.0, 1.0], [5.2, 2.0], obs, 0.4, ws), obs, ws
 
 
@@ -266,7 +266,8 @@ def ring_squeeze_stage():
 def ring_stage():
     ocp, p, obs, ws = ring_squeeze_stage()
     solver = OCPSolver(ocp, "hard")
-    sol = solver.solve(p, *detour_guess(ws, p[:3], p[3:5], obs, 0.4, ocp.N, ocp.T))
+    sol = solver.solve(p, *detour_guess(ws, p[:3], p[3:5], obs, Ring(0.4), ocp.N, ocp.T,
+                                        margin=0.05, h=0.05))
     assert sol.success and solver.kkt_residual(sol, p) < KKT_TOL
     assert sol.x[:, 2].min() < 0.9                                       # it squeezes
     return ocp, p, solver, sol
@@ -283,7 +284,7 @@ def test_ring_interior_arcs_follow_the_reduced_flow_with_the_shape_energy(ring_s
     k0 = int(np.argmin(sol.x[:, 2]))
     np.testing.assert_allclose(np.asarray(gV(sol.x[k0], p)).ravel(),
                                central_fd(lambda z: V(z, p), sol.x[k0]).ravel(), rtol=1e-7, atol=1e-9)
-    M = stage_mass("ring")
+    M = Ring(0.4).mass
     assert np.abs(sol.u - sol.lam_dyn / M).max() <= 1e-9
     dp, pot, _meas = adjoint_parts(ocp, sol, p)
     free = free_nodes(sol)

@@ -8,8 +8,8 @@ friction the identity "may not hold". We check:
 * for a discrete flow, ``Phi^{-t}`` must mean the inverse ``(Phi^t)^{-1}``: any one-step method applied with
   step ``-h`` mirrors itself, ``iota o Phi_h = Phi_{-h} o iota`` (bitwise here, sign flips are exact in IEEE
   arithmetic), but only a symmetric method has ``Phi_{-h} = Phi_h^{-1}``. The leapfrog flow
-  (``ocp_snam.physics.dynamics.leapfrog``, DESIGN.md §2) of the ring's barrier-shaped surrogate R(q; eta)
-  (``RingModel.value_grad``) satisfies ``Phi^n(iota Phi^n x0) = iota x0`` to 1e-12 relative over 1000 steps
+  (``ocp_snam.physics.dynamics.leapfrog``, docs/conventions.md) of the ring's barrier-shaped surrogate R(q; eta)
+  (``Ring.value_grad``) satisfies ``Phi^n(iota Phi^n x0) = iota x0`` to 1e-12 relative over 1000 steps
   that keep hitting the barriers; symplectic Euler (not symmetric) misses by O(h) (the control that shows the
   check can fail);
 * the exact flow (a tight DOP853 integration of Hamilton's equations of the point agent's potential) satisfies
@@ -23,9 +23,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ocp_snam.settings import BarrierSettings
 from ocp_snam.physics.dynamics import PortParams, leapfrog, symplectic_euler
-from ocp_snam.physics.energy import PointModel, RingModel
+from ocp_snam.robots.point import Point
+from ocp_snam.robots.ring import Ring
+from ocp_snam.settings import BarrierSettings, PointSettings, Settings
 
 TAU = 0.03
 SEED = 20240469  # lem:mech_time_reversal sits at line 2469 of the paper's source
@@ -43,7 +44,7 @@ def iota(q, p):
 
 
 def _ring():
-    model = RingModel.make(0.35)
+    model = Ring(0.35)
     rng = np.random.default_rng(SEED)
     q0 = np.r_[rng.uniform(-0.05, 0.05, 2), 0.9]
     p0 = np.r_[rng.uniform(0.6, 0.9), rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2)]
@@ -176,7 +177,7 @@ def test_constant_port_force_is_conservative_and_keeps_the_symmetry():
 # --------------------------------------------------------------------------- the exact (continuous) flow
 
 def _point():
-    model = PointModel(0.1, BarrierSettings(dhat=0.3), 1.5)
+    model = Point(0.1, Settings(barrier=BarrierSettings(dhat=0.3), point=PointSettings(mass=1.5)))
     rng = np.random.default_rng(SEED + 1)
     x0 = np.r_[0.0, rng.uniform(-0.05, 0.05), 0.9, rng.uniform(-0.1, 0.1)]
     return (lambda q: model.value_grad(q, POINT_OBS, **POINT_W)[1]), 1.0 / model.mass, model, x0

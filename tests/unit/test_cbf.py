@@ -9,8 +9,8 @@ import pytest
 from scipy.optimize import nnls
 
 from ocp_snam.baselines.cbf import SPEED_ROWS, CbfQP
-from ocp_snam.settings import Settings
-from ocp_snam.baselines.local_control import CbfFilter, LocalControlSettings, barrier_rows
+from ocp_snam.settings import LocalControlSettings, Settings
+from ocp_snam.baselines.local_control import CbfFilter
 from ocp_snam.sim.policy import Context
 from ocp_snam.robots import robot_for
 from ocp_snam.sim.simulate import simulate
@@ -19,7 +19,9 @@ from tests.problems import bottleneck_scene, open_scene, random_obstacles_near, 
 SET = Settings()
 PAR = LocalControlSettings()
 TOL = 1e-5          # m/s: OSQP's eps_abs = eps_rel = 1e-6 on O(1) data
-R_OCT = PAR.v_max * math.cos(math.pi / 8)
+V_MAX = SET.online.v_max
+D_SAFE = SET.sim.d_safe
+R_OCT = V_MAX * math.cos(math.pi / 8)
 
 
 class Recording(CbfFilter):
@@ -100,14 +102,15 @@ def test_long_random_sequence_solved_steps_are_feasible():
     ones (rows pushing both ways) are reported unsolved."""
     rng = np.random.default_rng(7)
     model = robot_for(open_scene(), SET)
-    qp = CbfQP(PAR.m_max, PAR.v_max)
+    qp = CbfQP(PAR.m_max, V_MAX)
     n_solved = 0
     for k in range(2000):
         q = np.r_[rng.uniform(2, 4, 2), rng.uniform(0.6, 1.0)]
         obs = random_obstacles_near(rng, q[:2], q[2] * model.geom.rho_max, int(rng.integers(1, 8)), 0.3)
-        _, d, n, g_s = barrier_rows(model, q, obs, PAR.reach)
+        _, d, n, g = model.clearance_rows(q, obs, PAR.reach)
+        g_s = g[:, 0]
         s_dot = rng.normal(0, 0.2)
-        lb = -PAR.gamma * (d - PAR.d_safe) - g_s * s_dot
+        lb = -PAR.gamma * (d - D_SAFE) - g_s * s_dot
         N, lb = n[: PAR.m_max], lb[: PAR.m_max]
         v_nom = rng.uniform(-1, 1, 2)
         sol = qp.solve(v_nom, N, lb)
@@ -126,14 +129,15 @@ def test_direct_and_public_osqp_paths_give_the_same_iterates():
     iteration counts, and the returned command is not overwritten by the next solve."""
     rng = np.random.default_rng(11)
     model = robot_for(open_scene(), SET)
-    fast, public = CbfQP(PAR.m_max, PAR.v_max), CbfQP(PAR.m_max, PAR.v_max, direct=False)
+    fast, public = CbfQP(PAR.m_max, V_MAX), CbfQP(PAR.m_max, V_MAX, direct=False)
     assert fast.direct and not public.direct
     statuses, kept = set(), []
     for k in range(300):
         q = np.r_[rng.uniform(2, 4, 2), rng.uniform(0.6, 1.0)]
         obs = random_obstacles_near(rng, q[:2], q[2] * model.geom.rho_max, int(rng.integers(1, 8)), 0.3)
-        _, d, n, g_s = barrier_rows(model, q, obs, PAR.reach)
-        lb = -PAR.gamma * (d - PAR.d_safe) - g_s * rng.normal(0, 0.2)
+        _, d, n, g = model.clearance_rows(q, obs, PAR.reach)
+        g_s = g[:, 0]
+        lb = -PAR.gamma * (d - D_SAFE) - g_s * rng.normal(0, 0.2)
         N, lb, v_nom = n[: PAR.m_max], lb[: PAR.m_max], rng.uniform(-1, 1, 2)
         a, b = fast.solve(v_nom, N, lb), public.solve(v_nom, N, lb)
         np.testing.assert_array_equal(a.v, b.v)

@@ -6,7 +6,7 @@ import pytest
 
 from ocp_snam.settings import Settings
 from ocp_snam.physics.dynamics import PortParams, kinetic, leapfrog, module_hamiltonians, symplectic_euler
-from ocp_snam.physics.energy import RingModel
+from ocp_snam.robots.ring import Ring
 from ocp_snam.sim.simulate import simulate
 from ocp_snam.physics.xp import CasadiOps, NumpyOps
 from tests.problems import random_obstacles_near, squeeze_scene
@@ -15,7 +15,7 @@ RNG_SEED = 7
 
 
 def _ring_setup(rng):
-    model = RingModel.make(0.4)
+    model = Ring(0.4)
     c = rng.uniform(-0.5, 0.5, 2)
     s = rng.uniform(0.8, 1.0)
     obs = random_obstacles_near(rng, c, 0.4 * s, 4, model.barrier.dhat)

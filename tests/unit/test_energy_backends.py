@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from ocp_snam.physics.barriers import ipc_knee
-from ocp_snam.settings import BarrierSettings, RingSettings
-from ocp_snam.physics.energy import PointModel, RingModel, bulk_energy, goal_energy, scale_target, sensor_energy
+from ocp_snam.settings import BarrierSettings, RingSettings, Settings
+from ocp_snam.physics.energy import bulk_energy, goal_energy, scale_target, sensor_energy
+from ocp_snam.robots.point import Point
+from ocp_snam.robots.ring import Ring
 from ocp_snam.physics.xp import CasadiOps, NumpyOps, TorchOps
 from tests.problems import central_fd
 
@@ -36,12 +38,12 @@ FD_STEP, FD_TOL = 1e-6, 1e-6
 
 @lru_cache(maxsize=None)
 def ring_model(r):
-    return RingModel.make(r)
+    return Ring(r)
 
 
 @lru_cache(maxsize=None)
 def point_model(r):
-    return PointModel(r, BarrierSettings())
+    return Point(r, Settings(barrier=BarrierSettings()))
 
 
 def model_for(kind, r):
@@ -50,9 +52,9 @@ def model_for(kind, r):
 
 def agent_reach(model, q):
     """Centre and the distance from it at which an obstacle of radius 0 touches the agent (rest ring: s rho_max)."""
-    if isinstance(model, RingModel):
+    if isinstance(model, Ring):
         return q[:2], q[2] * model.geom.rho_max
-    return q[:2], model.r_robot
+    return q[:2], model.radius
 
 
 def place(rng, centre, reach, offsets):

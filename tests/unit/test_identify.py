@@ -5,9 +5,9 @@ matrix when a feature is never excited."""
 import numpy as np
 import pytest
 
-from ocp_snam.settings import BarrierSettings
+from ocp_snam.settings import BarrierSettings, PointSettings, Settings
 from ocp_snam.physics.dynamics import PortParams, symplectic_euler
-from ocp_snam.physics.energy import PointModel
+from ocp_snam.robots.point import Point
 from references.identify import identify
 
 TAU = 0.03
@@ -16,7 +16,7 @@ GOAL = np.array([4.5, 0.0])
 
 
 def _model():
-    return PointModel(0.1, BarrierSettings(dhat=0.3), 1.5)
+    return Point(0.1, Settings(barrier=BarrierSettings(dhat=0.3), point=PointSettings(mass=1.5)))
 
 
 def _features(model):

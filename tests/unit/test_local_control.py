@@ -7,13 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from ocp_snam.settings import Settings
+from ocp_snam.settings import LocalControlSettings, Settings
 from ocp_snam.physics.dynamics import PortParams, symplectic_euler
 from ocp_snam.baselines.local_control import (
     DynamicWindow,
-    LocalControlSettings,
     PotentialField,
-    barrier_rows,
     run_cbf,
     run_dwa,
     run_pf,
@@ -88,8 +86,8 @@ def test_same_robot_no_potential_forces(name, runs):
     assert np.all(ep.lam == SET.weights.lam) and np.all(ep.mu == SET.weights.mu)
     assert ep.extras["exit"].shape == (N + 1, 2) and ep.extras["v_des"].shape == (N + 1, 2)
     assert ep.extras["method"] == name
-    assert np.all(np.hypot(*ep.extras["v_des"].T) <= PAR.v_max + 1e-5)
-    F = SET.weights.mu * PAR.v_max + SET.ring.M_o * PAR.a_max
+    assert np.all(np.hypot(*ep.extras["v_des"].T) <= SET.online.v_max + 1e-5)
+    F = SET.weights.mu * SET.online.v_max + SET.ring.M_o * PAR.a_max
     assert np.all(np.hypot(*ep.u_f.T) <= F + 1e-9)
     # the local goal is the stage manager's exit, and it changes along the way (stagewise)
     assert len(np.unique(ep.extras["exit"], axis=0)) > 2
@@ -120,13 +118,15 @@ def test_port_force_makes_the_frame_a_bounded_double_integrator():
 
 
 def test_barrier_rows_are_clearances_and_their_gradients():
-    """d_i against the model's own clearances; n_i and g_s,i against central differences (ring and point)."""
+    """robot.clearance_rows: d_i against the model's own clearances; n_i and the shape column g_s,i = g[:, 0]
+    against central differences (ring and point)."""
     rng = np.random.default_rng(3)
     obs = np.c_[rng.uniform(1, 5, 8), rng.uniform(1, 3, 8), rng.uniform(0.2, 0.5, 8), np.ones(8)]
     for kind in ("ring", "point"):
         model = robot_for(open_scene(kind=kind), SET)
         q = np.array([3.0, 2.0, 0.8]) if kind == "ring" else np.array([3.0, 2.0])
-        idx, d, n, g_s = barrier_rows(model, q, obs, 10.0)
+        idx, d, n, g = model.clearance_rows(q, obs, 10.0)
+        assert g.shape == (len(idx), len(q) - 2)
         assert len(idx) == len(obs) and np.all(np.diff(d) >= 0)
         np.testing.assert_allclose(d, model.obstacle_clearances(q, obs)[idx], atol=1e-12)
         h = 1e-6
@@ -138,10 +138,10 @@ def test_barrier_rows_are_clearances_and_their_gradients():
         if kind == "ring":
             e = np.array([0.0, 0.0, h])
             fd = (model.obstacle_clearances(q + e, obs) - model.obstacle_clearances(q - e, obs))[idx] / (2 * h)
-            np.testing.assert_allclose(g_s, fd, atol=1e-5)
+            np.testing.assert_allclose(g[:, 0], fd, atol=1e-5)
         else:
-            np.testing.assert_array_equal(g_s, 0.0)
-        far, *_ = barrier_rows(model, q, obs, 0.05)
+            np.testing.assert_array_equal(g, 0.0)       # the point has no shape coordinate: g is (m, 0)
+        far, *_ = model.clearance_rows(q, obs, 0.05)
         assert set(far) <= set(idx[d <= 0.05])
 
 
@@ -152,7 +152,7 @@ def test_dwa_samples_stay_in_the_dynamic_window():
         v0 = np.array(v0)
         V = ctrl.candidates(v0)
         assert len(V) == PAR.n_grid**2 + 1
-        assert np.all(np.hypot(*V.T) <= PAR.v_max + 1e-12)
+        assert np.all(np.hypot(*V.T) <= SET.online.v_max + 1e-12)
         # the speed clip only pulls samples towards rest, never past the window's reach
         assert np.all(np.abs(V - v0).max(axis=1) <= PAR.a_max * PAR.window_T + np.hypot(*v0) + 1e-12)
         brake = V[-1]

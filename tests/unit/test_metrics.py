@@ -1,4 +1,4 @@
-"""Metrics of DESIGN.md §2 against values computed by hand."""
+"""Metrics of docs/conventions.md against values computed by hand."""
 
 import math
 from types import SimpleNamespace
@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from ocp_snam.evaluation.metrics import episode_metrics, mapping_ratio, path_length, smoothness
+from ocp_snam.robots import robot_for
 from ocp_snam.scene import Workspace
+from ocp_snam.settings import Settings, build
 from tests.problems import open_scene
 
 
@@ -36,7 +38,8 @@ def test_spl_detour_clearance_and_violation_counts():
     q = np.c_[np.linspace(1, 5, 5), np.full(5, 2.0), np.ones(5)]
     ep = SimpleNamespace(q=q, steps=4, success=True, status="goal", wall_time_s=0.1,
                          clearance=np.array([0.5, 0.01, -0.02, 0.01, 0.5]))
-    m = episode_metrics(ep, scene, L_ref=3.0, L_rigid=3.5, d_safe=0.02, window_half=1.0)
+    robot = robot_for(scene, build(overrides={"sim.d_safe": 0.02, "sim.window_half": 1.0}))
+    m = episode_metrics(ep, scene, robot, L_ref=3.0, L_rigid=3.5)
     assert m["path_length"] == pytest.approx(4.0)
     assert m["spl"] == pytest.approx(3.0 / 4.0)
     assert m["detour"] == pytest.approx(4.0 / 3.0)
@@ -44,11 +47,12 @@ def test_spl_detour_clearance_and_violation_counts():
     assert m["collisions"] == 1
     assert m["barrier_violations"] == pytest.approx(3 / 5)
     ep.success, ep.status = False, "stuck"
-    m = episode_metrics(ep, scene, L_ref=3.0)
+    default = robot_for(scene, Settings())
+    m = episode_metrics(ep, scene, default, L_ref=3.0)
     assert m["spl"] == 0.0 and math.isnan(m["detour"])
     # a path shorter than L_ref (the goal tolerance) caps SPL at 1
     ep.success = True
-    assert episode_metrics(ep, scene, L_ref=5.0)["spl"] == 1.0
+    assert episode_metrics(ep, scene, default, L_ref=5.0)["spl"] == 1.0
 
 
 # ------------------------------------------------------------------- mapping ratio against swept areas

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ocp_snam.settings import Settings
-from ocp_snam.plotting import active_alphas, event_bands, known_rows, plot_online_correction
+from ocp_snam.nav.analysis import active_alphas, event_bands, known_rows
+from ocp_snam.plotting.online_correction import plot_online_correction
 from ocp_snam.robots import robot_for
 from tests.problems import open_scene
 

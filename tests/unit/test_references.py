@@ -5,11 +5,12 @@ import json
 import numpy as np
 import pytest
 
-from ocp_snam.ocp.stage_ocp import segment_clearances, stage_mass
+from ocp_snam.errors import InputError
+from ocp_snam.settings import build
 from references.problems import sample_scene
 from references.solve import ReferenceConfig, certificate_checks, solve_problem
 
-CFG = ReferenceConfig(N=30, per_scene=3)
+CFG = ReferenceConfig.of(build(overrides={"references.N": 30, "references.per_scene": 3}))
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +31,7 @@ def test_sampling_is_deterministic_and_gives_strictly_feasible_guesses(scene):
     assert not np.array_equal(a[0].params, c[0].params)          # another scene index, other draws
     for p in a:
         assert p.obstacles.shape == (CFG.C, 3) and p.x_guess.shape == (CFG.N + 1, 3)
-        seg = segment_clearances(p.x_guess, p.obstacles, p.r_robot)
+        seg = p.robot.segment_clearances(p.x_guess, p.obstacles)
         assert seg.min() > 0                                     # strictly feasible between knots too
         assert p.box.boundary_distance(p.x_guess[:, :2]).min() > p.r_robot * p.x_guess[:, 2].max() - 1e-12
         np.testing.assert_allclose(p.x_guess[0], p.start)
@@ -66,15 +67,16 @@ def test_the_surrogate_residual_is_the_port(records):
     momenta exactly."""
     from ocp_snam.ocp.stage_ocp import feature_columns
 
-    _, recs = records
+    probs, recs = records
     r = recs[0]
+    robot = probs[0].robot       # the ring of the stage problem (the OCP takes its radius from x["p"])
     x, a = r["arrays"], r["attrs"]
     names = json.loads(a["identify_names"])
     assert names[0] == "beta" and names[1] == "lambda" and names[-1] == "mu" and len(names) == CFG.C + 3
     h = CFG.T / CFG.N
-    M = stage_mass("ring")
+    M = robot.mass
     P = x["relax/u"] * M
-    A = feature_columns("ring", CFG.C, x["relax/x"][1:-1], x["p"], "ipc", CFG.dhat, CFG.lam)
+    A = feature_columns(robot, CFG.C, x["relax/x"][1:-1], x["p"], "ipc", CFG.dhat, CFG.lam)
     eta = x["identify/eta"]
     grad_r = A[:, :, [0, 1] + list(range(2, 2 + CFG.C))] @ eta[:-1]
     port = np.c_[x["identify/u_f"], -x["identify/residual"][:, 2]]
@@ -109,7 +111,8 @@ def test_an_unsolvable_problem_is_a_failure_record_with_the_ipopt_status(records
 
 
 def test_bad_configuration_is_rejected():
-    with pytest.raises(ValueError, match="relax"):
-        ReferenceConfig(relax="hard")
-    with pytest.raises(ValueError, match="N"):
-        ReferenceConfig(N=0)
+    """Out-of-range values are refused by the settings check: InputError, a ValueError naming the field."""
+    with pytest.raises(InputError, match="relax"):
+        ReferenceConfig.of(build(overrides=["references.relax=hard"]))
+    with pytest.raises(InputError, match="N"):
+        ReferenceConfig.of(build(overrides={"references.N": 0}))

@@ -107,7 +107,7 @@ def test_curve_is_c2(n):
 def test_ring_geometry_rest_shape(r):
     """max_j |X0_j| = r; A_ref is the shoelace area of X0 and within 0.5% of pi r^2; sum(quad_w) is the
     perimeter (within 0.5% of 2 pi r and 1e-4 of the sample polygon's); X0 = B P0; rho_min/max are the radii."""
-    g = RingGeometry.make(r)
+    g = RingGeometry.make(r, 20, 240)
     rad = np.hypot(g.X0[:, 0], g.X0[:, 1])
     assert abs(rad.max() - r) <= 1e-12 * r
     assert g.rho_max == pytest.approx(rad.max(), rel=1e-15) and g.rho_min == pytest.approx(rad.min(), rel=1e-15)
@@ -131,7 +131,7 @@ def test_ring_geometry_rest_shape(r):
 @pytest.mark.parametrize("r", [0.3, 0.5])
 def test_ring_boundary_is_translated_scaled_rest_ring(r):
     """boundary(q) = c + s X0 and control_points(q) = c + s P0, and the boundary is the spline of those points."""
-    g = RingGeometry.make(r)
+    g = RingGeometry.make(r, 20, 240)
     rng = np.random.default_rng(11)
     for _ in range(5):
         q = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(0.5, 1.3)])
@@ -154,4 +154,4 @@ def test_ring_is_symmetric_about_the_x_axis(n, K):
 def test_nonpositive_radius_is_rejected(r):
     """RingGeometry.make raises ValueError for r_robot <= 0."""
     with pytest.raises(ValueError, match="r_robot"):
-        RingGeometry.make(r)
+        RingGeometry.make(r, 20, 240)

@@ -1,4 +1,5 @@
-"""Procedural ring scenes: determinism, certification, split statistics, structures, JSON round trip."""
+"""Procedural ring scenes (ocp_snam.worlds.procedural): determinism, certification, split statistics, structures,
+JSON round trip."""
 
 from __future__ import annotations
 
@@ -11,10 +12,12 @@ import pytest
 from ocp_snam.geometry.astar import shortest_path
 from ocp_snam.geometry.gridmap import HALF_DIAG
 from ocp_snam.scene import Scene
-from ocp_snam.worlds.procedural import (LAYOUTS, SPLITS, GeneratorSettings, bottleneck_clearance, generate_environment,
-                               generate_scenes, obstacle_density, sample_pairs, split_settings)
+from ocp_snam.settings import GeneratorSettings, Settings
+from ocp_snam.worlds.procedural import (LAYOUTS, SPLITS, bottleneck_clearance, generate_environment, generate_scenes,
+                                        obstacle_density, sample_pairs, split_settings)
 
 SEEDS = range(10)
+S_MIN = Settings().ring.s_min     # the ring's minimum scale: the certified radius is s_min r
 
 
 def _js(scene: Scene) -> str:
@@ -36,7 +39,7 @@ def stats(scenes) -> dict[str, dict[str, np.ndarray]]:
         out[split] = {
             "gap_ratio": np.array([np.mean([g["ratio"] for g in s.meta["gaps"]]) for s in sc]),
             "gap_width": np.array([np.mean([g["width"] for g in s.meta["gaps"]]) for s in sc]),
-            "density": np.array([obstacle_density(s) for s in sc]),
+            "density": np.array([obstacle_density(s, s.meta["grid_h"]) for s in sc]),
             "bottleneck": np.array([bottleneck_clearance(s, s.meta["grid_h"]) for s in sc]),
             "rigid_infeasible": np.array([not s.meta["rigid_feasible"] for s in sc]),
         }
@@ -79,8 +82,8 @@ def test_every_scene_certified(scenes):
             assert scene.split == split and scene.robot_kind == "ring"
             assert 0.30 <= r <= 0.50
             assert (ws.xmin, ws.xmax, ws.ymin, ws.ymax) == (0.0, 8.0, 0.0, 8.0)
-            assert m["certified_radius"] == pytest.approx(s.s_min * r, abs=1e-15)
-            path = shortest_path(scene, s.s_min * r, s.grid_h, "conservative")
+            assert m["certified_radius"] == pytest.approx(S_MIN * r, abs=1e-15)
+            path = shortest_path(scene, S_MIN * r, s.grid_h, "conservative")
             assert path is not None, (split, m["env_index"])
             assert path.length == pytest.approx(m["L_ref"], abs=1e-12)
             assert path.length >= np.linalg.norm(scene.goal - scene.start) - 1e-9
@@ -94,7 +97,7 @@ def test_every_scene_certified(scenes):
             # The grid's widest-path value must admit the certified radius (8-connected moves without corner
             # cutting connect exactly when 4-connected chains do).
             b = bottleneck_clearance(scene, s.grid_h)
-            assert b >= s.s_min * r + s.grid_h * HALF_DIAG
+            assert b >= S_MIN * r + s.grid_h * HALF_DIAG
             # rigid_feasible is the liberal test, i.e. the widest path admits r - h sqrt(2)/2.
             assert m["rigid_feasible"] == (b >= r - s.grid_h * HALF_DIAG)
             assert (m["L_rigid"] is None) == (not m["rigid_feasible"] or
@@ -142,7 +145,7 @@ def test_structures_and_gaps(scenes):
                         assert pk["x_mouth"] > pk["x_back"]
                     assert pk["width"] >= 1.3 * 2 * r - 1e-9
             for g in m["gaps"]:
-                assert g["width"] >= 2 * s.s_min * r + 0.12
+                assert g["width"] >= 2 * S_MIN * r + 0.12
                 assert g["ratio"] == pytest.approx(g["width"] / (2 * r), abs=1e-12)
                 # Gap width is between circle surfaces: the gap centre is exactly g/2 from the nearest surface.
                 c = float(scene.point_clearance(np.array([g["x"], g["y"]])))
@@ -190,5 +193,5 @@ def test_json_round_trip(scenes, tmp_path):
         assert np.array_equal(back.obstacles, scene.obstacles)
         assert np.array_equal(back.start, scene.start) and np.array_equal(back.goal, scene.goal)
         assert back.meta == scene.meta and back.robot_radius == scene.robot_radius
-        assert math.isclose(shortest_path(back, back.meta["certified_radius"]).length, scene.meta["L_ref"],
+        assert math.isclose(shortest_path(back, back.meta["certified_radius"], back.meta["grid_h"]).length, scene.meta["L_ref"],
                             abs_tol=1e-12)

@@ -75,7 +75,7 @@ def test_leapfrog_integrator_reaches_the_goal():
 
 
 def test_obstacle_clearances_are_the_per_obstacle_minimum_over_samples():
-    """d_i(q) = min_j d_ji: for a ring at rest the closest sample to a far obstacle is about r_robot closer."""
+    """d_i(q) = min_j d_ji: for a ring at rest the closest sample to a far obstacle is about the radius r closer."""
     scene = open_scene([(3.0, 2.0, 0.3), (1.0, 3.5, 0.2)])
     model = robot_for(scene, build())
     q = np.array([1.5, 2.0, 1.0])

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from ocp_snam.ocp.solver import OCPSolver, barrier_homotopy
-from ocp_snam.ocp.stage_ocp import StageLayout, constraint_values, point_stage_ocp, stage_params
+from ocp_snam.ocp.stage_ocp import StageLayout, constraint_values, stage_ocp, stage_params
+from ocp_snam.robots.point import Point
+from ocp_snam.robots.ring import Ring
 from ocp_snam.scene import Workspace
 from tests.problems import ten_obstacle_stage_ocp
 
@@ -38,13 +40,14 @@ def test_layout_reads_back_what_stage_params_writes(kind):
     obs = np.c_[rng.uniform(1, 4, (5, 2)), rng.uniform(0.1, 0.4, 5), np.ones(5)]
     ws = Workspace(0.0, 5.0, -1.0, 4.0)
     start = np.array([0.5, 0.5, 0.9]) if kind == "ring" else np.array([0.5, 0.5])
-    L = StageLayout(kind, 5)
+    robot = Ring(0.3) if kind == "ring" else Point(0.3)     # the constraints take r from p
+    L = StageLayout.of(robot, 5)
     p = stage_params(start, [4.5, 3.0], obs, 0.3, ws)
     assert len(p) == L.n_p
     np.testing.assert_array_equal(L.obstacles(p), obs[:, :3])
     assert L.r_robot(p) == 0.3 and L.workspace(p) == ws
     X = np.array([start, np.r_[2.0, 1.0, start[2:]]])
-    c = constraint_values(kind, 5, X, p)
+    c = constraint_values(robot, 5, X, p)
     assert c.shape == (2, L.n_c)
     s = X[:, 2:3] if kind == "ring" else np.ones((2, 1))
     d = np.linalg.norm(X[:, None, :2] - obs[None, :, :2], axis=2) - obs[None, :, 2] - s * 0.3
@@ -70,20 +73,21 @@ def test_log_barrier_homotopy_on_a_ten_obstacle_stage(stage):
 def test_a_path_that_tunnels_between_knots_is_refined():
     """Eight knots 0.5 m apart on a straight stage, a 0.1 m disc between two of them: the knots alone let the
     optimal path run straight through it; the sub-step refinement makes it go round."""
-    from ocp_snam.ocp.stage_ocp import segment_clearances, solve_without_tunnelling
+    from ocp_snam.ocp.stage_ocp import solve_without_tunnelling
 
     obs = np.array([[1.25, 0.01, 0.1, 1.0]])
-    ocp = point_stage_ocp(1, N=8, T=4.0)
+    robot = Point(0.0)
+    ocp = stage_ocp(robot, 1, N=8, T=4.0)
     p = stage_params([0.0, 0.0], [4.0, 0.0], obs, 0.0, Workspace(-1.0, 5.0, -2.0, 2.0))
     xg = np.c_[np.linspace(0.0, 4.0, 9), np.full(9, -0.3)]
     xg[0, 1] = xg[-1, 1] = 0.0
     ug = np.diff(xg, axis=0) / ocp.h
     coarse = OCPSolver(ocp, "hard").solve(p, xg, ug)
     assert coarse.success and coarse.c.min() > -1e-8                  # feasible at the knots ...
-    assert segment_clearances(coarse.x, obs).min() < -0.05            # ... but through the disc between them
-    sol, solver, S = solve_without_tunnelling(ocp, p, xg, ug, obs, 0.0)
+    assert robot.segment_clearances(coarse.x, obs).min() < -0.05      # ... but through the disc between them
+    sol, solver, S = solve_without_tunnelling(ocp, p, xg, ug, obs, robot)
     assert sol.success and S > 1 and sol.stats["tunnelling"] == [2] and sol.stats["tunnelling_left"] == []
-    assert segment_clearances(sol.x, obs).min() >= -1e-4
+    assert robot.segment_clearances(sol.x, obs).min() >= -1e-4
     assert sol.nu.shape == (ocp.N * S, 5) and sol.cost > coarse.cost
 
 
@@ -111,12 +115,11 @@ def test_log_barrier_homotopy_on_a_ring_stage_that_squeezes():
     (s < 0.9): the log homotopy converges monotonically to it, its complementarity is the identity mu m T, and
     each touched obstacle's contact mass sum_k nu_k is recovered within 1e-2."""
     from ocp_snam.worlds.procedural import generate_scenes
-    from ocp_snam.ocp.stage_ocp import ring_stage_ocp
     from references.problems import sample_scene
 
     probs, _ = sample_scene(generate_scenes("train", 1, seed=0)[0], "s", 0, 2, 0, 60, 6.0, 10)
     pr = probs[1]
-    ocp = ring_stage_ocp(10, 60, 6.0)
+    ocp = stage_ocp(pr.robot, 10, 60, 6.0)
     ref = OCPSolver(ocp, "hard").solve(pr.params, pr.x_guess, pr.u_guess)
     assert ref.success and ref.x[:, 2].min() < 0.9
     steps = barrier_homotopy(OCPSolver(ocp, "log"), pr.params, pr.x_guess, pr.u_guess,
