@@ -29,9 +29,9 @@ def add_settings_args(p) -> None:
 
 def add_parallel_args(p) -> None:
     """``--workers`` and ``--executor`` of commands that run tasks in parallel (ocp_snam.parallel)."""
-    from ocp_snam.parallel import EXECUTORS
+    from ocp_snam.parallel import EXECUTORS, WORKERS
 
-    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--workers", type=int, default=WORKERS, help="worker processes")
     p.add_argument("--executor", choices=EXECUTORS, default="process", help="a spawn process pool, or Ray")
 
 

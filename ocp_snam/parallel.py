@@ -11,6 +11,7 @@ import os
 from typing import Any, Callable, Hashable, Mapping
 
 EXECUTORS = ("process", "ray")
+WORKERS = 2     # worker processes when a caller gives none: the two cores of the machines this runs on
 
 
 def check_executor(executor: str, workers: int) -> None:
@@ -21,7 +22,7 @@ def check_executor(executor: str, workers: int) -> None:
         raise ValueError(f"workers: must be >= 1, got {workers}")
 
 
-def run_tasks(fn: Callable, tasks: Mapping[Hashable, tuple], workers: int = 2, executor: str = "process",
+def run_tasks(fn: Callable, tasks: Mapping[Hashable, tuple], workers: int = WORKERS, executor: str = "process",
               on_result: Callable[[Hashable, Any], None] | None = None) -> None:
     """Call ``fn(*args)`` for every ``key: args`` of ``tasks`` and ``on_result(key, result)`` here as each one
     finishes. ``fn`` and its arguments must be picklable (a module-level function). ``executor="process"`` with

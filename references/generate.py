@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ocp_snam.parallel import check_executor, run_tasks
+from ocp_snam.parallel import WORKERS, check_executor, run_tasks
 from ocp_snam.scene import Scene
 
 from .dataset import (SCHEMA_VERSION, DatasetWriter, done_scenes, file_sha256, parts_dir, read_shard,
@@ -39,7 +39,7 @@ def _manifest(cfg: ReferenceConfig, files: list[Path]) -> dict:
                 scenes=json.dumps([[f.name, file_sha256(f)] for f in files]))
 
 
-def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int = 2, executor: str = "process",
+def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int = WORKERS, executor: str = "process",
              resume: bool = False, progress: bool = True, on_scene=None) -> dict:
     """Build the dataset ``out`` (.h5) from the scene files of ``scenes_dir``; returns ``{n_problems, n_failed,
     n_scenes, solved_now}``. Raises FileExistsError when ``out`` exists, or when an unfinished run is there and

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ocp_snam.io import atomic_path, write_json
+from ocp_snam.parallel import WORKERS
 
 #: the metric columns of episodes.csv after the identifiers, in order
 COLUMNS = ("success", "status", "spl", "detour", "path_length", "L_ref", "L_rigid", "min_clearance",
@@ -65,7 +66,7 @@ def episode_task(method: str, scene_dict: dict, settings) -> dict:
     return row
 
 
-def evaluate(split: str, n_envs: int, methods, out, seed: int = 0, workers: int = 2, executor: str = "process",
+def evaluate(split: str, n_envs: int, methods, out, seed: int = 0, workers: int = WORKERS, executor: str = "process",
              settings=None, progress: bool = True, figures: bool = True) -> list[dict]:
     """Evaluate ``methods`` on ``n_envs`` environments x ``evaluation.pairs`` start-goal pairs of ``split``; writes
     the files of the module docstring under ``out`` and returns the episode rows (sorted by method, then scene)."""

@@ -29,6 +29,8 @@ from ocp_snam.physics.barriers import relaxation_barrier
 from ocp_snam.physics.xp import CasadiOps
 
 RELAXATIONS = ("hard", "log", "ipc")
+#: activation distance of the "ipc" relaxation when a caller gives none (the stage and scene OCPs pass barrier.dhat)
+DHAT = 1.0
 
 
 def ipopt_options(max_iter: int = 3000, tol: float = 1e-10, warm: bool = False, mu_init: float | None = None,
@@ -215,7 +217,7 @@ class OCPSolver:
         w = np.r_[np.asarray(x, float).ravel(), np.asarray(u, float).ravel()]
         return np.asarray(self._Cf(w, par)).reshape(o.N * self.substeps, o.n_c)
 
-    def solve(self, p, x_guess, u_guess=None, mu: float = 0.0, alpha=None, dhat: float = 1.0,
+    def solve(self, p, x_guess, u_guess=None, mu: float = 0.0, alpha=None, dhat: float = DHAT,
               warm: OCPSolution | None = None) -> OCPSolution:
         """Solve with data ``p`` (n_p,) from a primal guess (``x_guess`` (N+1, nx), ``u_guess`` (N, nu)) or a
         previous solution ``warm`` (primal and dual); ``mu``, ``alpha`` (m,), ``dhat`` set the relaxation."""
@@ -253,7 +255,7 @@ class OCPSolver:
                      wall_s=wall, mu=mu)
         return OCPSolution(X, U, lam_dyn, nu, C, float(r["f"]), stats, wv, lam_g, np.asarray(r["lam_x"]).ravel())
 
-    def kkt_residual(self, sol: OCPSolution, p, mu: float = 0.0, alpha=None, dhat: float = 1.0) -> float:
+    def kkt_residual(self, sol: OCPSolution, p, mu: float = 0.0, alpha=None, dhat: float = DHAT) -> float:
         """``|grad f + J_g^T lam_g + lam_x|_inf`` at ``sol``: stationarity of the NLP Lagrangian."""
         _, par = self._par(p, mu, alpha, dhat)
         gf, Jg = self._grad(sol.w, par)
@@ -271,7 +273,7 @@ class HomotopyStep:
 
 
 def barrier_homotopy(solver: OCPSolver, p, x_guess, u_guess=None, mus=(1e-1, 1e-2, 1e-3, 1e-4, 1e-5), alpha=None,
-                     dhat: float = 1.0, tol: float | None = None, reference: OCPSolution | None = None,
+                     dhat: float = DHAT, tol: float | None = None, reference: OCPSolution | None = None,
                      log: Callable[[str], None] | None = None) -> list[HomotopyStep]:
     """Solve the relaxed problem for decreasing ``mus``, each level warm-started from the previous one.
 

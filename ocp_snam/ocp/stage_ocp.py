@@ -28,7 +28,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ocp_snam.ocp.solver import OCP
+from ocp_snam.ocp.solver import DHAT, OCP
 from ocp_snam.scene import Scene, Workspace
 
 
@@ -256,7 +256,7 @@ def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, robot, re
         kw.pop("warm", None)                 # a primal-dual start of the old shape does not fit the new one
 
 
-def stage_diagnostics(solver, sol, p, mass, reference=None, mu: float = 0.0, alpha=None, dhat: float = 1.0,
+def stage_diagnostics(solver, sol, p, mass, reference=None, mu: float = 0.0, alpha=None, dhat: float = DHAT,
                       active_tol: float = 1e-8, grad_v: np.ndarray | None = None) -> dict:
     """Certificates of a stage solution (kinematic ``qdot = u``, effort ``1/2 u^T M u``, M = mass I):
 
