@@ -83,7 +83,13 @@ def build_parser() -> argparse.ArgumentParser:
 
         register(sub)
     for ep in eps:
-        ep.load()(sub)
+        try:
+            register = ep.load()
+        except Exception as exc:     # a broken package must not take the other packages' commands down
+            print(f"warning: the commands of {ep.name} ({ep.value}) are unavailable: {type(exc).__name__}: {exc}",
+                  file=sys.stderr)
+            continue
+        register(sub)
     return ap
 
 

@@ -26,14 +26,17 @@ T = TypeVar("T")
 
 
 def setting(default, doc: str, *, unit: str = "", symbol: str = "", lo: float | None = None, hi: float | None = None,
-            lo_open: bool = False, hi_open: bool = False, choices: tuple | None = None, increasing: bool = False):
+            lo_open: bool = False, hi_open: bool = False, choices: tuple | None = None, increasing: bool = False,
+            length: int | None = None, rows: int | None = None, positive_sum: bool = False):
     """A leaf of the tree: ``default`` with its docstring, unit, paper symbol and valid range.
 
     Numbers must be finite and lie in ``[lo, hi]`` (``lo_open``/``hi_open``: the open side); ``choices`` lists the
-    allowed values of a string; a tuple leaf has every entry checked against the range, and with ``increasing``
-    its entries must increase (a ``(lo, hi)`` interval)."""
+    allowed values of a string. A tuple leaf has ``length`` entries (default: as many as its default), each checked
+    against the range and of the default's entry type (int or float); ``increasing``: its entries must increase (a
+    ``(lo, hi)`` interval); ``rows``: a nonempty tuple of ``rows``-tuples; ``positive_sum``: its entries add up to
+    more than 0 (probabilities)."""
     meta = dict(doc=doc, unit=unit, symbol=symbol, lo=lo, hi=hi, lo_open=lo_open, hi_open=hi_open, choices=choices,
-                increasing=increasing)
+                increasing=increasing, length=length, rows=rows, positive_sum=positive_sum)
     return field(default=default, metadata=meta)
 
 
@@ -82,10 +85,8 @@ class RingSettings:
 class PointSettings:
     """The point (disc) agent, q = (c_x, c_y)."""
 
-    mass: float = setting(1.5, "agent mass (the ring's frame mass, so both robots respond alike)", unit="kg",
-                          lo=0.0, lo_open=True)
-    tunnel_tol: float = setting(1e-4, "penetration between OCP knots that triggers sub-steps (exact check)",
-                                unit="m", lo=0.0, lo_open=True)
+    mass: float = setting(1.5, "agent mass (a knob of its own; its default equals the ring's frame mass, so both "
+                               "robots respond alike)", unit="kg", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,8 @@ class SimSettings:
     window_half: float = setting(1.0, "half side of the sensing window W(q) (mapping ratio, sensing)", unit="m",
                                  symbol="dhat_W", lo=0.0, lo_open=True)
     wall_barrier: bool = setting(True, "navigators hold barriers on the (known) workspace walls, as tangent discs")
+    wall_bulge: float = setting(0.02, "the wall discs' union follows the walls within this", unit="m", lo=0.0,
+                                lo_open=True)
 
 
 # --------------------------------------------------------------------------- online navigation
@@ -164,6 +167,8 @@ class OnlineSettings:
     lam_prox: float = setting(1e-2, "proximal pull of the update towards the policy's proposal", lo=0.0)
     max_step: float = setting(0.25, "trust region: largest relative step of any parameter before kappa", lo=0.0,
                               lo_open=True)
+    zeta_ratio: float = setting(4.0, "adapted weights stay in [zeta_0 / ratio, ratio zeta_0] (the paper's R_+, bounded)",
+                                lo=1.0)
     lam_u: float = setting(1e-5, "Tikhonov weight of the port update", symbol="lambda_u", lo=0.0, lo_open=True)
     u_max: float = setting(1.0, "port box U = [-u_max, u_max]^2", unit="N", symbol="U", lo=0.0)
     m_safe: float = setting(0.05, "clearance setpoint clr*", unit="m", symbol="m_safe", lo=0.0)
@@ -197,19 +202,20 @@ class PlannerSettings:
 @dataclass(frozen=True)
 class LocalControlSettings:
     """Gains and limits of the classical local controllers PF, CBF and DWA (ours; the paper gives none). Their
-    speed limit is ``online.v_max`` and the CBF's offset ``sim.d_safe``, as for GRL-SNAM."""
+    speed limit is ``online.v_max``, the CBF's offset ``sim.d_safe`` and their reach (obstacles with a clearance
+    above it are ignored) the sensing window's half side ``sim.window_half``, as for GRL-SNAM."""
 
     a_max: float = setting(2.0, "acceleration limit of the frame command", unit="m/s^2", lo=0.0, lo_open=True)
     k_v: float = setting(8.0, "velocity-tracking gain (tau k_v < 1: stable discrete tracking)", unit="1/s", lo=0.0)
     slow_radius: float = setting(0.6, "nominal speed ramps down linearly within this of the final goal", unit="m",
                                  lo=0.0, lo_open=True)
-    reach: float = setting(1.0, "obstacles with clearance above this are ignored (window half side)", unit="m",
-                           lo=0.0)
     k_att: float = setting(1.5, "PF attraction gain (v = k_att e, saturated at v_max)", unit="1/s", lo=0.0)
     k_rep: float = setting(0.02, "PF repulsion gain of k_rep (1/d - 1/d0) / d^2", unit="m^3/s", lo=0.0)
     d0: float = setting(0.35, "PF repulsion influence distance", unit="m", lo=0.0, lo_open=True)
     gamma: float = setting(2.0, "CBF class-K gain of dh/dt + gamma h >= 0", unit="1/s", lo=0.0, lo_open=True)
     m_max: int = setting(12, "CBF: fixed number of barrier rows in the QP (nearest obstacles first)", lo=1)
+    qp_eps: float = setting(1e-6, "CBF: OSQP's absolute and relative tolerance", lo=0.0, lo_open=True)
+    qp_max_iter: int = setting(1000, "CBF: OSQP's iteration limit", lo=1)
     window_T: float = setting(0.25, "DWA: reachable velocities v0 +- a_max window_T", unit="s", lo=0.0, lo_open=True)
     n_grid: int = setting(9, "DWA: samples per axis of the (v_x, v_y) window", lo=2)
     horizon: float = setting(1.0, "DWA: constant-velocity rollout", unit="s", lo=0.0, lo_open=True)
@@ -234,7 +240,8 @@ class GeneratorSettings:
                                   unit="m", symbol="r_robot", lo=0.0, lo_open=True, increasing=True)
     grid_h: float = setting(0.05, "grid cell of the certification (160 x 160 for L = 8)", unit="m", lo=0.0,
                             lo_open=True)
-    layout_weights: tuple = setting((0.4, 0.3, 0.3), "probabilities of bottleneck, zigzag, cul-de-sac", lo=0.0)
+    layout_weights: tuple = setting((0.4, 0.3, 0.3), "probabilities of bottleneck, zigzag, cul-de-sac", lo=0.0,
+                                    positive_sum=True)
     gap_ratio_range: tuple = setting((0.75, 1.50), "gap width g / (2 r), uniform on [max(lo, passable floor), hi]",
                                      lo=0.0, increasing=True)
     gap_margin: float = setting(0.13, "gaps are >= 2 s_min r + this (grid soundness needs 2 s_min r + h (1 + sqrt 2))",
@@ -307,10 +314,16 @@ class OcpSettings:
                            lo_open=True)
     start_margin: float = setting(0.02, "clearance kept by the ring's start scale", unit="m", lo=0.0)
     max_substeps: int = setting(16, "the most constraint points per interval", lo=1)
+    tunnel_tol: float = setting(1e-4, "penetration between knots that triggers constraint sub-steps, for a robot whose "
+                                      "segment check is exact (the ring's sampled check has ring.tunnel_tol)", unit="m",
+                                lo=0.0, lo_open=True)
+    segment_samples: int = setting(16, "points per segment of the sampled segment check of a robot with a shape", lo=1)
+    tol: float = setting(1e-10, "IPOPT tolerance of ocp solve and of the OCP layer's solvers", lo=0.0, lo_open=True)
+    max_iter: int = setting(3000, "IPOPT iteration limit of ocp solve, the OCP layer and reference datasets", lo=1)
     guess_margins: tuple = setting(((0.05, 0.1), (0.05, 0.05), (0.02, 0.05), (0.01, 0.025), (0.005, 0.025)),
                                    "(radius margin, A* cell) pairs of the detour guesses, tried in turn: a coarse grid "
                                    "is faster where corridors are wide, a squeeze leaves room only for a thin margin",
-                                   unit="m", lo=0.0, lo_open=False)
+                                   unit="m", lo=0.0, rows=2)
 
 
 @dataclass(frozen=True)
@@ -333,7 +346,15 @@ class ReferenceSettings:
                                   increasing=True)
     box_margin: float = setting(0.6, "stage box around the path chunk", unit="m", lo=0.0)
     kkt_tol: float = setting(1e-6, "certificate threshold on the KKT residuals", lo=0.0, lo_open=True)
-    pmp_tol: float = setting(1e-6, "certificate threshold on the PMP residual and weight error", lo=0.0, lo_open=True)
+    pmp_tol: float = setting(1e-6, "certificate threshold on the largest PMP residual (N)", lo=0.0, lo_open=True)
+    weight_tol: float = setting(1e-2, "certificate threshold on the relative error of the recovered PMP weights of the "
+                                      "excited columns", lo=0.0, lo_open=True)
+    excited_share: float = setting(1e-2, "a PMP weight is checked when its column carries at least this share of |y|",
+                                   lo=0.0, hi=1.0)
+    excited_floor: float = setting(1e-6, "... and at least this much (N): a straight, unsqueezed path excites nothing",
+                                   unit="N", lo=0.0)
+    warm_mu_init: float = setting(1e-6, "IPOPT's initial barrier of the hard solve warm-started from the relaxation",
+                                  lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -376,13 +397,25 @@ def _coerce(value: Any, target: Any, name: str) -> Any:
         return float(value)
     if target is int and isinstance(value, int) and not isinstance(value, bool):
         return value
+    if target is int and isinstance(value, float) and value.is_integer():
+        return int(value)
     if target is str and isinstance(value, str):
         return value
     if target is bool and isinstance(value, bool):
         return value
     if target is tuple and isinstance(value, (list, tuple)):
-        return tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        return tuple(tuple(v) if isinstance(v, (list, tuple)) else v for v in value)
     raise InputError(name, f"expected {getattr(target, '__name__', target)}, got {value!r}")
+
+
+def _normalise(v, default):
+    """A tuple leaf's entries as floats where the default's are floats (so [2, 3] and [2.0, 3.0] are one value)."""
+    if not isinstance(v, tuple) or not isinstance(default, tuple) or not default:
+        return v
+    if isinstance(default[0], tuple):
+        return tuple(_normalise(r, default[0]) for r in v)
+    return tuple(float(x) if isinstance(d, float) and isinstance(x, int) and not isinstance(x, bool) else x
+                 for x, d in zip(v, default)) + v[len(default):]
 
 
 def _flat(v) -> list:
@@ -401,6 +434,8 @@ def check(obj: Any, prefix: str = "") -> None:
             raise InputError(name, f"must be one of {', '.join(map(str, m['choices']))}, got {v!r}")
         if isinstance(v, bool) or isinstance(v, str):
             continue
+        if isinstance(v, tuple):
+            _check_shape(v, f, name)
         entries = _flat(v)
         for x in entries:
             if not isinstance(x, (int, float)) or isinstance(x, bool):
@@ -414,6 +449,35 @@ def check(obj: Any, prefix: str = "") -> None:
                 raise InputError(name, f"must be {'<' if m.get('hi_open') else '<='} {hi:g}, got {v!r}")
         if m.get("increasing") and any(b < a for a, b in zip(entries, entries[1:])):
             raise InputError(name, f"must be an increasing (lo, hi) pair, got {v!r}")
+        if m.get("positive_sum") and not sum(entries) > 0:
+            raise InputError(name, f"must add up to more than 0, got {v!r}")
+    for rule, keys, msg in _RULES.get(type(obj), ()):
+        if not rule(obj):
+            raise InputError(prefix + keys, msg)
+
+
+def _check_shape(v: tuple, f, name: str) -> None:
+    """A tuple leaf's length and entry types against its declaration and default."""
+    m, default = f.metadata, f.default
+    if m.get("rows"):
+        if not v or any(not isinstance(r, tuple) or len(r) != m["rows"] for r in v):
+            raise InputError(name, f"must be a nonempty list of {m['rows']}-element lists, got {list(v)!r}")
+        return
+    n = m.get("length") or len(default)
+    if len(v) != n:
+        raise InputError(name, f"must have {n} entries, got {list(v)!r}")
+    for x, d in zip(v, default):
+        if isinstance(d, int) and not (isinstance(x, int) and not isinstance(x, bool)):
+            raise InputError(name, f"entries must be integers, got {list(v)!r}")
+
+
+#: cross-field rules per node: (holds(node), the key to name, what is wrong)
+_RULES = {
+    RingSettings: ((lambda r: r.K >= r.n_ctrl, "K", "must be >= n_ctrl"),
+                   (lambda r: r.s_floor < r.s_min, "s_floor", "must be below s_min")),
+    OnlineSettings: ((lambda o: o.J0 <= o.J_max, "J0", "must be <= J_max"),
+                     (lambda o: o.v_min <= o.v_max, "v_min", "must be <= v_max")),
+}
 
 
 def replace(obj: T, overrides: dict[str, Any], prefix: str = "") -> T:
@@ -441,7 +505,7 @@ def _replace(obj: T, overrides: dict[str, Any], prefix: str) -> T:
                 raise InputError(prefix + head, "expected a mapping of settings")
             nested.setdefault(head, {}).update(value)
         else:
-            direct[head] = _coerce(value, type(getattr(obj, head)), prefix + head)
+            direct[head] = _normalise(_coerce(value, type(getattr(obj, head)), prefix + head), by_name[head].default)
     for head, sub in nested.items():
         direct[head] = _replace(getattr(obj, head), sub, prefix + head + ".")
     return dataclasses.replace(obj, **direct)
@@ -455,13 +519,20 @@ def build(file: str | Path | None = None, overrides: list[str] | dict[str, Any] 
         path = Path(file)
         if not path.is_file():
             raise InputError("config", f"no such file: {path}")
-        text = path.read_text()
-        if path.suffix in (".yaml", ".yml"):
-            import yaml
+        try:
+            text = path.read_text()
+            if path.suffix in (".yaml", ".yml"):
+                import yaml
 
-            data = yaml.safe_load(text) or {}
-        else:
-            data = json.loads(text)
+                data = yaml.safe_load(text) or {}
+            else:
+                data = json.loads(text)
+        except Exception as exc:     # OSError, UnicodeDecodeError, json's ValueError, yaml.YAMLError
+            kind = "YAML" if path.suffix in (".yaml", ".yml") else "JSON"
+            first = str(exc).splitlines()[0] if str(exc) else ""
+            raise InputError("config", f"{path}: not readable as {kind} ({type(exc).__name__}: {first})") from None
+        if not isinstance(data, dict):
+            raise InputError("config", f"{path}: must hold a mapping of settings, got {type(data).__name__}")
         s = replace(s, data)
     if overrides:
         if isinstance(overrides, dict):

@@ -125,5 +125,4 @@ def register(sub) -> None:
     r = rsub.add_parser("check", help="re-certify a reference file")
     r.add_argument("path", help="reference HDF5 file")
     r.add_argument("--json", action="store_true", help="print the report as JSON")
-    add_settings_args(r)
-    r.set_defaults(func=check_command)
+    r.set_defaults(func=check_command)      # the file's own configuration is re-checked: no settings to give

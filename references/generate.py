@@ -34,6 +34,18 @@ def scene_task(path: str, scene_index: int, cfg: ReferenceConfig) -> list[dict]:
     return [solve_problem(p, cfg) for p in probs]
 
 
+def _check_scene(path: Path) -> None:
+    """InputError naming the file when a scene file or its robot is not valid."""
+    from ocp_snam.errors import InputError
+    from ocp_snam.robots import check_robot
+
+    try:
+        scene = Scene.load(path)
+        check_robot(scene.robot_kind, scene.robot_radius)
+    except InputError as exc:
+        raise InputError(f"{path.name}: {exc.field}", exc.message) from None
+
+
 def _manifest(cfg: ReferenceConfig, files: list[Path]) -> dict:
     return dict(schema_version=SCHEMA_VERSION, config_hash=cfg.hash(), config=json.dumps(cfg.to_dict(), sort_keys=True),
                 scenes=json.dumps([[f.name, file_sha256(f)] for f in files]))
@@ -50,6 +62,8 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
     cfg = cfg or ReferenceConfig.of()
     check_executor(executor, workers)
     files = scene_files(scenes_dir)
+    for f in files:             # every scene and its robot are valid before anything is written
+        _check_scene(f)
     out = Path(out)
     if out.exists():
         raise FileExistsError(f"{out} exists; remove it or write elsewhere")

@@ -116,8 +116,7 @@ def sample_scene(scene: Scene, scene_name: str, scene_index: int, n: int, seed: 
             obs = np.zeros((0, 3))
         pad = np.tile([box.xmin - PAD, box.ymin - PAD, 0.0], (C - len(obs), 1))
         obs = np.r_[obs, pad]
-        if robot.has_shape:
-            x = np.c_[x, robot.guess_shape(np.minimum(_clearance(x, obs), box.boundary_distance(x)), margin)]
+        x = np.c_[x, robot.guess_shape(np.minimum(_clearance(x, obs), box.boundary_distance(x)), margin)]
         out.append(StageProblem(f"{scene_index:05d}_{k:02d}", scene_name, scene_index, k, robot, x[0].copy(),
                                 x[-1, :2].copy(), obs, box, x, np.diff(x, axis=0) / (T / N)))
     return out, None

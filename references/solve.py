@@ -4,7 +4,7 @@ For each :class:`~references.problems.StageProblem`:
 
 1. **relaxation** (``ipc`` or ``log``, weight ``mu``, every ``alpha_j = 1``) from the strictly feasible guess;
 2. **hard**: IPOPT on the state-constrained stage OCP from the relaxed iterate (a primal-dual warm start,
-   ocp_snam.ocp.hard_warm_start), with the
+   ocp_snam.ocp.solver.hard_warm_start), with the
    sub-step check wherever the path tunnels between knots (ocp_snam.ocp.stage_ocp.solve_without_tunnelling); a
    problem that needs sub-steps is recorded as a failure (the identification is defined on knots);
 3. **diagnostics** of both (KKT, complementarity, maximum condition, discrete adjoint, distance to hard);
@@ -43,8 +43,10 @@ from .dataset import SCHEMA_VERSION
 from .identify import fit_nnls
 from .problems import StageProblem
 
-EXCITED_SHARE = 1e-2     # a PMP weight is checked when its column carries >= 1 % of |y| ...
-EXCITED_FLOOR = 1e-6     # ... and at least this much (N): a straight, unsqueezed path excites nothing
+
+
+#: the branches of the settings tree (besides the fields of ReferenceConfig) that change a reference dataset
+RELEVANT = ("ring.", "point.", "references.", "ocp.guess_margins", "ocp.segment_samples", "ocp.max_iter")
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,7 @@ class ReferenceConfig:
     box_margin: float
     kkt_tol: float
     pmp_tol: float
-    settings: Settings = field(default_factory=Settings, compare=False, repr=False)
+    settings: Settings = field(default_factory=Settings, repr=False)
 
     @classmethod
     def of(cls, settings: Settings | None = None) -> "ReferenceConfig":
@@ -92,12 +94,13 @@ class ReferenceConfig:
         return cls.of(replace(Settings(), over))
 
     def to_dict(self) -> dict:
-        """The fields as plain JSON values; ``settings`` holds the leaves of the robots' tree that differ from the
-        defaults (absent when none do)."""
+        """The fields as plain JSON values; ``settings`` holds the other leaves a dataset depends on (:data:`RELEVANT`:
+        the robots, the guess margins, the segment check, the certificates) that differ from the defaults (absent
+        when none do, so a default configuration keeps its hash)."""
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "settings"}
-        d["stage_length"] = list(self.stage_length)
-        own = ("references.", "ocp.mu", "barrier.dhat", "weights.lam")
-        extra = {k: v for k, v in overrides(self.settings).items() if not k.startswith(own)}
+        d["stage_length"] = [float(x) for x in self.stage_length]
+        own = {f"references.{f.name}" for f in fields(self)} | {"ocp.mu", "barrier.dhat", "weights.lam"}
+        extra = {k: v for k, v in overrides(self.settings).items() if k not in own and k.startswith(RELEVANT)}
         if extra:
             d["settings"] = extra
         return d
@@ -114,11 +117,12 @@ class ReferenceConfig:
 
 
 @lru_cache(maxsize=32)
-def _solver(robot_key, C: int, N: int, T: float, lam: float, relax: str, substeps: int, tol: float,
-            warm: bool = False) -> OCPSolver:
+def _solver(robot_key, C: int, N: int, T: float, lam: float, relax: str, substeps: int, tol: float, max_iter: int,
+            warm_mu_init: float | None = None) -> OCPSolver:
     """One NLP per robot class and settings, shape and relaxation per process, built on first use (docs/
-    architecture.md); ``warm``: for a primal-dual start near the optimum (warm-start pushes, initial barrier 1e-6)."""
-    opts = ipopt_options(tol=tol, fast=True, warm=warm, mu_init=1e-6 if warm else None)
+    architecture.md); ``warm_mu_init``: for a primal-dual start near the optimum, the warm-start pushes and this
+    initial barrier."""
+    opts = ipopt_options(max_iter, tol, fast=True, warm=warm_mu_init is not None, mu_init=warm_mu_init)
     return OCPSolver(stage_ocp(robot_key.robot, C, N, T, lam), relax, opts, substeps)
 
 
@@ -144,7 +148,7 @@ def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray)
     L, h = prob.layout, cfg.T / cfg.N
     M = prob.robot.mass
     P = sol.u * M                                  # (N, nx): p_k = M u_k
-    shaped = prob.robot.has_shape                  # a robot with a shape energy has a lambda column
+    shaped = prob.robot.has_running_potential      # a robot with a shape energy has a lambda column
     # forward surrogate: beta, (lambda), alpha_1..C, damping mu
     cols = [0] + ([1] if shaped else []) + list(range(2, 2 + L.C))
     names = ["beta"] + (["lambda"] if shaped else []) + [f"alpha_{i}" for i in range(L.C)] + ["mu"]
@@ -169,7 +173,8 @@ def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray)
     pmp = fit_nnls(A_p, y_p, [str(j) for j in pcols])
     # a weight is recoverable to the solver's accuracy only where its column carries a share of the signal
     share = np.linalg.norm(A_p.reshape(-1, len(pcols)), axis=0) * truth
-    excited = share >= max(EXCITED_SHARE * np.linalg.norm(y_p), EXCITED_FLOOR)
+    rs = cfg.settings.references
+    excited = share >= max(rs.excited_share * np.linalg.norm(y_p), rs.excited_floor)
     werr = float(np.max(np.abs(pmp.eta - truth)[excited] / truth[excited])) if excited.any() else 0.0
     out.update({"pmp/eta": pmp.eta, "pmp/eta_true": truth})
     attrs.update(pmp_residual=float(np.abs(pmp.residual).max()), pmp_rel_residual=pmp.rel_residual,
@@ -191,7 +196,8 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     t0 = time.perf_counter()
     key = (_RobotKey(type(prob.robot), prob.robot.settings), L.C, cfg.N, float(cfg.T), float(cfg.lam))
     alpha = np.ones(L.n_c)
-    rsolver = _solver(*key, cfg.relax, 1, cfg.tol)
+    it = cfg.settings.ocp.max_iter
+    rsolver = _solver(*key, cfg.relax, 1, cfg.tol, it)
     rel = rsolver.solve(p, prob.x_guess, prob.u_guess, mu=cfg.mu, alpha=alpha, dhat=cfg.dhat)
     t1 = time.perf_counter()
     if not rel.success:
@@ -201,7 +207,8 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     # primal-dual warm start (small initial barrier) saves 60 % of the hard solve's iterations
     hard, solver, S = solve_without_tunnelling(
         rsolver.ocp, p, rel.x, rel.u, prob.obstacles, prob.robot, "hard", tol=cfg.tunnel_tol,
-        max_substeps=cfg.max_substeps, build=lambda S: _solver(*key, "hard", S, cfg.tol, True),
+        max_substeps=cfg.max_substeps,
+        build=lambda S: _solver(*key, "hard", S, cfg.tol, it, cfg.settings.references.warm_mu_init),
         warm=hard_warm_start(rel))
     t2 = time.perf_counter()
     if not hard.success:
@@ -247,8 +254,8 @@ CHECKS = ("hard_kkt", "hard_complementarity", "hard_max_condition", "hard_adjoin
 def certificate_checks(attrs: dict, cfg: ReferenceConfig) -> dict:
     """Each check of :data:`CHECKS` -> passed. Thresholds: ``kkt_tol`` for the KKT, complementarity, maximum
     condition and adjoint residuals; ``-tunnel_tol`` for the segment clearance; ``pmp_tol`` (N, a force) for the
-    largest PMP residual and ``1e-2`` relative for the recovered weights of the excited columns (those carrying
-    at least 1 % of the signal; collinear barrier columns of neighbouring obstacles share the solver's error,
+    largest PMP residual and ``references.weight_tol`` (1e-2) relative for the recovered weights of the excited
+    columns (those carrying at least ``references.excited_share`` of the signal; collinear barrier columns of neighbouring obstacles share the solver's error,
     typically 1e-4, up to 1.3e-3 in 200 problems)."""
     t = cfg.kkt_tol
     return dict(hard_kkt=attrs["hard_kkt"] <= t, hard_complementarity=abs(attrs["hard_complementarity"]) <= t,
@@ -256,4 +263,4 @@ def certificate_checks(attrs: dict, cfg: ReferenceConfig) -> dict:
                 relax_kkt=attrs["relax_kkt"] <= t, relax_max_condition=attrs["relax_max_condition"] <= t,
                 segment_clearance=attrs["segment_clearance"] >= -cfg.tunnel_tol,
                 pmp_residual=attrs["pmp_residual"] <= cfg.pmp_tol,
-                pmp_weight_error=attrs["pmp_weight_error"] <= 1e-2)
+                pmp_weight_error=attrs["pmp_weight_error"] <= cfg.settings.references.weight_tol)

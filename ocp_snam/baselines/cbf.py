@@ -44,7 +44,8 @@ class CbfSolution(NamedTuple):
 
 
 class CbfQP:
-    """The fixed-size CBF QP (see the module docstring). ``m_max`` barrier rows, speed octagon ``v_max`` (m/s).
+    """The fixed-size CBF QP (see the module docstring). ``m_max`` barrier rows, speed octagon ``v_max`` (m/s),
+    OSQP's tolerance ``eps`` and iteration limit ``max_iter`` (the settings ``local.qp_eps``, ``local.qp_max_iter``).
 
     ``direct=True`` (default) calls the same C entry points as ``OSQP.update``/``OSQP.solve``
     (``update_data_vec``, ``update_data_mat``, ``solve`` of the pybind11 solver object) without the Python
@@ -57,7 +58,7 @@ class CbfQP:
     public path is used.
     """
 
-    def __init__(self, m_max: int, v_max: float, eps: float = 1e-6, max_iter: int = 1000, direct: bool = True):
+    def __init__(self, m_max: int, v_max: float, eps: float, max_iter: int, direct: bool = True):
         if m_max < 1:
             raise ValueError(f"m_max must be >= 1, got {m_max}")
         self.m_max, self.v_max = int(m_max), float(v_max)

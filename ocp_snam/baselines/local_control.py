@@ -72,7 +72,7 @@ class StagewiseController(ABC):
         self.goal = np.asarray(scene.goal, float)
         self.workspace = scene.workspace
         self.sensor = WindowSensor(scene.obstacles, settings.sim.window_half)   # the only door to the map
-        self.known = SensedMap.initial(scene.workspace, settings.sim.wall_barrier)
+        self.known = SensedMap.initial(scene.workspace, settings.sim)
         self.stages = navigator_stages(model, scene.workspace, self.goal, settings)   # GRL-SNAM's radii
         self.m_o = float(model.mass[0])
         self.exit = self.goal.copy()
@@ -152,7 +152,8 @@ class PotentialField(StagewiseController):
         v_att = _clip_norm(P.k_att * e, self.v_max)
         if np.array_equal(self.exit, self.goal):
             v_att = _clip_norm(v_att, float(np.hypot(*self.nominal_velocity(c))))
-        _, d, n, _ = self.model.clearance_rows(ctx.q, ctx.obstacles, P.d0)
+        rows = self.model.clearance_rows(ctx.q, ctx.obstacles, P.d0)
+        d, n = rows.d, rows.n
         act = d < P.d0
         dd = np.maximum(d[act], 1e-3)       # floor: a penetrating sample must not flip or blow up the push
         v_rep = ((P.k_rep * (1.0 / dd - 1.0 / P.d0) / dd**2)[:, None] * n[act]).sum(axis=0)
@@ -183,7 +184,7 @@ class CbfFilter(StagewiseController):
 
     def __init__(self, scene, settings, model, params=None):
         super().__init__(scene, settings, model, params)
-        self.qp = CbfQP(self.params.m_max, self.v_max)
+        self.qp = CbfQP(self.params.m_max, self.v_max, self.params.qp_eps, self.params.qp_max_iter)
         self.statuses: Counter = Counter()
         self.fallbacks = 0
 
@@ -191,8 +192,8 @@ class CbfFilter(StagewiseController):
         """The barrier rows ``(N (m, 2), lb (m,))`` at state ``(q, p)`` for the sensed ``obstacles``."""
         P = self.params
         robot = self.model
-        _, d, n, g = robot.clearance_rows(q, obstacles, P.reach)
-        d, n, g = d[: P.m_max], n[: P.m_max], g[: P.m_max]
+        rows = robot.clearance_rows(q, obstacles, self.settings.sim.window_half)
+        d, n, g = rows.d[: P.m_max], rows.n[: P.m_max], rows.g[: P.m_max]
         shape_rate = np.asarray(p, float)[robot.shape] / robot.mass[robot.shape]   # drift the filter does not command
         return n, -P.gamma * (d - self.settings.sim.d_safe) - g @ shape_rate
 
@@ -265,7 +266,7 @@ class DynamicWindow(StagewiseController):
         obs = ctx.obstacles
         if len(obs):
             dc = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
-            o = obs[dc <= self.v_max * P.horizon + r_now + P.reach]
+            o = obs[dc <= self.v_max * P.horizon + r_now + self.settings.sim.window_half]
         else:
             o = obs
         if len(o):

@@ -1,7 +1,7 @@
 """The navigation methods users name (docs/cli.md), each a runner ``(scene, settings, model) -> Episode``.
 
 Runners live in the modules of their family and are imported on first use, so that naming a method costs
-nothing until it runs. Every runner drives the same robot model (``simulate.robot_for``) through the same
+nothing until it runs. Every runner drives the same robot (``ocp_snam.robots.robot_for``) through the same
 port-Hamiltonian step: GRL-SNAM and ``fixed`` through their weights, the baselines through the frame port.
 """
 

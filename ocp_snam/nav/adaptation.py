@@ -86,7 +86,7 @@ class AdaptStep:
 class SecantAdapter:
     """State of the online correction: J (3 x (3+k)), P (3 x 2), and the previous y, zeta and u."""
 
-    def __init__(self, s: OnlineSettings, zeta0: np.ndarray, ratio: float = 4.0):
+    def __init__(self, s: OnlineSettings, zeta0: np.ndarray):
         self.s = s
         k = s.k_alpha
         self.sign = sign_pattern(k)
@@ -97,8 +97,8 @@ class SecantAdapter:
         self._hi = np.where(self.sign < 0, -s.J0, np.where(self.sign > 0, s.J_max, 0.0))
         self.P: np.ndarray | None = None
         self.kappa = np.array([s.kappa_beta, s.kappa_lam] + [s.kappa_alpha] * k + [s.kappa_mu])
-        self.zeta_min = np.asarray(zeta0, float) / ratio
-        self.zeta_max = ratio * np.asarray(zeta0, float)
+        self.zeta_min = np.asarray(zeta0, float) / s.zeta_ratio
+        self.zeta_max = s.zeta_ratio * np.asarray(zeta0, float)
         self.y_prev: np.ndarray | None = None
         self.u_prev: np.ndarray | None = None
 

@@ -30,7 +30,7 @@ def event_bands(t, events) -> list[tuple[float, float]]:
     return [(float(t[i]), float(ends[j])) for i, j in zip(starts, stops)]
 
 
-def active_alphas(episode, model, dhat: float, k: int = 2, obstacles=None) -> tuple[np.ndarray, np.ndarray]:
+def active_alphas(episode, model, dhat: float, k: int, obstacles=None) -> tuple[np.ndarray, np.ndarray]:
     """Barrier weights of the *active* sensed obstacles (``d_i(q_n) <= dhat``) per step: ``(amax, near)`` with
     ``amax`` (N+1,) the largest alpha over the active set and ``near`` (N+1, k) the alphas of the ``k`` nearest
     active obstacles (the slots the adaptation updates, ``OnlineSettings.k_alpha``); NaN where fewer are active.
@@ -55,14 +55,14 @@ def active_alphas(episode, model, dhat: float, k: int = 2, obstacles=None) -> tu
     return amax, near
 
 
-def known_rows(episode, n: int, workspace) -> tuple[np.ndarray, np.ndarray]:
+def known_rows(episode, n: int, workspace, bulge: float) -> tuple[np.ndarray, np.ndarray]:
     """What the navigator knew at row ``n`` of ``episode``: ``(obstacles (C, 4), alpha (C,))``, the
     ``extras['n_prior']`` known wall discs (:func:`ocp_snam.nav.sensing.wall_discs` of ``workspace``) and then the
     sensed obstacles in discovery order, paired with that row's barrier weights."""
 
     a = np.asarray(episode.alpha[n], float)
     n_prior = int(episode.extras.get("n_prior", 0))
-    walls = wall_discs(workspace)[:n_prior] if n_prior else np.zeros((0, 4))
+    walls = wall_discs(workspace, bulge)[:n_prior] if n_prior else np.zeros((0, 4))
     sensed = np.asarray(episode.extras["sensed"], float).reshape(-1, 4)[: max(len(a) - n_prior, 0)]
     obs = np.vstack([walls, sensed])
     return obs, a[: len(obs)]

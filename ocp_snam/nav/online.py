@@ -94,7 +94,7 @@ class OnlineNavigator:
         self.model, self.settings, self.policy, self.sensor = model, settings, policy, sensor
         self.s = settings.online
         self.goal = np.asarray(goal, float)
-        self.known = SensedMap.initial(workspace, settings.sim.wall_barrier)
+        self.known = SensedMap.initial(workspace, settings.sim)
         self.stages = navigator_stages(model, workspace, self.goal, settings)
         self.m_inv = 1.0 / model.mass
         self.step_fn = integrator(settings.sim.integrator)

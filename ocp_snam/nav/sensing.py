@@ -45,7 +45,7 @@ class WindowSensor:
         return self._obs[new].copy()
 
 
-def wall_discs(ws, bulge: float = 0.02) -> np.ndarray:
+def wall_discs(ws, bulge: float) -> np.ndarray:
     """Rows (n, 4) of large discs just outside ``ws`` whose union's boundary follows the walls within ``bulge`` (m).
 
     Each wall gets discs of radius ``R = max(width, height)`` tangent to it from outside, spaced
@@ -76,10 +76,10 @@ class SensedMap:
         self.version = 0   # bumped by every non-empty update
 
     @classmethod
-    def initial(cls, workspace, wall_barrier: bool) -> "SensedMap":
-        """E_0 of a navigator in ``workspace``: the walls as known discs (:func:`wall_discs`) when
-        ``wall_barrier`` (``SimSettings.wall_barrier``), else nothing."""
-        return cls(wall_discs(workspace) if wall_barrier else None)
+    def initial(cls, workspace, sim) -> "SensedMap":
+        """E_0 of a navigator in ``workspace``: the walls as known discs (:func:`wall_discs` with ``sim.wall_bulge``)
+        when ``sim.wall_barrier``, else nothing (``sim``: :class:`~ocp_snam.settings.SimSettings`)."""
+        return cls(wall_discs(workspace, sim.wall_bulge) if sim.wall_barrier else None)
 
     def __len__(self) -> int:
         return len(self.obstacles)

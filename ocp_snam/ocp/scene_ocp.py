@@ -54,9 +54,9 @@ class SceneSolution:
     layout: StageLayout
     guess: np.ndarray
     diagnostics: dict
-    relax: str = "hard"
-    mu: float = 0.0
-    dhat: float = 0.3
+    relax: str
+    mu: float
+    dhat: float
     reference: OCPSolution | None = None
     reference_solver: OCPSolver | None = None
     guess_u: np.ndarray | None = field(default=None, repr=False)
@@ -110,7 +110,7 @@ def auto_horizon(length: float, o: OcpSettings, N: int | None = None, T: float |
 def _shape_grad(robot, layout: StageLayout, x, p) -> np.ndarray | None:
     """(N-1, nx) gradient of the running potential (the robot's shape energy) at ``x_1..x_{N-1}``, for the
     adjoint check of :func:`~ocp_snam.ocp.stage_ocp.stage_diagnostics`; None for a rigid robot (no potential)."""
-    if not robot.has_shape or len(x) < 3:
+    if not robot.has_running_potential or len(x) < 3:
         return None
     return feature_columns(robot, layout.C, np.asarray(x[1:-1], float), p)[:, :, 1]
 
@@ -122,7 +122,8 @@ def _solve(ocp, p, xg, ug, scene, robot, relax, first_substeps: int = 1, **kw) -
     sol, solver, _ = solve_without_tunnelling(
         ocp, p, xg, ug, scene.obstacles[:, :3], robot, relax=relax,
         max_substeps=max(first_substeps, robot.settings.ocp.max_substeps), substeps=first_substeps,
-        build=lambda S: OCPSolver(ocp, relax, ipopt_options(fast=True), substeps=S), **kw)
+        build=lambda S: OCPSolver(ocp, relax, ipopt_options(robot.settings.ocp.max_iter, robot.settings.ocp.tol, fast=True),
+                                  substeps=S), **kw)
     return sol, solver
 
 

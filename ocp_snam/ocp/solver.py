@@ -33,13 +33,19 @@ RELAXATIONS = ("hard", "log", "ipc")
 DHAT = 1.0
 
 
-def ipopt_options(max_iter: int = 3000, tol: float = 1e-10, warm: bool = False, mu_init: float | None = None,
-                  fast: bool = False) -> dict:
-    """IPOPT options of docs/architecture.md (MUMPS, quiet, timed); ``warm`` adds the primal-dual warm start settings.
+def ipopt_options(max_iter: int | None = None, tol: float | None = None, warm: bool = False,
+                  mu_init: float | None = None, fast: bool = False) -> dict:
+    """IPOPT options of docs/architecture.md (MUMPS, quiet, timed); ``max_iter`` and ``tol`` default to the settings
+    tree's ``ocp.max_iter`` and ``ocp.tol``; ``warm`` adds the primal-dual warm start settings.
 
     ``fast`` (for batches of small stage problems) turns MUMPS' own scaling off and uses IPOPT's adaptive barrier
     update: on the ring's stage OCP (N = 60, C = 10) that cuts the hard solve from ~52 to ~27 ms, with the same
     solution (bench/references.py measures it)."""
+    from ocp_snam.settings import OcpSettings
+
+    defaults = OcpSettings()
+    max_iter = defaults.max_iter if max_iter is None else max_iter
+    tol = defaults.tol if tol is None else tol
     o = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "record_time": True,
          "show_eval_warnings": False, "ipopt.linear_solver": "mumps", "ipopt.max_iter": max_iter,
          "ipopt.tol": tol}

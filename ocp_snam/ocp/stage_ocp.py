@@ -99,7 +99,10 @@ def _lam(robot, lam):
 
 def stage_ocp(robot, n_obstacles: int, N: int, T: float, lam: float | None = None) -> OCP:
     """The stage OCP of ``robot``'s class and settings with ``n_obstacles`` discs over ``N`` intervals of ``T`` s;
-    the shape weight ``lam`` defaults to ``weights.lam``. Cached per (class, settings, C, N, T, lam)."""
+    the shape weight ``lam`` defaults to ``weights.lam``. Cached per (class, settings, C, N, T, lam): the radius is
+    data, so the robot's mass must not depend on it (checked)."""
+    if not np.array_equal(_unit(type(robot), robot.settings).mass, robot.mass):
+        raise ValueError(f"{type(robot).__name__}: the stage OCP needs a mass independent of the radius")
     return _stage_ocp(type(robot), robot.settings, int(n_obstacles), int(N), float(T), _lam(robot, lam))
 
 
@@ -207,10 +210,9 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rob
         raise ValueError(f"no detour for a disc of radius {rad} between {start[:2]} and {target}")
     arc = arc_lengths(path.xy)
     x = resample(path.xy, arc, 0.0, arc[-1], N + 1)
-    if robot.has_shape:
-        shape = robot.guess_shape(np.minimum(sc.point_clearance(x), workspace.boundary_distance(x)), margin)
-        shape[0] = start[2:]
-        x = np.c_[x, shape]
+    shape = robot.guess_shape(np.minimum(sc.point_clearance(x), workspace.boundary_distance(x)), margin)
+    shape[0] = start[2:]                                    # (N+1, 0) for a rigid robot
+    x = np.c_[x, shape]
     return x, np.diff(x, axis=0) / (T / N)
 
 

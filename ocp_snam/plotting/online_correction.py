@@ -94,7 +94,7 @@ def plot_online_correction(scene: Scene, ep_adapt, ep_frozen, model, path: str |
             ax.plot(*xy[-1], "X", c=c, mec="k", ms=9, zorder=6, label=f"{name.split(' ')[0]} end ({ep.status})")
     start_goal(ax, scene)
     ax.plot([], [], "o", c="0.3", ms=3.2, mec="none", label="stage exits (colour of the run)")
-    ax.plot([], [], "-", c="0.3", lw=0.8, label=f"ring outline ({n_outlines} times per run)")
+    ax.plot([], [], "-", c="0.3", lw=0.8, label=f"robot outline ({n_outlines} times per run)")
     if k_long is not None:
         ax.plot(*ep_adapt.q[k_long, :2], "o", ms=12, mfc="none", mec="darkorange", mew=2.0, zorder=7,
                 label=f"longest correction band starts (t = {t_a[k_long]:.2f} s)")
@@ -198,7 +198,7 @@ def _draw_field_zoom(ax, az, scene, ep_adapt, ep_frozen, model, settings, k, ban
             j = max(k, min(int(np.searchsorted(t, b)) - 1, len(t) - 1))
             break
     # the force the navigator felt: its known walls and sensed obstacles with the row's own weights
-    obs, a_ad = known_rows(ep_adapt, j, scene.workspace)
+    obs, a_ad = known_rows(ep_adapt, j, scene.workspace, settings.sim.wall_bulge)
     m = len(obs)
     q = np.asarray(ep_adapt.q[k], float)
     goal = np.asarray(ep_adapt.extras["exit"][k], float)
@@ -240,7 +240,7 @@ def _draw_field_zoom(ax, az, scene, ep_adapt, ep_frozen, model, settings, k, ban
     az.set_xlabel("x [m]", fontsize=8)
     az.set_ylabel("y [m]", fontsize=8)
     az.set_title(f"zoom at t = {t[k]:.2f} s: direction of $-\\nabla_c R + u_f$\n"
-                 f"grey: frozen weights; blue: adapted (t = {t[j]:.2f} s)\n(no arrow where the ring would penetrate)",
+                 f"grey: frozen weights; blue: adapted (t = {t[j]:.2f} s)\n(no arrow where the robot would penetrate)",
                  fontsize=8)
     from matplotlib.patches import ConnectionPatch, Rectangle
 

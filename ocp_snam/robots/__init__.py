@@ -3,7 +3,9 @@
 
 Nothing outside this package asks a robot's kind or state size: the rest of the code asks the robot
 (:func:`robot_for`). A new robot is one module with a :class:`~ocp_snam.robots.base.Robot` subclass, made known
-with :func:`register` (docs/architecture.md).
+either in the running process with :func:`register`, or to every process (the CLI, worker processes) by an entry
+point of the group ``ocp_snam.robots`` in its own package's metadata, ``kind = "module:Class"``
+(docs/architecture.md).
 """
 
 from __future__ import annotations
@@ -14,22 +16,33 @@ from ocp_snam.errors import InputError
 
 #: kind -> "module:Class" of the built-in robots, imported on first use
 _BUILTIN = {"ring": "ocp_snam.robots.ring:Ring", "point": "ocp_snam.robots.point:Point"}
+ENTRY_POINTS = "ocp_snam.robots"
+
+
+def _plugins() -> dict:
+    """kind -> "module:Class" of the robots other packages declare (entry points of :data:`ENTRY_POINTS`)."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINTS)}
 
 
 class _Registry:
-    """kind -> robot class; the built-ins are loaded lazily, :func:`register` adds more."""
+    """kind -> robot class: the built-ins and the declared plugins are imported on first use, :func:`register`
+    adds more in this process."""
 
     def __init__(self):
         self.classes: dict = {}
 
     def get(self, kind: str):
-        if kind not in self.classes and kind in _BUILTIN:
-            mod, cls = _BUILTIN[kind].split(":")
-            self.classes[kind] = getattr(import_module(mod), cls)
+        if kind not in self.classes:
+            ref = _BUILTIN.get(kind) or _plugins().get(kind)
+            if ref is not None:
+                mod, cls = ref.split(":")
+                self.classes[kind] = getattr(import_module(mod), cls)
         return self.classes.get(kind)
 
     def kinds(self) -> tuple[str, ...]:
-        return tuple(dict.fromkeys([*_BUILTIN, *self.classes]))
+        return tuple(dict.fromkeys([*_BUILTIN, *_plugins(), *self.classes]))
 
 
 _REGISTRY = _Registry()

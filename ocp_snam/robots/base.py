@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -31,6 +31,17 @@ from ocp_snam.settings import Settings
 _NP = NumpyOps()
 
 
+class ClearanceRows(NamedTuple):
+    """Per-obstacle clearances near a robot (:meth:`Robot.clearance_rows`), sorted by ``d``: ``idx`` (m,) indices
+    into the obstacle rows, ``d`` (m,) clearances (m), ``n`` (m, 2) their gradients in the centre (unit vectors),
+    ``g`` (m, nq - 2) their gradients in the shape coordinates (m per unit)."""
+
+    idx: np.ndarray
+    d: np.ndarray
+    n: np.ndarray
+    g: np.ndarray
+
+
 class Robot(ABC):
     """One robot of rest radius ``radius`` (m) under ``settings`` (see the module docstring)."""
 
@@ -40,6 +51,8 @@ class Robot(ABC):
     state_names: ClassVar[tuple[str, ...]]
     #: names of :meth:`ocp_extra_constraints`, in order (for figures and docs)
     ocp_extra_names: ClassVar[tuple[str, ...]] = ()
+    #: whether :meth:`ocp_potential` is nonzero (a lambda-weighted running potential: the ring's shape energy)
+    has_running_potential: ClassVar[bool] = False
 
     def __init__(self, radius: float, settings: Settings | None = None):
         self.radius = float(radius)
@@ -90,7 +103,8 @@ class Robot(ABC):
         return np.r_[np.asarray(centre, float), np.ones(self.nq - 2)]
 
     def scale(self, q) -> float:
-        """Dimensionless size of the robot at q relative to rest (1 for a rigid robot)."""
+        """Dimensionless size of the robot at q relative to rest: it fits in the disc of radius
+        ``scale(q) * rest_radius`` about its centre (1 for a rigid robot; the ring's s)."""
         return 1.0
 
     # ------------------------------------------------------------------ radii (m)
@@ -111,17 +125,26 @@ class Robot(ABC):
         return self.radius
 
     def extent(self, q) -> float:
-        """Radius (m) of the smallest disc about the centre that holds the robot at q."""
-        return self.radius
+        """Radius (m) of the smallest disc about the centre that holds the robot at q (default: the farthest boundary
+        sample)."""
+        X = self.boundary(np.asarray(q, float)) - np.asarray(q[:2], float)
+        return float(np.hypot(X[:, 0], X[:, 1]).max())
 
     # ------------------------------------------------------------------ boundary and clearances
     @abstractmethod
     def boundary(self, q) -> np.ndarray:
         """World boundary samples (K, 2) at q (numpy)."""
 
-    def boundary_shape_derivative(self, q) -> np.ndarray:
-        """d X_j / d q_shape of the boundary samples, (K, 2, nq - 2); default: a rigid robot's (K, 2, 0)."""
-        return np.zeros((len(self.boundary(q)), 2, 0))
+    def boundary_shape_derivative(self, q, eps: float = 1e-7) -> np.ndarray:
+        """d X_j / d q_shape of the boundary samples, (K, 2, nq - 2) (default: central differences of
+        :meth:`boundary` with step ``eps``; a rigid robot's is (K, 2, 0))."""
+        q = np.asarray(q, float)
+        cols = []
+        for k in range(2, self.nq):
+            e = np.zeros(self.nq)
+            e[k] = eps
+            cols.append((self.boundary(q + e) - self.boundary(q - e)) / (2 * eps))
+        return np.stack(cols, axis=2) if cols else np.zeros((len(self.boundary(q)), 2, 0))
 
     def outline(self, q) -> np.ndarray:
         """The robot's closed outline (M + 1, 2) at q, for figures."""
@@ -129,8 +152,10 @@ class Robot(ABC):
         return np.vstack([X, X[:1]])
 
     def body_radius(self, x) -> np.ndarray:
-        """(n,) radius (m) of the disc that stands for the robot in the stage OCP at states x (n, nq) (numpy)."""
-        return np.full(len(x), self.radius)
+        """(n,) radius (m) of the disc that stands for the robot in the stage OCP at states x (n, nq): the numpy
+        value of :meth:`ocp_body_radius` (which must then be plain arithmetic on ``x``)."""
+        x = np.asarray(x, float)
+        return np.broadcast_to(np.asarray(self.ocp_body_radius(x.T, self.radius), float), (len(x),)).copy()
 
     @abstractmethod
     def clearances(self, xp, q, obs):
@@ -150,24 +175,25 @@ class Robot(ABC):
         """Smallest clearance (m) over samples and obstacles; +inf without obstacles."""
         return float(self.obstacle_clearances(q, obs).min()) if len(obs) else math.inf
 
-    def clearance_rows(self, q, obstacles: np.ndarray, reach: float):
+    def clearance_rows(self, q, obstacles: np.ndarray, reach: float) -> ClearanceRows:
         """Per-obstacle clearance and its derivatives for the obstacles that may be within ``reach`` (m).
 
-        Returns ``(idx (m,), d (m,), n (m, 2), g (m, nq - 2))``, sorted by ``d``: indices into ``obstacles`` (C, 4),
+        Returns :class:`ClearanceRows` ``(idx (m,), d (m,), n (m, 2), g (m, nq - 2))``, sorted by ``d``: indices into
+        ``obstacles`` (C, 4),
         the clearance ``d_i = min_j |X_j - c_i| - r_i`` (m), its gradient in the centre ``n_i`` (the unit vector from
         the obstacle centre to the nearest boundary sample) and in the shape coordinates ``g_i`` (m per unit), so
         that ``dd_i/dt = n_i^T c_dot + g_i . q_shape_dot`` (a.e.)."""
         obs = np.asarray(obstacles, float).reshape(-1, 4)
         k = self.nq - 2
         if len(obs) == 0:
-            return np.zeros(0, int), np.zeros(0), np.zeros((0, 2)), np.zeros((0, k))
+            return ClearanceRows(np.zeros(0, int), np.zeros(0), np.zeros((0, 2)), np.zeros((0, k)))
         c = np.asarray(q[:2], float)
         rel = c[None, :] - obs[:, :2]
         dc = np.hypot(rel[:, 0], rel[:, 1])
         lower = dc - obs[:, 2] - self.extent(q)               # no sample is nearer than this
         idx = np.flatnonzero(lower <= reach)
         if len(idx) == 0:
-            return idx, np.zeros(0), np.zeros((0, 2)), np.zeros((0, k))
+            return ClearanceRows(idx, np.zeros(0), np.zeros((0, 2)), np.zeros((0, k)))
         X = self.boundary(np.asarray(q, float))                                  # (K, 2)
         diff = X[:, None, :] - obs[idx, None, :2].transpose(1, 0, 2)             # (K, m, 2)
         dist = np.hypot(diff[..., 0], diff[..., 1])
@@ -178,7 +204,7 @@ class Robot(ABC):
         d = dj - obs[idx, 2]
         g = np.einsum("ij,ijk->ik", n, self.boundary_shape_derivative(q)[j])
         order = np.argsort(d, kind="stable")
-        return idx[order], d[order], n[order], g[order]
+        return ClearanceRows(idx[order], d[order], n[order], g[order])
 
     # ------------------------------------------------------------------ the energy
     @abstractmethod
@@ -193,7 +219,11 @@ class Robot(ABC):
         obs = obs.raw if isinstance(obs, PreparedObstacles) else np.asarray(obs, float).reshape(-1, 4)
         C = len(obs)
         alpha = np.broadcast_to(np.asarray(alpha, float), (C,))
-        anchor = np.zeros(2) if anchor is None else np.asarray(anchor, float)
+        if anchor is None:
+            if np.any(np.asarray(sensor_S, float)):
+                raise ValueError("a nonzero sensor weight needs the sensor anchor (2,)")
+            anchor = np.zeros(2)            # unused: the sensor term is off
+        anchor = np.asarray(anchor, float)
         f = self._casadi_value_grad(C, np.asarray(sensor_S, float).tobytes(), float(goal_saturation))
         R, g = f(np.asarray(q, float), obs.ravel(), alpha, float(beta), float(lam), np.asarray(goal, float)[:2], anchor)
         d_min = self.min_clearance(q, obs)
@@ -233,11 +263,13 @@ class Robot(ABC):
 
     def ocp_start(self, start, clearance: float, margin: float) -> np.ndarray:
         """The OCP's start state at ``start`` (2,) with ``clearance`` (m, obstacles and walls) there; ValueError
-        when the robot cannot start there (default: at rest, needing ``clearance > radius``)."""
-        if clearance <= self.radius:
+        when the robot cannot start there (default: at rest, needing ``clearance`` above the rest state's OCP disc)."""
+        q0 = self.rest_state(start)
+        r0 = float(self.body_radius(q0[None])[0])
+        if clearance <= r0:
             raise ValueError(f"the start {np.asarray(start).tolist()} has clearance {clearance:.4g} m, not more than "
-                             f"the robot radius {self.radius:g} m")
-        return np.asarray(start, float).copy()
+                             f"the robot radius {r0:g} m")
+        return q0
 
     def guess_shape(self, clearance: np.ndarray, margin: float) -> np.ndarray:
         """(n, nq - 2) shape coordinates of a detour guess whose centres have ``clearance`` (n,) m."""
@@ -245,13 +277,14 @@ class Robot(ABC):
 
     @property
     def tunnel_tol(self) -> float:
-        """Penetration (m) between OCP knots that triggers constraint sub-steps."""
-        return 1e-4
+        """Penetration (m) between OCP knots that triggers constraint sub-steps (``ocp.tunnel_tol``: for an exact
+        segment check)."""
+        return self.settings.ocp.tunnel_tol
 
-    def segment_clearances(self, x, obstacles: np.ndarray, samples: int = 16) -> np.ndarray:
+    def segment_clearances(self, x, obstacles: np.ndarray) -> np.ndarray:
         """(N,) minimum clearance (m) of the OCP's disc along each straight segment ``x_k -> x_{k+1}`` of states x
-        (N+1, nq) to the discs (C, >= 3): exact for a constant radius, else the minimum over ``samples`` equally
-        spaced points per segment (radius interpolated with the state)."""
+        (N+1, nq) to the discs (C, >= 3): exact for a rigid robot, else the minimum over ``ocp.segment_samples``
+        equally spaced points per segment (radius :meth:`body_radius` of the interpolated state)."""
         from ocp_snam.geometry.gridmap import segment_disc_clearance
 
         x = np.asarray(x, float)
@@ -260,7 +293,7 @@ class Robot(ABC):
             return np.full(len(x) - 1, np.inf)
         if not self.has_shape:
             return segment_disc_clearance(x[:-1, :2], x[1:, :2], obs) - self.body_radius(x[:1])[0]
-        t = np.linspace(0.0, 1.0, samples + 1)[None, :, None]
+        t = np.linspace(0.0, 1.0, self.settings.ocp.segment_samples + 1)[None, :, None]
         z = x[:-1, None, :] + t * (x[1:] - x[:-1])[:, None, :]             # (N, samples + 1, nq)
         rad = self.body_radius(z.reshape(-1, x.shape[1])).reshape(z.shape[:2])[:, :, None]
         d = np.linalg.norm(z[:, :, None, :2] - obs[None, None, :, :2], axis=3) - obs[None, None, :, 2] - rad

@@ -13,7 +13,7 @@ import numpy as np
 from ocp_snam.physics.barriers import ipc_barrier, ipc_value_slope
 from ocp_snam.physics.energy import (PreparedObstacles, Terms, goal_energy, goal_value_grad, sensor_term,
                                      sensor_value_grad)
-from ocp_snam.robots.base import Robot
+from ocp_snam.robots.base import ClearanceRows, Robot
 
 
 class Point(Robot):
@@ -27,20 +27,19 @@ class Point(Robot):
         m = self.settings.point.mass
         return np.array([m, m])
 
+    def extent(self, q) -> float:
+        return self.radius
+
     def boundary(self, q) -> np.ndarray:
         """48 points of the disc's circle (a point agent is drawn with a radius of at least 1 mm)."""
         a = np.linspace(0.0, 2 * np.pi, 48, endpoint=False)
         return np.asarray(q[:2], float) + max(self.radius, 1e-3) * np.c_[np.cos(a), np.sin(a)]
 
-    @property
-    def tunnel_tol(self) -> float:
-        return self.settings.point.tunnel_tol
-
     def clearance_rows(self, q, obstacles: np.ndarray, reach: float):
         """Exact for the disc: ``d_i = |c - c_i| - r_i - r``, ``n_i`` the unit vector from c_i to c, no shape."""
         obs = np.asarray(obstacles, float).reshape(-1, 4)
         if len(obs) == 0:
-            return np.zeros(0, int), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 0))
+            return ClearanceRows(np.zeros(0, int), np.zeros(0), np.zeros((0, 2)), np.zeros((0, 0)))
         c = np.asarray(q[:2], float)
         rel = c[None, :] - obs[:, :2]
         dc = np.hypot(rel[:, 0], rel[:, 1])
@@ -49,7 +48,7 @@ class Point(Robot):
         d = d_all[idx]
         n = rel[idx] / np.maximum(dc[idx], 1e-12)[:, None]
         order = np.argsort(d, kind="stable")
-        return idx[order], d[order], n[order], np.zeros((len(idx), 0))
+        return ClearanceRows(idx[order], d[order], n[order], np.zeros((len(idx), 0)))
 
     def clearances(self, xp, q, obs):
         """Agent-obstacle clearances (1, C)."""

@@ -120,6 +120,7 @@ class Ring(Robot):
     kind = "ring"
     state_names = ("c_x", "c_y", "s")
     ocp_extra_names = ("s >= s_min",)
+    has_running_potential = True
 
     def __init__(self, radius: float, settings=None):
         super().__init__(radius, settings)
@@ -163,9 +164,6 @@ class Ring(Robot):
 
     def boundary_shape_derivative(self, q) -> np.ndarray:
         return self.geom.X0[:, :, None]
-
-    def body_radius(self, x) -> np.ndarray:
-        return np.asarray(x, float)[:, 2] * self.radius
 
     # ---- the energy on any backend (numpy / CasADi / torch)
     def clearances(self, xp, q, obs: np.ndarray):

@@ -57,7 +57,9 @@ class Episode:
 class EpisodeRecorder:
     """Collects an episode row by row: :meth:`state` records ``(q, p)`` and the true clearance at step n,
     :meth:`step` the weights used for the step n -> n+1 and the Hamiltonian reported with them. :meth:`finish`
-    builds the :class:`Episode`; rows without a step of their own (the last one) repeat the previous step's."""
+    builds the :class:`Episode`; rows without a step of their own repeat the previous step's. (``simulate`` records
+    a step for the terminal row too, the weights its policy gives there; the online loop takes no step there, so
+    its last row repeats the previous one.)"""
 
     def __init__(self, tau: float):
         self.tau = float(tau)
@@ -78,6 +80,8 @@ class EpisodeRecorder:
 
     def step(self, weights: Weights, H: float) -> None:
         """The weights of the step from the newest row, and the Hamiltonian H (J) recorded with them."""
+        if len(self.weights) >= len(self.q):
+            raise ValueError("a step needs a state row of its own: record the state first")
         self.weights.append(weights)
         self.H.append(H)
 
@@ -85,8 +89,12 @@ class EpisodeRecorder:
                initial: Weights | None = None) -> Episode:
         """The episode; ``initial`` stands for the weights when no step was taken (H is then NaN)."""
         n = len(self.q)
+        if n == 0:
+            raise ValueError("an episode needs at least one state row")
         ws, Hs = list(self.weights), list(self.H)
         if not ws:
+            if initial is None:
+                raise ValueError("no step was recorded: give the initial weights")
             ws, Hs = [initial], [float("nan")]
         ws, Hs = (ws + ws[-1:] * n)[:n], (Hs + Hs[-1:] * n)[:n]
         return Episode(np.array(self.q), np.array(self.p), np.array([k * self.tau for k in range(n)]), np.array(Hs),

@@ -102,12 +102,12 @@ def test_long_random_sequence_solved_steps_are_feasible():
     ones (rows pushing both ways) are reported unsolved."""
     rng = np.random.default_rng(7)
     model = robot_for(open_scene(), SET)
-    qp = CbfQP(PAR.m_max, V_MAX)
+    qp = CbfQP(PAR.m_max, V_MAX, PAR.qp_eps, PAR.qp_max_iter)
     n_solved = 0
     for k in range(2000):
         q = np.r_[rng.uniform(2, 4, 2), rng.uniform(0.6, 1.0)]
         obs = random_obstacles_near(rng, q[:2], q[2] * model.geom.rho_max, int(rng.integers(1, 8)), 0.3)
-        _, d, n, g = model.clearance_rows(q, obs, PAR.reach)
+        _, d, n, g = model.clearance_rows(q, obs, SET.sim.window_half)
         g_s = g[:, 0]
         s_dot = rng.normal(0, 0.2)
         lb = -PAR.gamma * (d - D_SAFE) - g_s * s_dot
@@ -129,13 +129,14 @@ def test_direct_and_public_osqp_paths_give_the_same_iterates():
     iteration counts, and the returned command is not overwritten by the next solve."""
     rng = np.random.default_rng(11)
     model = robot_for(open_scene(), SET)
-    fast, public = CbfQP(PAR.m_max, V_MAX), CbfQP(PAR.m_max, V_MAX, direct=False)
+    fast, public = (CbfQP(PAR.m_max, V_MAX, PAR.qp_eps, PAR.qp_max_iter),
+                    CbfQP(PAR.m_max, V_MAX, PAR.qp_eps, PAR.qp_max_iter, direct=False))
     assert fast.direct and not public.direct
     statuses, kept = set(), []
     for k in range(300):
         q = np.r_[rng.uniform(2, 4, 2), rng.uniform(0.6, 1.0)]
         obs = random_obstacles_near(rng, q[:2], q[2] * model.geom.rho_max, int(rng.integers(1, 8)), 0.3)
-        _, d, n, g = model.clearance_rows(q, obs, PAR.reach)
+        _, d, n, g = model.clearance_rows(q, obs, SET.sim.window_half)
         g_s = g[:, 0]
         lb = -PAR.gamma * (d - D_SAFE) - g_s * rng.normal(0, 0.2)
         N, lb, v_nom = n[: PAR.m_max], lb[: PAR.m_max], rng.uniform(-1, 1, 2)
@@ -184,7 +185,7 @@ def test_infeasible_qp_is_not_solved_and_the_controller_brakes():
 
 
 def test_fixed_size_qp_pads_and_rejects_too_many_rows():
-    qp = CbfQP(3, 0.8)
+    qp = CbfQP(3, 0.8, PAR.qp_eps, PAR.qp_max_iter)
     free = qp.solve(np.array([0.3, -0.2]), np.zeros((0, 2)), np.zeros(0))
     np.testing.assert_allclose(free.v, [0.3, -0.2], atol=TOL)          # no rows: v = v_nom
     one = qp.solve(np.array([0.5, 0.0]), np.array([[-1.0, 0.0]]), np.array([-0.2]))

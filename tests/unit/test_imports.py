@@ -44,7 +44,7 @@ def imports_of(source: str, module: str, is_package: bool = False) -> list[tuple
             name = node.module or ""
             if node.level:
                 name = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
-            if node.module is None:      # "from . import x": x is a module
+            if node.module is None or name in PACKAGES:   # "from . import x", "from ocp_snam import nav": x may be a module
                 out.extend((f"{name}.{a.name}", node.lineno, not deferred) for a in node.names)
             else:
                 out.append((name, node.lineno, not deferred))
@@ -109,6 +109,7 @@ def test_every_ocp_snam_unit_has_a_layer():
     ("ocp_snam.sim.simulate", "def f():\n    from ocp_snam.nav.online import navigate\n", "layer nav is above sim"),
     ("ocp_snam.physics.energy", "from ..robots import ring\n", "layer robots is above physics"),
     ("ocp_snam.cli", "def f():\n    import references.cli\n", "a package to its left"),
+    ("ocp_snam.physics.energy", "def f():\n    from ocp_snam import nav\n", "layer nav is above physics"),
     ("ocp_snam.physics.xp", "import torch\n", "at module level"),
     ("ocp_snam.physics.xp", "class A:\n    import torch\n", "at module level"),
     ("references.solve", "def f():\n    import torch\n", "torch in references"),

@@ -74,14 +74,14 @@ def test_known_rows_pair_each_weight_with_its_obstacle(pair):
     obstacles known_rows returns line up with the whole row (the field zoom draws the force from them)."""
     from ocp_snam.nav.sensing import wall_discs
 
-    scene, _settings, _model, ad, _fr = pair
+    scene, settings, _model, ad, _fr = pair
     k0 = int(ad.extras["n_prior"])
     sensed = np.asarray(ad.extras["sensed"], float)
     grew = set()
     for n in range(len(ad.t)):
-        obs, a = known_rows(ad, n, scene.workspace)
+        obs, a = known_rows(ad, n, scene.workspace, settings.sim.wall_bulge)
         assert len(obs) == len(a) == len(ad.alpha[n])
-        np.testing.assert_array_equal(obs[:k0], wall_discs(scene.workspace))
+        np.testing.assert_array_equal(obs[:k0], wall_discs(scene.workspace, settings.sim.wall_bulge))
         np.testing.assert_array_equal(obs[k0:], sensed[: len(obs) - k0])
         grew.add(len(obs) - k0)
     assert len(grew) >= 2 and max(grew) == len(sensed)     # the sensed part grew during the run

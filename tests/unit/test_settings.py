@@ -141,3 +141,30 @@ def test_no_function_signature_repeats_a_tunable_default():
                             and not isinstance(d.value, bool) and d.value in leaves.get(arg.arg, ())):
                         bad.append(f"{f.relative_to(ROOT)}:{node.lineno} {node.name}({arg.arg}={d.value})")
     assert not bad, "\n".join(bad)
+
+
+@pytest.mark.parametrize("flags,expect", [([], 2e-3), (["--mu", "5e-3"], 5e-3)])
+def test_a_command_option_overrides_set_only_when_given(tmp_path, flags, expect):
+    """``ocp solve --mu`` is the leaf ``ocp.mu``: given, it wins over ``--set ocp.mu``; left out, ``--set`` holds."""
+    from ocp_snam.cli import main
+    from tests.problems import base_scene_dict, edited, write_scene
+
+    scene = write_scene(tmp_path, edited(base_scene_dict(), "robot", {"kind": "point", "radius": 0.1}))
+    out = tmp_path / "out"
+    assert main(["ocp", "solve", str(scene), "--relax", "log", "--nodes", "30", "--set", "ocp.mu=2e-3", *flags,
+                 "--out", str(out)]) == 0
+    assert json.loads((out / "diagnostics.json").read_text())["mu"] == expect
+
+
+def test_references_generate_refuses_a_bad_scene_before_writing(tmp_path, capsys):
+    from ocp_snam.cli import main
+    from tests.problems import base_scene_dict, edited, write_scene
+
+    (tmp_path / "scenes").mkdir()
+    write_scene(tmp_path / "scenes", base_scene_dict(), "a.json")
+    write_scene(tmp_path / "scenes", edited(base_scene_dict(), "robot.radius", 0.0), "b.json")
+    out = tmp_path / "refs.h5"
+    assert main(["references", "generate", "--scenes", str(tmp_path / "scenes"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: b.json: robot.radius: must be positive, got 0.0"]
+    assert not out.exists() and not any(p.name.startswith("refs.h5") for p in tmp_path.iterdir())
