@@ -3,8 +3,11 @@
 The fast path (``Ring.value_grad``: obstacle culling, complex (K, m) arrays) is timed beside a
 straightforward (K, C, 2)-broadcasting transcription of the same step, in the same process, on the same
 states: 200 collision-free ring states in a seeded 8 m x 8 m scene with 20 obstacles, half of them with an
-obstacle inside the barrier range. Prints the median microseconds per step for each and their ratio, after
-checking that both compute the same step.
+obstacle inside the barrier range. First it checks, on every state, that both compute the same step: energy R
+to ``VALUE_RTOL`` = 1e-10 relative, minimum clearance and the step's ``(q+, p+)`` to ``STEP_ATOL`` = 1e-10
+(float64 round-off of two summation orders); otherwise it exits with status 1 naming the worst state, before
+any timing. Then it prints the median microseconds per step for each (one run, same states) and the ratio of
+the medians.
 
     python bench/ring_step.py [--states N] [--repeat R]
 """
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import timeit
 
 import numpy as np
@@ -25,6 +29,8 @@ from ocp_snam.robots.ring import Ring
 from ocp_snam.physics.xp import NumpyOps
 
 NP = NumpyOps()
+VALUE_RTOL = 1e-10    # |R_fast - R_naive| / max(1, |R_naive|)
+STEP_ATOL = 1e-10     # max |(q+, p+)_fast - (q+, p+)_naive| and |d_min_fast - d_min_naive|
 
 
 def naive_value_grad(model: Ring, q, obs, beta, lam, alpha, goal, goal_saturation):
@@ -79,11 +85,11 @@ def make_states(model, obs, n, rng):
     return near[: n // 2] + far[: n - n // 2]
 
 
-def main() -> None:
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--states", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=200, help="steps timed per state and round")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     st = Settings()
     model = Ring(0.4, st)
@@ -104,19 +110,34 @@ def main() -> None:
         g = naive_value_grad(model, q, obs, **kw)[1]
         return symplectic_euler(q, p, lambda _q: g, m_inv, st.sim.tau, port)
 
-    worst = max(float(np.max(np.abs(np.r_[fast(q)] - np.r_[naive(q)]))) for q in states)
-    assert worst < 1e-10, f"fast and naive steps differ by {worst}"
+    # the same step on every state, before any timing
+    worst, worst_v, worst_q = 0.0, 0.0, None
+    for q in states:
+        v_f, _, d_f = model.value_grad(q, prep, **kw)
+        v_n, _, d_n = naive_value_grad(model, q, obs, **kw)
+        dstep = max(float(np.max(np.abs(np.r_[fast(q)] - np.r_[naive(q)]))), abs(d_f - d_n))
+        dval = abs(v_f - v_n) / max(1.0, abs(v_n))
+        if dstep > worst or dval > worst_v:
+            worst_q = q
+        worst, worst_v = max(worst, dstep), max(worst_v, dval)
+    if not (worst <= STEP_ATOL and worst_v <= VALUE_RTOL):
+        print(f"FAIL: fast and naive steps differ: max |step or d_min difference| = {worst:.2e} (tolerance {STEP_ATOL:g}), "
+              f"max relative energy difference {worst_v:.2e} (tolerance {VALUE_RTOL:g}); worst state q = "
+              f"{np.asarray(worst_q).tolist()}", file=sys.stderr)
+        return 1
     t_fast, t_naive = [], []
     for q in states:
-        t_fast.append(min(timeit.repeat(lambda: fast(q), number=args.repeat, repeat=3)) / args.repeat * 1e6)
-        t_naive.append(min(timeit.repeat(lambda: naive(q), number=args.repeat, repeat=3)) / args.repeat * 1e6)
+        t_fast.append(min(timeit.repeat(lambda q=q: fast(q), number=args.repeat, repeat=3)) / args.repeat * 1e6)
+        t_naive.append(min(timeit.repeat(lambda q=q: naive(q), number=args.repeat, repeat=3)) / args.repeat * 1e6)
     t_fast, t_naive = np.array(t_fast), np.array(t_naive)
     half = len(states) // 2
-    print(f"ring step, K={model.geom.K}, C={len(obs)}, {len(states)} states (max |fast - naive| = {worst:.1e})")
+    print(f"ring step, K={model.geom.K}, C={len(obs)}, {len(states)} states; checked: max |fast - naive| step and "
+          f"d_min {worst:.1e} (tolerance {STEP_ATOL:g}), energy {worst_v:.1e} relative (tolerance {VALUE_RTOL:g})")
     print(f"  fast   median {np.median(t_fast):8.1f} us  (in barrier range {np.median(t_fast[:half]):.1f}, free {np.median(t_fast[half:]):.1f})")
     print(f"  naive  median {np.median(t_naive):8.1f} us  (in barrier range {np.median(t_naive[:half]):.1f}, free {np.median(t_naive[half:]):.1f})")
     print(f"  speed-up (median naive / median fast): {np.median(t_naive) / np.median(t_fast):.2f}x")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -76,11 +76,22 @@ def _check_cell(free: np.ndarray, rc, name: str) -> int:
     return r * W + c
 
 
-def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> GridPath | None:
+def octile_heuristic(shape: tuple[int, int], goal: tuple[int, int]) -> np.ndarray:
+    """(H, W) octile distance (cells) from every cell to ``goal`` (row, col): the heuristic of :func:`astar`,
+    ``max(dr, dc) + (sqrt2 - 1) min(dr, dc)``, the exact move distance on an empty grid."""
+    H, W = shape
+    dr = np.abs(np.arange(H) - goal[0])[:, None]
+    dc = np.abs(np.arange(W) - goal[1])[None, :]
+    return np.maximum(dr, dc) + (SQRT2 - 1.0) * np.minimum(dr, dc)
+
+
+def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
+          trace: list | None = None) -> GridPath | None:
     """A* from ``start`` to ``goal`` (row, col) on the bool (H, W) mask ``free``; None if unreachable.
 
     The octile heuristic is the exact distance on an empty grid, hence admissible and consistent:
     a node is final when first expanded, so closed nodes are never reopened.
+    ``trace``: a list that gets ``(flat index, g, h)`` of each node as it is expanded, in order (for tests).
     Raises ValueError if start or goal is out of bounds or not free.
     """
     free = np.asarray(free, bool)
@@ -88,9 +99,7 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> Gr
     s, t = _check_cell(free, start, "start"), _check_cell(free, goal, "goal")
     G = move_graph(free)
     indptr, indices, data = G.indptr.tolist(), G.indices.tolist(), G.data.tolist()
-    dr = np.abs(np.arange(H) - goal[0])[:, None]
-    dc = np.abs(np.arange(W) - goal[1])[None, :]
-    hs = (np.maximum(dr, dc) + (SQRT2 - 1.0) * np.minimum(dr, dc)).ravel().tolist()
+    hs = octile_heuristic((H, W), goal).ravel().tolist()
 
     inf = math.inf
     g = [inf] * (H * W)
@@ -106,6 +115,8 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> Gr
             continue
         closed[u] = 1
         expanded += 1
+        if trace is not None:
+            trace.append((u, g[u], hs[u]))
         if u == t:
             break
         gu = g[u]

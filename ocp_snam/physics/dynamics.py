@@ -9,7 +9,9 @@ Dissipation and port act on the frame block (the centre c) only (eq. impl:block_
 ``Gamma(mu) = blkdiag(mu I_2, gamma_s)`` and ``G = [I_2; 0]``. ``gamma_s`` is the ring's intrinsic material
 damping of the scale (tab:hyperparams), a fixed physical constant that the navigator does not adapt; set it
 to 0 for the purely symplectic shape module of the paper. Leapfrog (Stormer-Verlet) is provided for the
-conservative part; with damping/port it applies them explicitly at both half kicks (Strang splitting).
+conservative part (second order); with damping/port it applies them explicitly at both half kicks, each from the
+momentum its kick starts at, which makes the damped step first order globally (the momentum's local error is
+``-tau^2/4 D M^-1 (grad R + D M^-1 p - F)``; ``tests/unit/test_dynamics.py`` pins the formula and these orders).
 
 The step functions are backend-generic: ``q, p`` may be numpy vectors or CasADi columns, and ``grad`` any
 callable returning grad_q R on the same backend, so CasADi can differentiate the step map exactly.

@@ -2,6 +2,7 @@
 cannot pass, without penetration, squeezing below s = 0.75 in the gap and recovering above 0.95 after it."""
 
 import numpy as np
+import pytest
 
 from ocp_snam.geometry.astar import shortest_path
 from ocp_snam.settings import Settings
@@ -11,12 +12,52 @@ from ocp_snam.physics.xp import NumpyOps
 from tests.problems import squeeze_scene
 
 
+def _segment_clearance(scene, a, b) -> float:
+    """Exact clearance of the segment a-b, computed here: centre-to-segment distance minus radius for each disc;
+    the distance to the walls is concave along a segment, so its minimum is at an end."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    c, R = scene.obstacles[:, :2], scene.obstacles[:, 2]
+    t = np.clip((c - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    discs = np.hypot(*(a + t[:, None] * (b - a) - c).T) - R
+    return float(min(discs.min(), scene.workspace.boundary_distance(np.stack([a, b])).min()))
+
+
+def _gap(scene):
+    """(x, lower surface, upper surface) of the gap between the scene's two discs, which share the same x."""
+    assert len(scene.obstacles) == 2
+    (x1, y_lo, R_lo), (x2, y_hi, R_hi) = sorted(scene.obstacles[:, :3].tolist(), key=lambda o: o[1])
+    assert x1 == x2
+    return x1, y_lo + R_lo, y_hi - R_hi
+
+
 def test_rigid_disc_cannot_pass_the_gap():
     """The liberal grid is sound for infeasibility: no path on it means no continuous path for the disc."""
     scene = squeeze_scene()
-    assert shortest_path(scene, 0.4, 0.05, "liberal") is None
-    # ... while a disc at the ring's minimum scale can (the certification used for L_ref)
-    assert shortest_path(scene, Settings().ring.s_min * 0.4, 0.025, "conservative") is not None
+    _, lo, hi = _gap(scene)
+    assert 2 * scene.robot_radius > hi - lo                     # the rigid disc is wider than the gap
+    assert shortest_path(scene, scene.robot_radius, 0.05, "liberal") is None
+
+
+def test_min_scale_disc_takes_the_straight_line_through_the_gap():
+    """A disc at the ring's minimum scale can pass (the certification used for L_ref): the start-goal segment crosses
+    the middle of the gap with clearance (gap / 2) >= its radius, so no path is shorter, and the conservative planner
+    returns exactly that length, with every segment's exact clearance >= the radius and its crossing inside the gap."""
+    scene = squeeze_scene()
+    x_gap, lo, hi = _gap(scene)
+    r = Settings().ring.s_min * scene.robot_radius
+    start, goal = np.asarray(scene.start, float), np.asarray(scene.goal, float)
+    assert _segment_clearance(scene, start, goal) == pytest.approx((hi - lo) / 2, abs=1e-12)
+    assert (hi - lo) / 2 >= r
+    path = shortest_path(scene, r, 0.025, "conservative")
+    assert path is not None
+    np.testing.assert_array_equal(path.xy[0], start)
+    np.testing.assert_array_equal(path.xy[-1], goal)
+    assert path.length == pytest.approx(float(np.hypot(*(goal - start))), abs=1e-12)
+    assert path.length == pytest.approx(float(np.hypot(*np.diff(path.xy, axis=0).T).sum()), abs=1e-12)
+    assert min(_segment_clearance(scene, a, b) for a, b in zip(path.xy[:-1], path.xy[1:])) >= r
+    i = np.searchsorted(path.xy[:, 0], x_gap)
+    y = np.interp(x_gap, path.xy[i - 1 : i + 1, 0], path.xy[i - 1 : i + 1, 1])
+    assert lo + r <= y <= hi - r
 
 
 def test_ring_squeezes_through_without_penetration():

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ocp_snam.geometry.astar import astar, grid_distances, polyline_length, shortest_path
+from ocp_snam.geometry.astar import (SQRT2, astar, grid_distances, move_graph, octile_heuristic, polyline_length,
+                                    shortest_path)
 from ocp_snam.geometry.gridmap import clearance_field, free_mask, segment_clearance
 from ocp_snam.geometry.movingai import read_map, read_scenarios
 from ocp_snam.scene import Scene
@@ -95,6 +96,106 @@ def test_heuristic_admissible_random_grid():
         else:
             assert p.length == pytest.approx(d, rel=1e-12)
             assert p.expanded <= free.sum()
+
+
+# random grids: sizes from a single cell to 48 x 96, obstacle densities from empty to past the percolation point
+GRID_SHAPES = [(1, 1), (2, 9), (7, 5), (16, 16), (23, 41), (64, 64), (48, 96)]
+DENSITIES = [0.0, 0.08, 0.15, 0.3, 0.45]
+
+
+def _random_grids(seed: int):
+    """Yield ``(free, rng)`` for every shape and density, each grid drawn from one seeded Generator."""
+    rng = np.random.default_rng(seed)
+    for shape in GRID_SHAPES:
+        for rho in DENSITIES:
+            free = rng.random(shape) >= rho
+            if free.any():
+                yield free, rng
+
+
+def _free_cell(free, rng) -> tuple[int, int]:
+    cells = np.argwhere(free)
+    return tuple(int(v) for v in cells[rng.integers(len(cells))])
+
+
+def _check_moves(G, free, cells, length):
+    """``cells`` is a chain of allowed moves of ``G = move_graph(free)`` whose costs sum to ``length``."""
+    flat = cells[:, 0] * free.shape[1] + cells[:, 1]
+    assert free[cells[:, 0], cells[:, 1]].all()
+    costs = np.asarray(G[flat[:-1], flat[1:]]).ravel() if len(flat) > 1 else np.zeros(0)
+    assert (costs > 0).all()                               # every step is an edge (no corner cutting, no jumps)
+    assert math.isclose(float(costs.sum()), length, rel_tol=1e-12, abs_tol=1e-12)
+
+
+def test_astar_length_equals_dijkstra_on_random_grids():
+    """On every shape x density, A*'s length equals the exact Dijkstra distance to 1e-9 for random free pairs,
+    its cells are a chain of allowed moves, and it returns None exactly when Dijkstra says unreachable."""
+    detours = unreachable = 0
+    for free, rng in _random_grids(11):
+        G = move_graph(free)
+        for _ in range(max(4, free.size // 200)):              # more pairs where paths are long
+            a, b = _free_cell(free, rng), _free_cell(free, rng)
+            d = grid_distances(free, a)[b]
+            p = astar(free, a, b)
+            if np.isinf(d):
+                assert p is None
+                unreachable += 1
+                continue
+            assert p is not None and abs(p.length - d) <= 1e-9
+            assert tuple(p.cells[0]) == a and tuple(p.cells[-1]) == b
+            _check_moves(G, free, p.cells, p.length)
+            detours += d > octile_heuristic(free.shape, b)[a] + 1e-9
+    # not vacuous: obstacles forced real detours and some pairs were cut off
+    assert detours >= 10 and unreachable >= 1
+
+
+def test_octile_heuristic_is_admissible_and_consistent_on_random_grids():
+    """h <= the true distance to the goal (Dijkstra from the goal; the move graph is symmetric) on every reachable
+    cell, h(u) <= c(u, v) + h(v) on every allowed move, h(goal) = 0, and h is exact on an empty grid (so it is the
+    tightest such table, not merely a lower bound)."""
+    for free, rng in _random_grids(12):
+        t = _free_cell(free, rng)
+        h = octile_heuristic(free.shape, t)
+        assert h.shape == free.shape and h[t] == 0.0
+        d = grid_distances(free, t)
+        ok = np.isfinite(d)
+        assert (h[ok] <= d[ok] + 1e-12).all(), float((h[ok] - d[ok]).max())
+        G = move_graph(free).tocoo()
+        hf = h.ravel()
+        assert (hf[G.row] <= G.data + hf[G.col] + 1e-12).all(), float((hf[G.row] - G.data - hf[G.col]).max())
+        if free.all():
+            np.testing.assert_allclose(h, d, rtol=0, atol=1e-12)
+    # the bound is tight along the diagonal: one diagonal move changes h by exactly sqrt2
+    h = octile_heuristic((5, 5), (4, 4))
+    assert h[0, 0] - h[1, 1] == pytest.approx(SQRT2, abs=1e-12) and h[0, 0] == pytest.approx(4 * SQRT2, abs=1e-12)
+
+
+def test_astar_expansions_are_final_once_and_in_nondecreasing_f():
+    """The trace of expansions: each node once, with the heuristic table of :func:`octile_heuristic`, g equal to
+    the exact distance from the start (a node is final when first expanded), f = g + h nondecreasing and never
+    above the optimal length, the goal last, and as many entries as ``expanded``."""
+    for free, rng in _random_grids(13):
+        for _ in range(3):
+            a, b = _free_cell(free, rng), _free_cell(free, rng)
+            trace = []
+            p = astar(free, a, b, trace=trace)
+            plain = astar(free, a, b)
+            assert (p is None) == (plain is None)                  # the trace changes nothing
+            if p is not None:
+                assert p.length == plain.length and p.expanded == plain.expanded == len(trace)
+                np.testing.assert_array_equal(p.cells, plain.cells)
+            u, g, h = (np.array(col) for col in zip(*trace))
+            assert len(set(u.tolist())) == len(u)                  # expanded at most once
+            np.testing.assert_array_equal(h, octile_heuristic(free.shape, b).ravel()[u])
+            ds = grid_distances(free, a).ravel()
+            np.testing.assert_allclose(g, ds[u], rtol=0, atol=1e-9)
+            f = g + h
+            assert np.diff(f).min(initial=0.0) >= -1e-9
+            if p is None:
+                assert len(u) == np.isfinite(ds).sum()            # the whole component of the start, then stop
+            else:
+                assert u[-1] == b[0] * free.shape[1] + b[1]
+                assert f.max() <= p.length + 1e-9
 
 
 def _scene(obstacles, start, goal, ws=(0.0, 6.0, 0.0, 4.0), radius=0.3):

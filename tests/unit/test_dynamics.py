@@ -145,3 +145,131 @@ def test_module_hamiltonians_split_the_momentum_by_block():
     assert H["H_f"] == pytest.approx(0.5 * (p[0] ** 2 + p[1] ** 2) / m[0] + float(terms.goal + terms.barrier), rel=1e-14)
     assert H["H_o"] == pytest.approx(0.5 * p[2] ** 2 / m[2] + float(terms.obj + terms.barrier), rel=1e-14)
     assert H["H_f"] + H["H_o"] - float(terms.barrier) + float(terms.sensor) == pytest.approx(H["H"], rel=1e-13)
+
+
+# ------------------------------------------------------------------------------------ the damped leapfrog
+def _random_port_problem(rng, n=3):
+    """A random linear test problem: R(q) = 1/2 q^T K q (K SPD), diagonal M^-1 ``a``, damping ``D`` and port force
+    ``F`` on every coordinate. Returns (K, a, PortParams(D, F))."""
+    A = rng.normal(size=(n, n))
+    return A @ A.T + n * np.eye(n), rng.uniform(0.5, 2.0, n), PortParams(rng.uniform(0.5, 2.0, n), rng.normal(size=n))
+
+
+def test_damped_leapfrog_step_is_the_documented_formula():
+    """Kick-drift-kick with damping and port force in both half kicks, each at the momentum it starts from::
+
+        p_1/2 = p - tau/2 (grad R(q) + Gamma M^-1 p - G u_f),   q+ = q + tau M^-1 p_1/2,
+        p+ = p_1/2 - tau/2 (grad R(q+) + Gamma M^-1 p_1/2 - G u_f)
+
+    written here in matrix form ((I - tau/2 Gamma M^-1) p - ...), on random states, masses, steps, ports and a
+    nonlinear gradient, to 1e-14; ``g0`` replaces the first gradient evaluation; no port is the plain Verlet step."""
+    rng = np.random.default_rng(RNG_SEED + 5)
+    n = 3
+    for k in range(20):
+        K, _, _ = _random_port_problem(rng, n)
+        c = rng.normal(size=n)
+        calls = []
+
+        def grad(q, K=K, c=c, calls=calls):
+            calls.append(1)
+            return K @ q + c * np.sin(q)
+
+        q, p, m_inv = rng.normal(size=n), rng.normal(size=n), rng.uniform(0.2, 3.0, n)
+        tau = rng.uniform(0.005, 0.2)
+        port = (PortParams(rng.uniform(0.0, 5.0, n), rng.normal(size=n)) if k % 2
+                else PortParams.frame(n, rng.uniform(0.0, 5.0), rng.normal(size=2), rng.uniform(0.0, 2.0)))
+        kick = np.eye(n) - tau / 2 * np.diag(port.damping * m_inv)
+        p_half = kick @ p - tau / 2 * (grad(q) - port.force)
+        q_new = q + tau * np.diag(m_inv) @ p_half
+        p_new = kick @ p_half - tau / 2 * (grad(q_new) - port.force)
+        calls.clear()
+        qn, pn, gn = leapfrog(q, p, grad, m_inv, tau, port)
+        assert len(calls) == 2
+        np.testing.assert_allclose(qn, q_new, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(pn, p_new, rtol=1e-14, atol=1e-14)
+        np.testing.assert_array_equal(gn, grad(qn))
+        # g0: the caller's gradient at q is used for the first kick and saves one evaluation
+        calls.clear()
+        np.testing.assert_array_equal(np.array(leapfrog(q, p, grad, m_inv, tau, port, g0=grad(q))), [qn, pn, gn])
+        assert len(calls) == 2
+        dg = rng.normal(size=n)
+        q2, _, _ = leapfrog(q, p, grad, m_inv, tau, port, g0=grad(q) + dg)
+        np.testing.assert_allclose(q2 - qn, -tau**2 / 2 * m_inv * dg, rtol=1e-9, atol=1e-14)
+        # no port: p_1/2 = p - tau/2 grad R(q), q+ = q + tau M^-1 p_1/2, p+ = p_1/2 - tau/2 grad R(q+)
+        ph = p - tau / 2 * grad(q)
+        qv = q + tau * m_inv * ph
+        qn0, pn0, _ = leapfrog(q, p, grad, m_inv, tau)
+        np.testing.assert_allclose(qn0, qv, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(pn0, ph - tau / 2 * grad(qv), rtol=1e-14, atol=1e-14)
+
+
+def _exact_flow(K, a, port, z0, T, with_error_term=False):
+    """The exact solution at time T of q' = a p, p' = -K q - D a p + F (the damped, forced oscillator), by expm.
+
+    ``with_error_term``: also the leading global error e(T) of the damped leapfrog, the solution of
+    e' = J e + psi(z), e(0) = 0 with psi = (0, D a p'(t) / 4) its principal local error (see the local-error test):
+    the state (z, e, 1) solves one linear system."""
+    from scipy.linalg import expm
+
+    n = len(a)
+    L = np.block([[np.zeros((n, n)), np.diag(a)], [-K, -np.diag(port.damping * a)]])
+    f = np.r_[np.zeros(n), port.force]
+    M = np.zeros((2 * n, 2 * n))
+    M[n:, n:] = np.diag(port.damping * a) / 4
+    big = np.zeros((4 * n + 1, 4 * n + 1))
+    big[: 2 * n, : 2 * n], big[: 2 * n, -1] = L, f
+    big[2 * n : 4 * n, : 2 * n], big[2 * n : 4 * n, 2 * n : 4 * n], big[2 * n : 4 * n, -1] = M @ L, L, M @ f
+    y = expm(T * big) @ np.r_[z0, np.zeros(2 * n), 1.0]
+    return (y[: 2 * n], y[2 * n : 4 * n]) if with_error_term else y[: 2 * n]
+
+
+def _slope(taus, errs) -> float:
+    """Least-squares slope of log(err) against log(tau)."""
+    return float(np.polyfit(np.log(taus), np.log(errs), 1)[0])
+
+
+def test_damped_leapfrog_local_error_has_the_predicted_leading_term():
+    """One step on the damped, forced oscillator against its exact flow. Taylor expansion of the documented step
+    gives q+ = q(tau) + O(tau^3) and p+ = p(tau) - tau^2/4 D a w + O(tau^3) with w = K q + D a p - F = -p'(0):
+    the explicit damping in the two half kicks costs one order where it acts (global order 1 with damping), and a
+    kick at the wrong momentum changes that tau^2 coefficient. Checked by the slopes of the residuals over tau."""
+    rng = np.random.default_rng(RNG_SEED + 6)
+    K, a, port = _random_port_problem(rng)
+    q0, p0 = rng.normal(size=3), rng.normal(size=3)
+    w = K @ q0 + port.damping * a * p0 - port.force
+    lead = -port.damping * a * w / 4
+    taus = 0.04 / 2.0 ** np.arange(6)
+    eq, ep, resid = [], [], []
+    for tau in taus:
+        qn, pn, _ = leapfrog(q0, p0, lambda q: K @ q, a, tau, port)
+        z = _exact_flow(K, a, port, np.r_[q0, p0], tau)
+        eq.append(np.linalg.norm(qn - z[:3]))
+        ep.append(np.linalg.norm(pn - z[3:]))
+        resid.append(np.linalg.norm(pn - z[3:] - lead * tau**2))
+    assert _slope(taus, eq) == pytest.approx(3.0, abs=0.1)
+    assert _slope(taus, ep) == pytest.approx(2.0, abs=0.1)
+    assert _slope(taus, resid) == pytest.approx(3.0, abs=0.1)
+
+
+@pytest.mark.parametrize("damped", [False, True], ids=["port-force-only", "damped"])
+def test_damped_leapfrog_global_error_order(damped):
+    """Over T = 1 on the forced oscillator: with a port force and no damping the kicks are exact flows and Strang
+    splitting is second order (error ~ tau^2); with damping the error is tau e(T) + O(tau^2), e(T) the leading global
+    error computed from the principal local error (so the first-order coefficient is pinned, not just the order)."""
+    rng = np.random.default_rng(RNG_SEED + 7)
+    K, a, port = _random_port_problem(rng)
+    if not damped:
+        port = PortParams(np.zeros(3), port.force)
+    z0 = rng.normal(size=6)
+    zT, eT = _exact_flow(K, a, port, z0, 1.0, with_error_term=True)
+    assert (np.linalg.norm(eT) > 0) == damped                  # e = 0 exactly without damping
+    taus = 0.02 / 2.0 ** np.arange(5)
+    err, resid = [], []
+    for tau in taus:
+        q, p, g = z0[:3], z0[3:], None
+        for _ in range(round(1.0 / tau)):
+            q, p, g = leapfrog(q, p, lambda x: K @ x, a, tau, port, g0=g)
+        err.append(np.linalg.norm(np.r_[q, p] - zT))
+        resid.append(np.linalg.norm(np.r_[q, p] - zT - tau * eT))
+    assert _slope(taus, err) == pytest.approx(1.0 if damped else 2.0, abs=0.1)
+    assert _slope(taus, resid) == pytest.approx(2.0, abs=0.1)

@@ -65,7 +65,8 @@ def test_the_navigator_never_reads_the_true_map_beyond_its_windows(scene, episod
 
 def test_an_obstacle_inside_a_seen_window_changes_the_run(scene, episode):
     """The converse, so the test above can fail: a small disc 0.75 m beside the robot at a mid-episode sensing
-    step is sensed (by then at the latest) and the trajectory changes."""
+    step is sensed (by then at the latest), the run is bit-identical up to the step that senses it, and then the
+    trajectory really changes: the centres part by more than the added disc's radius."""
     n0 = (episode.steps // 2) // SET.online.T_y * SET.online.T_y
     c0, v0 = episode.q[n0, :2], episode.p[n0, :2]
     side = np.array([-v0[1], v0[0]]) / np.hypot(*v0)
@@ -74,11 +75,17 @@ def test_an_obstacle_inside_a_seen_window_changes_the_run(scene, episode):
         extra[:2] = c0 - 0.75 * side              # the other side, if that one is inside an obstacle
     assert window_hits(extra[None], c0, HALF)[0]
     ep2 = navigate(with_obstacles(scene, [extra]))
-    assert np.any(np.all(ep2.extras["sensed"] == extra, axis=1))
+    k = np.flatnonzero(np.all(ep2.extras["sensed"] == extra, axis=1))
+    assert len(k) == 1                                                # sensed, once
+    known = ep2.extras["n_known"]
+    assert (known > k[0]).any()
+    n_seen = int(np.argmax(known > k[0]))                             # the step whose sensing revealed it
+    assert n_seen in sensing_steps(ep2, SET) and n_seen <= n0
+    for name in ("q", "p"):                                           # identical until it is seen
+        np.testing.assert_array_equal(getattr(episode, name)[: n_seen + 1], getattr(ep2, name)[: n_seen + 1])
     m = min(len(episode.q), len(ep2.q))
-    assert len(episode.q) != len(ep2.q) or not np.array_equal(episode.q, ep2.q)
-    np.testing.assert_array_equal(episode.q[:30], ep2.q[:30])         # identical until it is seen
-    assert np.abs(episode.q[:m, :2] - ep2.q[:m, :2]).max() > 1e-3
+    assert m > n_seen + 1
+    assert np.hypot(*(episode.q[:m, :2] - ep2.q[:m, :2]).T).max() > extra[2]
 
 
 # ------------------------------------------------------------------------------------ bookkeeping
@@ -118,7 +125,7 @@ def test_episode_rows_and_what_was_sensed(scene, episode):
         assert ep.extras["n_known"][n] == counts[last]
     # the alpha vector covers every sensed obstacle
     # alpha covers the known walls (large discs tangent to the workspace box) and every revealed obstacle
-    n_walls = len(wall_discs(scene.workspace))
+    n_walls = len(wall_discs(scene.workspace, Settings().sim.wall_bulge))
     assert [len(a) for a in ep.alpha[:N]] == [n_walls + k for k in ep.extras["n_known"][:N]]
 
 
