@@ -11,3 +11,7 @@ class InputError(ValueError):
         self.field = field
         self.message = message
         super().__init__(f"{field}: {message}")
+
+    def __reduce__(self):
+        # pickled across worker processes: rebuild from (field, message), not from the joined text
+        return (type(self), (self.field, self.message))

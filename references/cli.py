@@ -45,48 +45,95 @@ def generate_command(args) -> int:
             raise
         return _error(str(e))
     print(f"wrote {args.out}: {s['n_problems']} certified stage problems, {s['n_failed']} failed "
-          f"({s['n_scenes']} scenes, {s['solved_now']} solved in this run)")
+          f"({s['n_scenes']} scenes, {s['solved_now']} solved in this run)"
+          + (f"; content {s['content_hash'][:12]}" if s.get("content_hash") else ""))
     return 0
 
 
-def summarize(root: dict, ok: list[dict], bad: list[dict]) -> dict:
-    """Medians and maxima of the diagnostics, and the checks re-run on every stored problem."""
-    cfg = ReferenceConfig.from_dict(json.loads(root["config"]))
-    recheck = {r["id"]: [k for k, v in certificate_checks(r, cfg).items() if not v] for r in ok}
-    out = dict(n_problems=len(ok), n_failed=len(bad), config_hash=root["config_hash"],
-               recheck_failures={k: v for k, v in recheck.items() if v})
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def summarize(root: dict, ok: list[dict], bad: list[dict], failures: dict | None = None) -> dict:
+    """Medians and maxima of the diagnostics, and the checks re-run on every stored problem under the file's own
+    configuration. ``failures`` (``{id or "file": [what is wrong]}``, references.dataset.Verification) gets the
+    configuration's findings (it does not rebuild, or ``config_hash`` is not its hash) and each problem's failed
+    certificates; the summary holds it."""
+    from .dataset import FILE
+
+    failures = {} if failures is None else failures
+
+    def fail(label, msg):
+        failures.setdefault(label, [])
+        if msg not in failures[label]:
+            failures[label].append(msg)
+
+    cfg = None
+    try:
+        cfg = ReferenceConfig.from_dict(json.loads(root["config"]))
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        fail(FILE, f"config does not give a configuration ({type(e).__name__}: {e}); certificates not re-checked")
+    if cfg is not None and root.get("config_hash") != cfg.hash():
+        fail(FILE, "config_hash is not the hash of config")
+    recheck = {}
+    for r in ok if cfg is not None else []:
+        missing = [k for k in CHECKS if not _is_number(r.get(k))]
+        if len(missing) == len(CHECKS):
+            fail(r["id"], "certificates not re-checked (no diagnostics)")
+            continue
+        if missing:
+            fail(r["id"], f"certificate inputs missing or not numbers: {', '.join(missing)}")
+            continue
+        failed = [k for k, v in certificate_checks(r, cfg).items() if not v]
+        if failed:
+            recheck[r["id"]] = failed
+            fail(r["id"], f"certificate fails: {', '.join(failed)}")
+    out = dict(n_problems=len(ok), n_failed=len(bad), config_hash=root.get("config_hash"), recheck_failures=recheck,
+               failures=_ordered(failures))
     for _, key, fmt in COLUMNS:
-        vals = [r[key] for r in ok if isinstance(r.get(key), (int, float))]
+        vals = [r[key] for r in ok if _is_number(r.get(key))]
         if vals and fmt != "s":
             out[key] = dict(median=float(np.median(vals)), max=float(np.max(vals)), min=float(np.min(vals)))
     return out
 
 
+def _ordered(failures: dict) -> dict:
+    """The file's findings first, then the problems' by id."""
+    from .dataset import FILE
+
+    return {k: failures[k] for k in sorted(failures, key=lambda k: (k != FILE, k))}
+
+
 def check_command(args) -> int:
-    """``references check``: print the diagnostics table (or JSON); exit 1 when a stored problem fails a check."""
+    """``references check``: verify the file's content (references.dataset.verify: stored hashes, counts, groups
+    against rows, shapes), re-run the certificates, print the diagnostics table (or JSON) and one ``CHECK FAILED
+    <id or file>: ...`` line per problem with a finding. Exit 1 when there is any, 2 when the file is not a
+    reference dataset at all."""
     from pathlib import Path
 
-    from .dataset import read_table
+    from .dataset import NotADataset, verify
 
     if not Path(args.path).is_file():
         return _error(f"path: {args.path} is not a file")
     try:
-        root, ok, bad = read_table(args.path)
-    except (OSError, KeyError) as e:
-        return _error(f"path: {args.path} is not a reference dataset ({e})")
-    summary = summarize(root, ok, bad)
+        v = verify(args.path)
+    except NotADataset as e:
+        return _error(f"path: {e}")
+    root, ok, bad = v.root, v.ok, v.bad
+    summary = summarize(root, ok, bad, v.failures)
     if args.json:
         print(json.dumps(dict(summary=summary, problems=ok, failed=bad), indent=1, default=str))
     else:
         print(_table(ok))
-        print(f"\n{summary['n_problems']} certified, {summary['n_failed']} failed; config {root['config_hash'][:12]}; "
-              f"checks: {', '.join(CHECKS)}")
+        print(f"\n{summary['n_problems']} certified, {summary['n_failed']} failed; "
+              f"config {str(root.get('config_hash', '?'))[:12]}; content {str(root.get('content_hash', '?'))[:12]}; "
+              f"checks: hashes, counts, rows, shapes, {', '.join(CHECKS)}")
         for r in bad:
             st = " ".join(f"{k}={r[k]}" for k in ("status_hard", "status_relax") if k in r)
             print(f"failed {r['id']} ({r.get('scene', '?')}): {r.get('reason')} {st}")
-        for k, v in summary["recheck_failures"].items():
-            print(f"CHECK FAILED {k}: {', '.join(v)}")
-    return 1 if summary["recheck_failures"] else 0
+        for k, msgs in summary["failures"].items():
+            print(f"CHECK FAILED {k}: {'; '.join(msgs)}")
+    return 1 if summary["failures"] else 0
 
 
 def _table(rows: list[dict]) -> str:
@@ -94,7 +141,10 @@ def _table(rows: list[dict]) -> str:
         v = r.get(key)
         if v is None or (isinstance(v, float) and math.isnan(v)):
             return "-"
-        return format(v, fmt) if fmt != "s" else str(v)
+        try:
+            return format(v, fmt) if fmt != "s" else str(v)
+        except (TypeError, ValueError):          # a value of another type than its column's (a damaged file)
+            return str(v)
 
     body = [[cell(r, k, f) for _, k, f in COLUMNS] for r in rows]
     head = [t for t, _, _ in COLUMNS]
@@ -122,7 +172,7 @@ def register(sub) -> None:
     r.add_argument("--horizon", type=float, default=None, help="stage horizon T in s (references.T)")
     add_settings_args(r)
     r.set_defaults(func=generate_command)
-    r = rsub.add_parser("check", help="re-certify a reference file")
+    r = rsub.add_parser("check", help="verify a reference file's content and re-certify its problems")
     r.add_argument("path", help="reference HDF5 file")
     r.add_argument("--json", action="store_true", help="print the report as JSON")
     r.set_defaults(func=check_command)      # the file's own configuration is re-checked: no settings to give

@@ -89,7 +89,7 @@ def squeeze_penalty(clr: np.ndarray, r: float, r_min: float) -> np.ndarray:
 _TIE = 1e-7
 
 
-def deformable_grid_path(scene: Scene, robot, h: float, w: float, margin: float = 0.0):
+def deformable_grid_path(scene: Scene, robot, h: float, w: float, margin: float):
     """Dijkstra of the deformable A* cost on the grid of cell ``h``.
 
     Returns ``(grid, clr, cells (n, 2) int, cost (m), octile length (m))`` or None when start/goal is not free or

@@ -78,13 +78,13 @@ def test_deformable_grid_cost_never_exceeds_rigid_grid_length():
     grid, clr = clearance_field(sc, h)
     rigid = astar(free_mask(clr, r, h), grid.cell_of(sc.start), grid.cell_of(sc.goal))
     for w in (0.0, 0.5, 2.0, 50.0):
-        _, _, cells, cost, octile = deformable_grid_path(sc, _robot(sc), h, w)
+        _, _, cells, cost, octile = deformable_grid_path(sc, _robot(sc), h, w, 0.0)
         assert octile <= cost + 1e-12 <= rigid.length * h * (1 + 1e-6)   # 1e-7: the tie-break
         assert tuple(cells[0]) == grid.cell_of(sc.start) and tuple(cells[-1]) == grid.cell_of(sc.goal)
     # w = 0 is plain A* at the minimum radius: the same optimum as astar on that mask
     r_min = S_MIN * r
     opt = astar(free_mask(clr, r_min, h), grid.cell_of(sc.start), grid.cell_of(sc.goal)).length * h
-    assert deformable_grid_path(sc, _robot(sc), h, 0.0)[3] == pytest.approx(opt, rel=1e-6)
+    assert deformable_grid_path(sc, _robot(sc), h, 0.0, 0.0)[3] == pytest.approx(opt, rel=1e-6)
 
 
 def test_deformable_equals_rigid_when_everything_is_wide():
