@@ -1,13 +1,15 @@
 """The evaluation harness (subsec:metrics_protocol): methods x split x environments x start-goal pairs.
 
-``evaluate(split, n_envs, methods, out, pairs=50, seed=0, workers=2, executor="process")``:
+``evaluate(split, n_envs, methods, out, seed=0, workers=2, executor="process", settings=None)`` with
+``pairs = settings.evaluation.pairs``:
 
-* scenes: ``scenegen.generate_scenes(split, n_envs * pairs, seed, pairs_per_env=pairs)`` (environment e, pair
+* scenes: ``worlds.procedural.generate_scenes(split, n_envs * pairs, seed, pairs_per_env=pairs)`` (environment e, pair
   k depend only on (split, seed, e)), so every method meets the same scenes;
 * one episode per (method, scene), in parallel processes (ocp_snam.parallel); each episode's row is written to
   ``out/episodes/<method>/<scene id>.json`` atomically, and a rerun skips the rows that exist (resume);
 * ``episodes.csv``: one row per episode with every metric of ``methods.method_metrics`` plus ``grazing``
-  (``min_clearance <= d_thr``) and ``compute_time_s`` (wall seconds of the episode);
+  (``min_clearance <= d_thr``) and ``compute_time_s`` (wall seconds of the episode); a stored row from before a
+  column existed is completed by :func:`upgrade_row` where its old columns determine the new one;
 * ``summary.csv`` / ``summary.md``: per method, mean and std of every metric over all episodes, and the same
   over successful episodes only (the paper's success-only tables);
 * ``dashboard.png`` (fig:exp1_comparison): success rate, SPL distribution, mean path length, the distribution of
@@ -33,11 +35,11 @@ from ocp_snam.parallel import WORKERS
 
 #: the metric columns of episodes.csv after the identifiers, in order
 COLUMNS = ("success", "status", "spl", "detour", "path_length", "L_ref", "L_rigid", "min_clearance",
-           "mean_clearance", "collisions", "barrier_violations", "grazing", "mapping_ratio", "smoothness",
+           "mean_clearance", "collisions", "barrier_violations", "unsafe", "grazing", "mapping_ratio", "smoothness",
            "steps", "compute_time_s", "min_scale")
 #: summary columns (numeric means; success and grazing are rates)
 SUMMARY = ("success", "spl", "detour", "path_length", "min_clearance", "mean_clearance", "collisions",
-           "barrier_violations", "grazing", "mapping_ratio", "smoothness", "steps", "compute_time_s")
+           "barrier_violations", "unsafe", "grazing", "mapping_ratio", "smoothness", "steps", "compute_time_s")
 
 
 def scene_id(scene) -> str:
@@ -94,7 +96,8 @@ def evaluate(split: str, n_envs: int, methods, out, seed: int = 0, workers: int 
         for sc in scenes:
             f = out / "episodes" / m / f"{scene_id(sc)}.json"
             if f.exists():   # written by write_json, which stores NaN as null
-                rows[(m, scene_id(sc))] = {k: math.nan if v is None else v for k, v in json.loads(f.read_text()).items()}
+                rows[(m, scene_id(sc))] = upgrade_row(
+                    {k: math.nan if v is None else v for k, v in json.loads(f.read_text()).items()})
             else:
                 todo[(m, scene_id(sc))] = (m, sc.to_dict(), settings)
     bar = tqdm(total=len(methods) * len(scenes), initial=len(rows), unit="episode", disable=not progress,
@@ -142,6 +145,16 @@ def showcase(scene, methods, settings) -> tuple[dict, dict]:
     return runs, models
 
 
+def upgrade_row(row: dict) -> dict:
+    """A stored row written before a column existed, completed where the old columns determine it: ``unsafe``
+    (some step below ``d_safe``) is ``barrier_violations > 0``. Other missing columns stay missing (empty in
+    the CSV, skipped by the summary)."""
+    bv = row.get("barrier_violations")
+    if "unsafe" not in row and isinstance(bv, (int, float)) and math.isfinite(bv):
+        row["unsafe"] = bool(bv > 0)
+    return row
+
+
 def write_csv(path, rows: list[dict], columns: list[str]) -> None:
     """``rows`` as CSV with ``columns``, atomically."""
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
@@ -160,7 +173,7 @@ def summarize(rows: list[dict], methods) -> list[dict]:
         for subset, sel in (("all", mine), ("success", [r for r in mine if r["success"]])):
             row = dict(method=m, subset=subset, n=len(sel))
             for k in SUMMARY:
-                v = np.array([float(r[k]) for r in sel], float)
+                v = np.array([float(r.get(k, math.nan)) for r in sel], float)
                 v = v[np.isfinite(v)]
                 row[f"{k}_mean"] = float(v.mean()) if len(v) else math.nan
                 row[f"{k}_std"] = float(v.std()) if len(v) else math.nan
@@ -171,7 +184,7 @@ def summarize(rows: list[dict], methods) -> list[dict]:
 def summary_markdown(summ: list[dict], split: str, n_envs: int, pairs: int, seed: int, d_thr: float) -> str:
     """The aggregate table: mean ± std per method, all episodes then successful ones only."""
     cols = ("success", "spl", "detour", "path_length", "min_clearance", "collisions", "barrier_violations",
-            "grazing", "mapping_ratio", "compute_time_s")
+            "unsafe", "grazing", "mapping_ratio", "compute_time_s")
     lines = [f"# {split}: {n_envs} environments x {pairs} pairs (seed {seed}); grazing: clr_min <= {d_thr} m", ""]
     for subset in ("all", "success"):
         lines += [f"## {'all episodes' if subset == 'all' else 'successful episodes only'}", "",

@@ -6,8 +6,13 @@
   (docs/conventions.md).
 * clearances are the minimum over boundary samples and obstacles at each step (negative = penetration);
   ``collisions`` counts entries into penetration; ``barrier_violations`` is the fraction of steps whose
-  clearance is below ``d_safe``; ``smoothness`` is the mean absolute heading change per step (rad) over steps
-  that move; ``mapping_ratio`` is the exact area of the union of sensing windows over the workspace area.
+  clearance is below ``d_safe``; ``unsafe`` is True when any step's clearance is below ``d_safe`` (a collision
+  included, since penetration is below ``d_safe``). ``unsafe`` is per episode, so it does not reward early
+  termination: an episode that collides early counts as much as one that grazes for many steps and succeeds,
+  while ``barrier_violations``, a fraction of steps, scores the early collision lower. Its mean over episodes is
+  the unsafe-episode rate; collisions are counted apart (``collisions``, ``status``);
+* ``smoothness`` is the mean absolute heading change per step (rad) over steps that move; ``mapping_ratio`` is
+  the exact area of the union of sensing windows over the workspace area.
 """
 
 from __future__ import annotations
@@ -102,6 +107,12 @@ def barrier_violations(clearance, d_safe: float) -> float:
     return float(np.mean(clr < d_safe)) if len(clr) else 0.0
 
 
+def unsafe(clearance, d_safe: float) -> bool:
+    """Whether any step's true clearance (m, (N+1,)) is below ``d_safe`` (m), a penetration included; False for
+    an empty episode. Equals ``barrier_violations(clearance, d_safe) > 0``."""
+    return bool(np.any(np.asarray(clearance, float) < d_safe))
+
+
 def episode_metrics(episode, scene: Scene, robot, L_ref: float, L_rigid: float = math.nan) -> dict:
     """The metrics.json dictionary of one episode of ``robot`` (lengths in m, angles in rad, times in s); the
     violation threshold is ``sim.d_safe`` and the sensing window ``sim.window_half`` of ``robot.settings``."""
@@ -126,6 +137,7 @@ def episode_metrics(episode, scene: Scene, robot, L_ref: float, L_rigid: float =
         "mean_clearance": float(clr[finite].mean()) if finite.any() else math.inf,
         "collisions": collisions,
         "barrier_violations": barrier_violations(clr, sim.d_safe),
+        "unsafe": unsafe(clr, sim.d_safe),
         "mapping_ratio": mapping_ratio(xy, sim.window_half, scene.workspace),
         "smoothness": smoothness(xy),
         "steps": int(episode.steps),
