@@ -260,3 +260,12 @@ def unseen_disc(scene: Scene, centres: np.ndarray, half: float, r: float = 0.3) 
     k = int(np.argmax(dist))
     assert dist[k] > r + 0.5, "no point lies far outside every window"
     return np.array([cand[k, 0], cand[k, 1], r, 1.0])
+
+
+def train_scene_dir(folder: Path, n: int, seed: int = 0) -> Path:
+    """``n`` generated train scenes (one pair each) saved as ``folder / scene_<i>.json``; returns ``folder``."""
+    from ocp_snam.worlds.procedural import generate_scenes
+
+    for i, sc in enumerate(generate_scenes("train", n, seed=seed)):
+        sc.save(Path(folder) / f"scene_{i:02d}.json")
+    return Path(folder)

@@ -39,6 +39,14 @@ from ocp_snam.settings import Settings
 from tests.problems import central_fd, write_scene
 
 
+def mean_barrier(robot, xp, q, obs, alpha):
+    """``sum_i w_i alpha_i mean_j b(d_ji)``: the IPC barrier averaged over the robot's K boundary samples."""
+    if not len(obs):
+        return 0.0 * q[0]
+    per_obs = xp.wsum_rows(np.full(robot.K, 1.0 / robot.K), ipc_barrier(xp, robot.clearances(xp, q, obs), robot.barrier))
+    return xp.dot(per_obs, xp.const(obs[:, 3]) * alpha)
+
+
 @register
 class Ellipse(Robot):
     """A rigid ellipse of semi-axes ``(r, 0.6 r)`` (m) whose axes stay aligned with x and y; mass 1 kg."""
@@ -65,14 +73,8 @@ class Ellipse(Robot):
         return xp.sub_row(xp.sqrt(dx * dx + dy * dy), obs[:, 2])
 
     def terms(self, xp, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf):
-        goal_e = goal_energy(xp, q[0], q[1], goal, goal_saturation)
-        if len(obs):
-            per_obs = xp.wsum_rows(np.full(self.K, 1.0 / self.K), ipc_barrier(xp, self.clearances(xp, q, obs),
-                                                                               self.barrier))
-            bar = xp.dot(per_obs, xp.const(obs[:, 3]) * alpha)
-        else:
-            bar = 0.0 * q[0]
-        return Terms(sensor_term(xp, q, anchor, sensor_S), beta * goal_e, 0.0 * q[0], bar)
+        return Terms(sensor_term(xp, q, anchor, sensor_S), beta * goal_energy(xp, q[0], q[1], goal, goal_saturation),
+                     0.0 * q[0], mean_barrier(self, xp, q, obs, alpha))
 
 
 @register
@@ -111,14 +113,8 @@ class Bubble(Robot):
         return xp.sub_row(xp.sqrt(dx * dx + dy * dy), obs[:, 2])
 
     def terms(self, xp, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf):
-        goal_e = goal_energy(xp, q[0], q[1], goal, goal_saturation)
-        if len(obs):
-            per_obs = xp.wsum_rows(np.full(self.K, 1.0 / self.K), ipc_barrier(xp, self.clearances(xp, q, obs),
-                                                                               self.barrier))
-            bar = xp.dot(per_obs, xp.const(obs[:, 3]) * alpha)
-        else:
-            bar = 0.0 * q[0]
-        return Terms(sensor_term(xp, q, anchor, sensor_S), beta * goal_e, lam * 0.5 * (q[2] - 1.0) ** 2, bar)
+        return Terms(sensor_term(xp, q, anchor, sensor_S), beta * goal_energy(xp, q[0], q[1], goal, goal_saturation),
+                     lam * 0.5 * (q[2] - 1.0) ** 2, mean_barrier(self, xp, q, obs, alpha))
 
     def ocp_body_radius(self, x, r):
         return x[2] * r

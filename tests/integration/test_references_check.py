@@ -17,18 +17,14 @@ from ocp_snam.settings import build
 from references.dataset import ATTR_HASHES, HASH_ATTR, content_hash
 from references.generate import generate
 from references.solve import ReferenceConfig
+from tests.problems import train_scene_dir
 
 CFG = ReferenceConfig.of(build(overrides={"references.N": 30, "references.per_scene": 2}))
 
 
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
-    from ocp_snam.worlds.procedural import generate_scenes
-
-    d = tmp_path_factory.mktemp("scenes")
-    for i, sc in enumerate(generate_scenes("train", 2, seed=0)):
-        sc.save(d / f"scene_{i:02d}.json")
-    return d
+    return train_scene_dir(tmp_path_factory.mktemp("scenes"), 2)
 
 
 @pytest.fixture(scope="module")

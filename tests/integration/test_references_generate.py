@@ -16,6 +16,7 @@ from references.dataset import content_hash, parts_dir
 from references.generate import generate
 from ocp_snam.settings import build
 from references.solve import ReferenceConfig
+from tests.problems import train_scene_dir
 
 CFG = ReferenceConfig.of(build(overrides={"references.N": 30, "references.per_scene": 2}))
 ARGS = ["--nodes", "30", "--per-scene", "2"]
@@ -23,12 +24,7 @@ ARGS = ["--nodes", "30", "--per-scene", "2"]
 
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
-    from ocp_snam.worlds.procedural import generate_scenes
-
-    d = tmp_path_factory.mktemp("scenes")
-    for i, sc in enumerate(generate_scenes("train", 8, seed=0)):
-        sc.save(d / f"scene_{i:02d}.json")
-    return d
+    return train_scene_dir(tmp_path_factory.mktemp("scenes"), 8)
 
 
 @pytest.fixture(scope="module")
