@@ -55,10 +55,9 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
              resume: bool = False, progress: bool = True, on_scene=None) -> dict:
     """Build the dataset ``out`` (.h5) from the scene files of ``scenes_dir``; returns ``{n_problems, n_failed,
     n_scenes, solved_now}``. Raises FileExistsError when ``out`` exists, or when an unfinished run is there and
-    ``resume`` is false; ValueError when ``resume`` meets shards of another configuration or scene set.
+    ``resume`` is false; ValueError when ``resume`` meets shards of another configuration or scene set;
+    ocp_snam.io.LockedError (an InputError, ``--out``) while another run builds ``out`` (lock :func:`lock_path`).
     ``on_scene(scene_index, records)`` is called in this process as each scene comes in."""
-    from tqdm import tqdm
-
     cfg = cfg or ReferenceConfig.of()
     check_executor(executor, workers)
     files = scene_files(scenes_dir)
@@ -66,6 +65,28 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
         _check_scene(f)
     out = Path(out)
     if out.exists():
+        raise FileExistsError(f"{out} exists; remove it or write elsewhere")
+    from ocp_snam.io import exclusive_lock
+
+    lock = lock_path(out)
+    with exclusive_lock(lock, "--out", what=str(out)):
+        try:
+            return _generate(files, out, cfg, workers, executor, resume, progress, on_scene)
+        finally:
+            if out.exists():     # finished: every later run is refused by out.exists(), so the lock can go
+                lock.unlink(missing_ok=True)
+
+
+def lock_path(out) -> Path:
+    """The lock beside the dataset ``out``, ``<out>.lock`` (ocp_snam.io.exclusive_lock): held while a run builds
+    ``out``, removed once ``out`` exists; a failed or killed run leaves it, empty and unlocked, for the resume."""
+    return Path(str(out) + ".lock")
+
+
+def _generate(files, out: Path, cfg, workers, executor, resume, progress, on_scene) -> dict:
+    from tqdm import tqdm
+
+    if out.exists():            # again under the lock: a run that just ended may have written it
         raise FileExistsError(f"{out} exists; remove it or write elsewhere")
     man = _manifest(cfg, files)
     mpath = parts_dir(out) / "manifest.json"
