@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ocp_snam.cli import add_parallel_args, add_settings_args, positive, settings_of, table
+from ocp_snam.cli import add_parallel_args, add_settings_args, positive, prepare_out_dir, settings_of, table
 from ocp_snam.errors import InputError
 
 
@@ -75,7 +75,8 @@ def cmd_navigate(args) -> int:
         raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(available())})")
     if args.no_adapt and args.method != "grl-snam":
         raise InputError("--no-adapt", "applies to --method grl-snam only")
-    m = run_episode(scene, args.method, settings, Path(args.out), adapt=False if args.no_adapt else None)
+    out = prepare_out_dir(args.out)   # before the simulation: an unusable --out is found now, not after it
+    m = run_episode(scene, args.method, settings, out, adapt=False if args.no_adapt else None)
     print(table([m], ["status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
     return 0
 
@@ -87,7 +88,7 @@ def cmd_scenes_generate(args) -> int:
     positive(args.n, "--n", integer=True, minimum=1)
     positive(args.pairs, "--pairs", integer=True, minimum=1)
     settings = settings_of(args)
-    out = Path(args.out)
+    out = prepare_out_dir(args.out)
     scenes = generate_scenes(args.split, args.n * args.pairs, args.seed, pairs_per_env=args.pairs, settings=settings)
     out.mkdir(parents=True, exist_ok=True)
     for sc in scenes:
@@ -106,7 +107,7 @@ def cmd_demo(args) -> int:
     from ocp_snam.worlds.procedural import generate_scenes
 
     settings = settings_of(args)
-    out = Path(args.out)
+    out = prepare_out_dir(args.out)
     rows = []
     m = run_episode(squeeze_scene(), "grl-snam", settings, out / "squeeze", title="grl-snam: squeeze through a 0.6 m gap")
     rows.append({"scene": "squeeze", **m})
@@ -138,12 +139,11 @@ def cmd_ocp_solve(args) -> int:
     settings = settings_of(args, {"ocp.mu": args.mu})
     N = positive(args.nodes, "--nodes", integer=True, minimum=2)
     T = positive(args.horizon, "--horizon")
+    out = prepare_out_dir(args.out)    # before the solve
     try:
         result = solve_scene(scene, args.relax, N=N, T=T, settings=settings)
     except InfeasibleSceneError as exc:
         raise InputError("scene", str(exc)) from None
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     diag = dict(scene=str(args.scene), **result.diagnostics)
     plot_ocp_solution(scene, result, out / "solution.png")
     if result.success:
@@ -178,6 +178,7 @@ def cmd_evaluate(args) -> int:
     if args.d_thr is not None and not (math.isfinite(args.d_thr) and args.d_thr >= 0):
         raise InputError("--d-thr", f"must be a finite number >= 0, got {args.d_thr}")
     settings = settings_of(args, {"evaluation.d_thr": args.d_thr, "evaluation.pairs": args.pairs})
+    prepare_out_dir(args.out)      # before any episode runs
     rows = evaluate(args.split, args.n, methods, args.out, seed=args.seed, workers=args.workers,
                     executor=args.executor, settings=settings)
     print(Path(args.out, "summary.md").read_text())

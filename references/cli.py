@@ -30,7 +30,7 @@ def _error(msg: str) -> int:
 
 def generate_command(args) -> int:
     """``references generate``: exit 0 on success (failed solves are recorded, not fatal), 2 on bad input."""
-    from ocp_snam.cli import settings_of
+    from ocp_snam.cli import check_out_file, settings_of
 
     from .generate import generate
 
@@ -38,6 +38,7 @@ def generate_command(args) -> int:
              "references.per_scene": args.per_scene, "references.seed": args.seed, "references.relax": args.relax,
              "ocp.mu": args.mu}
     cfg = ReferenceConfig.of(settings_of(args, flags))
+    check_out_file(args.out)   # a directory, a path under a file or an unwritable place: refused before any solve
     try:
         s = generate(args.scenes, args.out, cfg, workers=args.workers, executor=args.executor, resume=args.resume)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
