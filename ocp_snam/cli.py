@@ -131,6 +131,17 @@ def check_out_file(path, field: str = "--out") -> Path:
     return out
 
 
+def check_run_size(settings, workers: int | None = None, scenes: int | None = None, nodes: int | None = None) -> None:
+    """InputError (exit 2) for a run larger than the ``limits`` budgets: ``--workers`` processes, ``scenes`` scene
+    files or episodes, ``nodes`` OCP intervals; each must also be at least 1."""
+    lim = settings.limits
+    for field, v, top, key in (("--workers", workers, lim.max_workers, "limits.max_workers"),
+                               ("--n", scenes, lim.max_scenes, "limits.max_scenes"),
+                               ("references.N", nodes, lim.max_ocp_nodes, "limits.max_ocp_nodes")):
+        if v is not None and not 1 <= v <= top:
+            raise InputError(field, f"must lie in [1, {top}] ({key}), got {v}")
+
+
 def add_settings_args(p) -> None:
     """``--config FILE`` and repeatable ``--set KEY=VALUE`` (the settings tree)."""
     p.add_argument("--config", help="JSON/YAML settings file")

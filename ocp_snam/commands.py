@@ -10,18 +10,35 @@ from pathlib import Path
 
 import numpy as np
 
-from ocp_snam.cli import add_parallel_args, add_settings_args, positive, prepare_out_dir, settings_of, table
+from ocp_snam.cli import (add_parallel_args, add_settings_args, check_run_size, positive, prepare_out_dir, settings_of,
+                          table)
 from ocp_snam.errors import InputError
 
 
-def load_scene(path):
-    """A scene file whose robot is registered and admissible (InputError otherwise)."""
-    from ocp_snam.robots import check_robot
+def load_scene(path, settings=None):
+    """A scene file whose robot is registered and admissible and fits at the start and the goal under
+    ``settings`` (``robots.check_scene``; InputError otherwise)."""
+    from ocp_snam.robots import check_scene
     from ocp_snam.scene import Scene
 
     scene = Scene.load(path)
-    check_robot(scene.robot_kind, scene.robot_radius)
+    check_scene(scene, settings)
     return scene
+
+
+def check_ocp_budget(scene, settings, N: int | None) -> None:
+    """InputError before any work when ``ocp solve``'s problem exceeds the size budgets (``limits``): N intervals
+    (``--nodes``, or the top of ``ocp.n_range`` when automatic) and the guess grids (``ocp.guess_margins``)."""
+    from ocp_snam.geometry.gridmap import check_grid_budget
+
+    lim = settings.limits
+    if N is not None and N > lim.max_ocp_nodes:
+        raise InputError("--nodes", f"{N} intervals is more than limits.max_ocp_nodes = {lim.max_ocp_nodes}")
+    if N is None and settings.ocp.n_range[1] > lim.max_ocp_nodes:
+        raise InputError("ocp.n_range", f"its top {settings.ocp.n_range[1]} is more than limits.max_ocp_nodes = "
+                                        f"{lim.max_ocp_nodes}")
+    for _, h in settings.ocp.guess_margins:
+        check_grid_budget(scene.workspace, h, lim.max_grid_cells, "ocp.guess_margins")
 
 
 def _check_split(split: str) -> None:
@@ -69,8 +86,8 @@ def cmd_navigate(args) -> int:
 
     if str(args.scene).lower().endswith(".png"):
         raise InputError("scene", "dungeon maps are not supported yet; give a scene JSON file")
-    scene = load_scene(args.scene)
     settings = settings_of(args)
+    scene = load_scene(args.scene, settings)
     if args.method not in available():
         raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(available())})")
     if args.no_adapt and args.method != "grl-snam":
@@ -87,7 +104,9 @@ def cmd_scenes_generate(args) -> int:
     _check_split(args.split)   # before anything is written
     positive(args.n, "--n", integer=True, minimum=1)
     positive(args.pairs, "--pairs", integer=True, minimum=1)
+    positive(args.seed, "--seed", integer=True, minimum=0)
     settings = settings_of(args)
+    check_run_size(settings, scenes=args.n * args.pairs)
     out = prepare_out_dir(args.out)
     scenes = generate_scenes(args.split, args.n * args.pairs, args.seed, pairs_per_env=args.pairs, settings=settings)
     out.mkdir(parents=True, exist_ok=True)
@@ -106,7 +125,10 @@ def cmd_demo(args) -> int:
     from ocp_snam.scene import squeeze_scene
     from ocp_snam.worlds.procedural import generate_scenes
 
+    positive(args.seed, "--seed", integer=True, minimum=0)
     settings = settings_of(args)
+    positive(args.n, "--n", integer=True, minimum=0)
+    check_run_size(settings, scenes=max(args.n, 1))
     out = prepare_out_dir(args.out)
     rows = []
     m = run_episode(squeeze_scene(), "grl-snam", settings, out / "squeeze", title="grl-snam: squeeze through a 0.6 m gap")
@@ -130,7 +152,7 @@ def cmd_ocp_solve(args) -> int:
     from ocp_snam.ocp.solver import RELAXATIONS
     from ocp_snam.plotting.ocp_solution import plot_ocp_solution
 
-    scene = load_scene(args.scene)
+    scene = load_scene(args.scene, settings_of(args))   # the robot's smallest radius depends on the settings
     if args.relax not in RELAXATIONS:
         raise InputError("--relax", f"unknown relaxation {args.relax!r} (available: {', '.join(RELAXATIONS)})")
     if args.mu is not None and args.relax == "hard":
@@ -138,6 +160,7 @@ def cmd_ocp_solve(args) -> int:
     positive(args.mu, "--mu")
     settings = settings_of(args, {"ocp.mu": args.mu})
     N = positive(args.nodes, "--nodes", integer=True, minimum=2)
+    check_ocp_budget(scene, settings, N)
     T = positive(args.horizon, "--horizon")
     out = prepare_out_dir(args.out)    # before the solve
     try:
@@ -177,7 +200,9 @@ def cmd_evaluate(args) -> int:
         positive(v, name, integer=True, minimum=1)
     if args.d_thr is not None and not (math.isfinite(args.d_thr) and args.d_thr >= 0):
         raise InputError("--d-thr", f"must be a finite number >= 0, got {args.d_thr}")
+    positive(args.seed, "--seed", integer=True, minimum=0)
     settings = settings_of(args, {"evaluation.d_thr": args.d_thr, "evaluation.pairs": args.pairs})
+    check_run_size(settings, workers=args.workers, scenes=args.n * settings.evaluation.pairs)
     prepare_out_dir(args.out)      # before any episode runs
     rows = evaluate(args.split, args.n, methods, args.out, seed=args.seed, workers=args.workers,
                     executor=args.executor, settings=settings)

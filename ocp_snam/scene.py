@@ -11,7 +11,9 @@ The JSON layout (docs/cli.md)::
 
 Units are metres for ring scenes and pixels for dungeon scenes. ``w`` is the obstacle's barrier weight.
 A scene is data: its ``robot.kind`` is a name that :mod:`ocp_snam.robots` interprets (``robots.check_robot``
-says whether the kind is registered and the radius admissible for it).
+says whether the kind is registered and the radius admissible for it; ``robots.check_scene`` also whether the
+robot fits at the start and the goal). ``meta["geometry_sha256"]`` (:meth:`Scene.geometry_hash`) records the
+geometry the generator's stored lengths were computed for.
 """
 
 from __future__ import annotations
@@ -101,6 +103,20 @@ class Scene:
             "meta": self.meta,
         }
 
+    def geometry_dict(self) -> dict[str, Any]:
+        """The geometry a route length depends on, as plain floats: workspace, obstacles, start, goal, robot."""
+        d = self.to_dict()
+        return {k: d[k] for k in ("workspace", "obstacles", "start", "goal", "robot")}
+
+    def geometry_hash(self) -> str:
+        """sha256 (hex) of :meth:`geometry_dict` as canonical JSON (sorted keys, no spaces, floats as ``repr``):
+        the generator stores it as ``meta["geometry_sha256"]`` next to the ``L_ref`` it computed, so a scene whose
+        geometry was edited afterwards is recognised (its stored lengths are not used)."""
+        import hashlib
+
+        text = json.dumps(self.geometry_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(text.encode()).hexdigest()
+
     def save(self, path: str | os.PathLike) -> None:
         """Write the scene as JSON (atomically)."""
         write_json(path, self.to_dict())
@@ -117,22 +133,33 @@ class Scene:
         if not path.is_file():
             raise InputError("scene", f"no such file: {path}")
         try:
-            d = json.loads(path.read_text())
+            d = json.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as exc:
+            raise InputError("scene", f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
         except json.JSONDecodeError as exc:
             raise InputError("scene", f"not valid JSON ({exc.msg} at line {exc.lineno})") from None
         return _parse_scene(d)
 
 
+def _float(v, name: str) -> float:
+    """A JSON number as a finite float; InputError naming ``name`` otherwise (an integer literal too large for a
+    float, e.g. 1 followed by 400 zeros, included: ``float`` raises OverflowError on it)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(name, f"must be a number, got {v!r}"[:200])
+    try:
+        f = float(v)
+    except OverflowError:
+        raise InputError(name, f"must be finite, got an integer of {len(str(abs(v)))} digits (too large for a "
+                               "float)") from None
+    if not math.isfinite(f):
+        raise InputError(name, f"must be finite, got {f}")
+    return f
+
+
 def _number(d: dict, key: str, name: str) -> float:
     if key not in d:
         raise InputError(name, "missing")
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise InputError(name, f"must be a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v):
-        raise InputError(name, f"must be finite, got {v}")
-    return v
+    return _float(d[key], name)
 
 
 def _point(d: dict, key: str) -> np.ndarray:
@@ -143,11 +170,7 @@ def _point(d: dict, key: str) -> np.ndarray:
         raise InputError(key, f"must be a list [x, y], got {v!r}")
     out = []
     for i, c in enumerate(v):
-        if isinstance(c, bool) or not isinstance(c, (int, float)):
-            raise InputError(f"{key}[{i}]", f"must be a number, got {c!r}")
-        if not math.isfinite(float(c)):
-            raise InputError(f"{key}[{i}]", f"must be finite, got {c}")
-        out.append(float(c))
+        out.append(_float(c, f"{key}[{i}]"))
     return np.array(out)
 
 

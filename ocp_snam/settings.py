@@ -367,6 +367,22 @@ class EvaluationSettings:
 
 
 @dataclass(frozen=True)
+class LimitSettings:
+    """Size budgets: what would allocate more is refused before any work (exit 2, naming the setting or option)
+    instead of running for a minute and dying of MemoryError."""
+
+    max_grid_cells: int = setting(16_000_000, "the most cells of a workspace grid (workspace area / h^2 of the "
+                                              "planners' grid planners.h, the stage manager's stages.h and the "
+                                              "OCP guesses' ocp.guess_margins cells)", lo=1)
+    max_ocp_nodes: int = setting(20_000, "the most intervals N of one OCP (ocp solve --nodes, the top of "
+                                         "ocp.n_range, references.N)", lo=2)
+    max_obstacles: int = setting(10_000, "the most obstacles of a scene file", lo=1)
+    max_workers: int = setting(256, "the most worker processes of one run (--workers)", lo=1)
+    max_scenes: int = setting(100_000, "the most scenes one command generates or runs (scenes generate --n x --pairs, "
+                                       "demo --n, evaluate --n x evaluation.pairs)", lo=1)
+
+
+@dataclass(frozen=True)
 class Settings:
     """The whole tree."""
 
@@ -383,6 +399,7 @@ class Settings:
     ocp: OcpSettings = branch(OcpSettings)
     references: ReferenceSettings = branch(ReferenceSettings)
     evaluation: EvaluationSettings = branch(EvaluationSettings)
+    limits: LimitSettings = branch(LimitSettings)
 
 
 # --------------------------------------------------------------------------- building and checking
@@ -493,6 +510,8 @@ def _replace(obj: T, overrides: dict[str, Any], prefix: str) -> T:
     nested: dict[str, dict[str, Any]] = {}
     direct: dict[str, Any] = {}
     for key, value in overrides.items():
+        if any(not part for part in str(key).split(".")):
+            raise InputError(prefix + str(key), "unknown setting (an empty name between dots)")
         head, _, rest = str(key).partition(".")
         if head not in by_name:
             raise InputError(prefix + head, f"unknown setting (known: {', '.join(by_name)})")

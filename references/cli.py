@@ -30,14 +30,16 @@ def _error(msg: str) -> int:
 
 def generate_command(args) -> int:
     """``references generate``: exit 0 on success (failed solves are recorded, not fatal), 2 on bad input."""
-    from ocp_snam.cli import check_out_file, settings_of
+    from ocp_snam.cli import check_out_file, check_run_size, settings_of
 
     from .generate import generate
 
     flags = {"references.N": args.nodes, "references.T": args.horizon, "references.C": args.obstacles,
              "references.per_scene": args.per_scene, "references.seed": args.seed, "references.relax": args.relax,
              "ocp.mu": args.mu}
-    cfg = ReferenceConfig.of(settings_of(args, flags))
+    settings = settings_of(args, flags)
+    check_run_size(settings, workers=args.workers, nodes=settings.references.N)
+    cfg = ReferenceConfig.of(settings)
     check_out_file(args.out)   # a directory, a path under a file or an unwritable place: refused before any solve
     try:
         s = generate(args.scenes, args.out, cfg, workers=args.workers, executor=args.executor, resume=args.resume)

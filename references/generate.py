@@ -34,14 +34,15 @@ def scene_task(path: str, scene_index: int, cfg: ReferenceConfig) -> list[dict]:
     return [solve_problem(p, cfg) for p in probs]
 
 
-def _check_scene(path: Path) -> None:
-    """InputError naming the file when a scene file or its robot is not valid."""
+def _check_scene(path: Path, settings=None) -> None:
+    """InputError naming the file when a scene file or its robot is not valid (``robots.check_scene``: the robot
+    fits at the start and the goal under ``settings``)."""
     from ocp_snam.errors import InputError
-    from ocp_snam.robots import check_robot
+    from ocp_snam.robots import check_scene
 
     try:
         scene = Scene.load(path)
-        check_robot(scene.robot_kind, scene.robot_radius)
+        check_scene(scene, settings)
     except InputError as exc:
         raise InputError(f"{path.name}: {exc.field}", exc.message) from None
 
@@ -62,7 +63,7 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
     check_executor(executor, workers)
     files = scene_files(scenes_dir)
     for f in files:             # every scene and its robot are valid before anything is written
-        _check_scene(f)
+        _check_scene(f, cfg.settings)
     out = Path(out)
     if out.exists():
         raise FileExistsError(f"{out} exists; remove it or write elsewhere")

@@ -71,11 +71,16 @@ def reference_lengths(scene: Scene, robot) -> tuple[float, float]:
     """``(L_ref, L_rigid)`` in metres: shortest paths for discs of the robot's smallest radius (``s_min r`` for the
     ring) and of its rest radius r (NaN if none), on the grid of ``planners.h`` with ``planners.refinements``.
 
-    Uses the lengths the scene generator recorded in ``scene.meta`` when present (same definition)."""
+    Uses the lengths the scene generator recorded in ``scene.meta`` (same definition) only when the meta also
+    records the geometry they were computed for, ``meta["geometry_sha256"]`` equal to ``scene.geometry_hash()``
+    (and, for ``L_ref``, ``certified_radius`` equal to the robot's smallest radius): a scene whose geometry was
+    edited after generation, or an older scene file without that key, has its lengths recomputed."""
     meta = scene.meta or {}
     ps = robot.settings.planners
     fields: dict = {}    # clearance fields by cell size, shared by the two radii
     r, r_min = robot.rest_radius, robot.min_radius
+    if meta.get("geometry_sha256") is None or meta["geometry_sha256"] != scene.geometry_hash():
+        meta = {}        # stale or unverifiable stored lengths: recompute both
     if "L_ref" in meta and meta.get("certified_radius") is not None and abs(meta["certified_radius"] - r_min) < 1e-12:
         l_ref = meta["L_ref"]
     else:

@@ -75,6 +75,27 @@ def workspace_grid(ws, h: float) -> Grid:
     return Grid(x0, y0, float(h), ny, nx)
 
 
+def grid_cells(ws, h: float) -> float:
+    """The cell count of :func:`workspace_grid` ``(ws, h)``, without building it (a float: inf when it overflows)."""
+    if not h > 0:
+        raise ValueError(f"cell size must be positive, got {h}")
+    with np.errstate(over="ignore"):
+        nx = max(1.0, float(np.ceil((ws.xmax - ws.xmin) / h - 1e-9)))
+        ny = max(1.0, float(np.ceil((ws.ymax - ws.ymin) / h - 1e-9)))
+        return float(np.float64(nx) * np.float64(ny))
+
+
+def check_grid_budget(ws, h: float, max_cells: int, field: str) -> None:
+    """InputError naming ``field`` (the setting of the cell size ``h``) when the grid of ``ws`` at ``h`` has more
+    than ``max_cells`` cells (``limits.max_grid_cells``): refused before anything is allocated."""
+    from ocp_snam.errors import InputError
+
+    n = grid_cells(ws, h)
+    if n > max_cells:
+        raise InputError(field, f"a grid of cell {h:g} on the {ws.xmax - ws.xmin:g} x {ws.ymax - ws.ymin:g} workspace "
+                                f"has {n:.3g} cells, more than limits.max_grid_cells = {max_cells:g}")
+
+
 def clearance_field(scene: Scene, h: float) -> tuple[Grid, np.ndarray]:
     """Clearance (m) at every cell centre of :func:`scene_grid`.
 

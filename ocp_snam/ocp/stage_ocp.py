@@ -181,7 +181,8 @@ def constraint_values(robot, C: int, X: np.ndarray, p: np.ndarray) -> np.ndarray
 def stage_params(start, target, obstacles: np.ndarray, r_robot: float, workspace: Workspace) -> np.ndarray:
     """``p`` of :func:`stage_ocp`: start state (nx,), centre target (2,), obstacle rows (C, >= 3), the robot's
     radius (m) and the workspace -> (nx + 7 + 3 C,)."""
-    obs = np.asarray(obstacles, float).reshape(len(obstacles), -1)
+    obs = np.asarray(obstacles, float)
+    obs = obs.reshape(len(obs), -1) if obs.size else np.zeros((0, 4))   # reshape(0, -1) fails: no obstacles
     ws = workspace
     return np.r_[np.asarray(start, float), np.asarray(target, float)[:2], float(r_robot),
                  ws.xmin, ws.xmax, ws.ymin, ws.ymax, obs[:, :3].ravel()]
@@ -199,7 +200,8 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rob
 
     start = np.asarray(start, float)
     rad = robot.min_radius + margin
-    obs = np.asarray(obstacles, float).reshape(len(obstacles), -1)
+    obs = np.asarray(obstacles, float)
+    obs = obs.reshape(len(obs), -1) if obs.size else np.zeros((0, 4))   # reshape(0, -1) fails: no obstacles
     obs = np.c_[obs[:, :3], np.ones(len(obs))]
     sc = Scene(workspace, obs, start[:2], np.asarray(target, float)[:2], robot.kind, robot.radius)
     fields = {} if fields is None else fields

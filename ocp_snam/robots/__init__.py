@@ -75,6 +75,52 @@ def check_robot(kind: str, radius: float) -> None:
         raise InputError("robot.radius", msg)
 
 
+def check_scene(scene, settings=None) -> None:
+    """InputError naming the field when ``scene`` (an :class:`ocp_snam.scene.Scene`) is not a problem its robot can
+    start: the robot's kind and radius (:func:`check_robot`, fields ``robot.kind`` / ``robot.radius``); the robot
+    at its smallest (``min_radius`` under ``settings``, the disc the planners and the OCPs use) must fit in the
+    workspace (``robot.radius``: 2 min_radius < both sides) and at the start and the goal (fields ``start`` /
+    ``goal``: the clearance to every obstacle and to every wall > min_radius, naming the obstacle or the wall);
+    the grids of ``planners.h`` and ``stages.h`` on the workspace within ``limits.max_grid_cells`` and the
+    obstacles within ``limits.max_obstacles``. One check
+    for every command that reads scenes (``navigate``, ``ocp solve``, ``references generate``)."""
+    import numpy as np
+
+    from ocp_snam.geometry.gridmap import check_grid_budget
+    from ocp_snam.settings import Settings
+
+    check_robot(scene.robot_kind, scene.robot_radius)
+    settings = settings or Settings()
+    if len(scene.obstacles) > settings.limits.max_obstacles:
+        raise InputError("obstacles", f"{len(scene.obstacles)} obstacles exceed limits.max_obstacles = "
+                                      f"{settings.limits.max_obstacles}")
+    for key, h in (("planners.h", settings.planners.h), ("stages.h", settings.stages.h)):
+        check_grid_budget(scene.workspace, h, settings.limits.max_grid_cells, key)
+    rmin = float(robot_class(scene.robot_kind)(float(scene.robot_radius), settings).min_radius)
+    ws = scene.workspace
+    for side, size in (("width", ws.xmax - ws.xmin), ("height", ws.ymax - ws.ymin)):
+        if not 2 * rmin < size:
+            raise InputError("robot.radius", f"the robot at its smallest (radius {rmin:g}) does not fit in the "
+                                             f"workspace (its {side} is {size:g})")
+    walls = (("xmin", lambda p: p[0] - ws.xmin), ("xmax", lambda p: ws.xmax - p[0]),
+             ("ymin", lambda p: p[1] - ws.ymin), ("ymax", lambda p: ws.ymax - p[1]))
+    obs = np.asarray(scene.obstacles, float).reshape(-1, 4)
+    for key in ("start", "goal"):
+        p = np.asarray(getattr(scene, key), float)
+        where = f"({p[0]:g}, {p[1]:g})"
+        bad = np.flatnonzero(~(np.hypot(p[0] - obs[:, 0], p[1] - obs[:, 1]) - obs[:, 2] > rmin))
+        if len(bad):
+            i = int(bad[0])
+            d = float(np.hypot(p[0] - obs[i, 0], p[1] - obs[i, 1]) - obs[i, 2])
+            raise InputError(key, f"{where}: the robot at its smallest (radius {rmin:g}) overlaps obstacles[{i}] "
+                                  f"(clearance {d:g})")
+        for name, dist in walls:
+            d = float(dist(p))
+            if not d > rmin:
+                raise InputError(key, f"{where}: the robot at its smallest (radius {rmin:g}) does not fit inside "
+                                      f"the wall {name} = {getattr(ws, name):g} (clearance {d:g})")
+
+
 def make_robot(kind: str, radius: float, settings=None):
     """The robot ``kind`` of rest radius ``radius`` (m) under ``settings`` (default: the default tree)."""
     check_robot(kind, radius)

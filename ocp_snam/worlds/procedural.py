@@ -347,6 +347,7 @@ def sample_pairs(env: Environment, n_pairs: int, rng: np.random.Generator) -> li
             "L_ref": path.length,
             "rigid_feasible": bool(rigid_feasible),
             "L_rigid": None if rigid is None else rigid.length,
+            "geometry_sha256": scene.geometry_hash(),   # the geometry L_ref / L_rigid belong to (metrics checks it)
             "gaps": [{k: float(v) for k, v in gp.items()} | {"ratio": float(gp["width"] / (2 * r))} for gp in env.gaps],
             "pockets": [{k: float(v) for k, v in pk.items()} for pk in env.pockets],
             "clutter_density_target": env.clutter_density_target,

@@ -133,8 +133,13 @@ BAD = {
     "nonpositive mu": (point_scene_dict(), ["--relax", "ipc", "--mu", "0"], "--mu"),
     "one node": (point_scene_dict(), ["--nodes", "1"], "--nodes"),
     "nan horizon": (point_scene_dict(), ["--horizon", "nan"], "--horizon"),
-    "ring too big for its start": (edited(base_scene_dict(), "start", [0.15, 1.5]), [], "scene"),
-    "point too big for its start": (edited(point_scene_dict(), "robot.radius", 0.45), [], "scene"),
+    # the shared scene check (robots.check_scene) passes these (the smallest robot fits); ocp solve's own start rule
+    # (clearance >= radius + ocp.start_margin) refuses them
+    "ring too big for its start": (edited(base_scene_dict(), "start", [0.22, 1.5]), [], "scene"),
+    "point too big for its start": (edited(point_scene_dict(), "robot.radius", 0.39), [], "scene"),
+    # the shared scene check refuses these first
+    "ring at its smallest too big for its start": (edited(base_scene_dict(), "start", [0.15, 1.5]), [], "start"),
+    "point too big for its start wall": (edited(point_scene_dict(), "robot.radius", 0.45), [], "start"),
     "no detour": (edited(point_scene_dict(), "obstacles", [{"x": 2.0, "y": 1.5, "r": 1.45, "w": 1.0}]), [], "scene"),
 }
 
