@@ -17,7 +17,6 @@ without failing (and without shrinking), to count them; CI runs the normal, asse
 from __future__ import annotations
 
 import contextlib
-import copy
 import io
 import json
 import math
@@ -35,7 +34,7 @@ from hypothesis import strategies as st
 
 from ocp_snam.cli import main
 from ocp_snam.settings import describe
-from tests.problems import base_scene_dict
+from tests.problems import base_scene_dict, edited
 
 SURVEY = os.environ.get("OCP_SNAM_CONTRACT_SURVEY") == "1"
 RUN_KNOWN = os.environ.get("OCP_SNAM_CONTRACT_KNOWN") == "1"   # run the known-bug generators too (see KNOWN_*)
@@ -172,17 +171,7 @@ NODES = ["workspace", "obstacles", "obstacles.0", "start", "goal", "robot", "rob
          "workspace.xmax", "obstacles.0.r", "obstacles.1.w", "split", "seed"]
 
 
-def _edit(d: dict, path: str, value=None, delete: bool = False) -> dict:
-    out = copy.deepcopy(d)
-    keys = [int(k) if k.isdigit() else k for k in path.split(".")]
-    node = out
-    for k in keys[:-1]:
-        node = node[k]
-    if delete:
-        del node[keys[-1]]
-    else:
-        node[keys[-1]] = value
-    return out
+_edit = edited     # tests/problems.edited: a deep copy with a dotted path set or deleted
 
 
 def _dumps(d) -> str:
