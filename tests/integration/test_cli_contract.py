@@ -29,7 +29,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, Phase, assume, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from ocp_snam.cli import main
@@ -37,7 +37,6 @@ from ocp_snam.settings import describe
 from tests.problems import base_scene_dict, edited
 
 SURVEY = os.environ.get("OCP_SNAM_CONTRACT_SURVEY") == "1"
-RUN_KNOWN = os.environ.get("OCP_SNAM_CONTRACT_KNOWN") == "1"   # run the known-bug generators too (see KNOWN_*)
 CASE_TIMEOUT_S = int(os.environ.get("OCP_SNAM_CONTRACT_CASE_TIMEOUT", "60"))           # a case that neither refuses nor finishes in this long counts as a violation
 
 # settings common to every property: fixed seed, no database, no deadline (a solve takes ~1 s)
@@ -299,7 +298,7 @@ def bad_override(draw):
     what = draw(st.sampled_from(["range", "range", "range", "unknown", "malformed"]))
     if what == "unknown":
         key = draw(st.sampled_from(["nosuch", "sim.nosuch", "sim", "sim.tau.x", "SIM.TAU", "", "worlds.train",
-                                    ".barrier.dhat", "barrier..dhat"]))   # "barrier.dhat.": KNOWN_SETTINGS_BUG
+                                    ".barrier.dhat", "barrier..dhat"]))   # "barrier.dhat.": its own test below
         return f"{key}=1"
     if what == "malformed":
         return draw(st.sampled_from(["sim.tau", "=1", "sim.tau=", "==", "sim.tau==1"]))
@@ -344,68 +343,35 @@ BAD_NAMES = ["", "nosuch", "FIXED", "fixed,", "a,b", " fixed", "hard,log", "../x
 
 # ------------------------------------------------------------------------------------------------ properties
 
-# Generators known to break the contract when this file was written: split off from the generators above into
-# their own properties (test_known_contract_bug_*), skipped with the bug as the reason so that CI stays green.
-# Remove an entry once its bug is fixed (OCP_SNAM_CONTRACT_KNOWN=1 runs them all, to check).
-# (Each generator that broke the contract when this file was written has since been fixed; an entry here splits a
-# generator off into a skipped property whose reason names the bug.)
-KNOWN_SCENE_BUGS: dict = {}
-KNOWN_OPTION_BUGS: dict = {}
-_NO_BUDGET = ("no size budget: a huge --{opt} (10**38) is accepted and the command runs (over 60 s, here over 20 s "
-              "by hand) instead of refusing it (exit 2)")
-KNOWN_HUGE_OPTION_BUGS: dict = {}
-
-
-def known_bug(reason: str):
-    return pytest.mark.skipif(not RUN_KNOWN, reason=f"KNOWN CONTRACT BUG: {reason}")
-
-
-def _scene_kinds_ok(cmd):
-    return [k for k in ALL_SCENE_KINDS if (cmd, k) not in KNOWN_SCENE_BUGS]
-
-
-def _negative_int(value: str) -> bool:
-    try:
-        return int(value) < 0
-    except ValueError:
-        return False
-
-
-def _huge_int(value: str) -> bool:
-    try:
-        return int(value) > 10 ** 6
-    except ValueError:
-        return False
-
-
 ALL_SCENE_KINDS = ["valid", "valid_random", "delete_key", "bad_leaf", "obstacles_empty", "obstacles_many",
                    "obstacles_bad_items", "start_in_obstacle", "start_touching_obstacle", "goal_in_obstacle",
                    "outside_workspace", "robot_kind", "robot_radius", "workspace_degenerate", "non_object",
                    "invalid_json", "extra_keys", "workspace_huge", "non_utf8", "obstacles_huge"]
 
 
+def _scene_case(data, cmd: str, argv, out: str, name: str) -> None:
+    """One drawn scene file (any kind of :data:`ALL_SCENE_KINDS`) written as ``name`` and run through ``cmd``."""
+    kind = data.draw(st.sampled_from(ALL_SCENE_KINDS), label="kind")
+    _, text = data.draw(scene_text(kind), label="scene")
+    run_case(cmd, argv, out, {name: text}, label=kind)
+
+
 @contract_settings(120)
 @given(data=st.data())
 def test_navigate_scenes(data):
-    kind = data.draw(st.sampled_from(_scene_kinds_ok("navigate")), label="kind")
-    _, text = data.draw(scene_text(kind), label="scene")
-    run_case("navigate", nav_argv(), "out", {SCENE: text}, label=kind)
+    _scene_case(data, "navigate", nav_argv(), "out", SCENE)
 
 
 @contract_settings(60)
 @given(data=st.data())
 def test_ocp_solve_scenes(data):
-    kind = data.draw(st.sampled_from(_scene_kinds_ok("ocp solve")), label="kind")
-    _, text = data.draw(scene_text(kind), label="scene")
-    run_case("ocp solve", ocp_argv(), "out", {SCENE: text}, label=kind)
+    _scene_case(data, "ocp solve", ocp_argv(), "out", SCENE)
 
 
 @contract_settings(30)
 @given(data=st.data())
 def test_references_generate_scenes(data):
-    kind = data.draw(st.sampled_from(_scene_kinds_ok("references generate")), label="kind")
-    _, text = data.draw(scene_text(kind), label="scene")
-    run_case("references generate", refs_argv(), "refs.h5", {f"scenes/{SCENE}": text}, label=kind)
+    _scene_case(data, "references generate", refs_argv(), "refs.h5", f"scenes/{SCENE}")
 
 
 COMMAND_ARGV = {
@@ -490,10 +456,6 @@ def test_bad_option_values(cmd, data):
                 value = "-1"
         except ValueError:
             pass
-    # negative integers of these options are the known-bug property test_known_contract_bug_options
-    assume((cmd, i) not in KNOWN_OPTION_BUGS or not _negative_int(value))
-    # huge integers of these options are the known-bug property test_known_contract_bug_huge_options
-    assume((cmd, i) not in KNOWN_HUGE_OPTION_BUGS or not _huge_int(value))
     argv = OPTION_CASES[cmd][i](value)
     files = {SCENE: _dumps(base_scene_dict()), f"scenes/{SCENE}": _dumps(base_scene_dict())}
     run_case(f"{cmd} (options)", argv, OPTION_OUT.get(cmd, "out"), files)

@@ -5,7 +5,6 @@ budgets (``limits``) refuse before any work."""
 
 import copy
 import json
-import time
 
 import numpy as np
 import pytest
@@ -175,12 +174,19 @@ HUGE = edited(base_scene_dict(), "workspace", {"xmin": 0.0, "xmax": 1e5, "ymin":
     (["ocp", "solve", "{small}", "--relax", "hard", "--set", "ocp.guess_margins=[[0.05,0.0001]]"],
      "ocp.guess_margins"),
 ])
-def test_size_budgets_refuse_before_any_work(tmp_path, capsys, args, field):
+def test_size_budgets_refuse_before_any_work(tmp_path, capsys, monkeypatch, args, field):
+    """Refused before any episode runs or any OCP is built (both are replaced by a failure here)."""
+    import ocp_snam.evaluation.methods as methods
+    import ocp_snam.ocp.scene_ocp as scene_ocp
+
+    def no_work(*a, **k):
+        raise AssertionError("work started before the budget check")
+
+    monkeypatch.setattr(methods, "runner", no_work)
+    monkeypatch.setattr(scene_ocp, "solve_scene", no_work)
     scene, small = write_scene(tmp_path, HUGE, "huge.json"), write_scene(tmp_path, base_scene_dict(), "small.json")
     out = tmp_path / "out"
-    t0 = time.perf_counter()
     rc = main([a.format(scene=scene, small=small) for a in args] + ["--out", str(out)])
     assert rc == 2
     assert "limits." in _one_error_line(capsys, field)
-    assert time.perf_counter() - t0 < 5.0
     assert not out.exists()
