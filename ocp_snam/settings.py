@@ -138,6 +138,19 @@ class StageSettings:
     r_inflate: float = setting(0.1, "obstacle inflation defining the tube (paper: 0.05--0.4)", unit="m", lo=0.0)
     h: float = setting(0.1, "planning grid cell", unit="m", lo=0.0, lo_open=True)
     bisections: int = setting(12, "widest-path threshold search steps", lo=0)
+    exits: str = setting("sensed", "protocol: exits planned on the sensed map, or on the full map as the paper's code "
+                         "does (obstacles still sensed through the window for the controller)",
+                         choices=("sensed", "full-map"))
+    route: str = setting("cost", "route rule: least route cost (length, squeeze, unknown), or the widest path then "
+                         "the shortest (the rule before issue 14)", choices=("cost", "widest"))
+    squeeze_weight: float = setting(4.0, "route cost: squeezing all the way to s_min r costs 1 + this per metre",
+                                    lo=0.0)
+    unknown_weight: float = setting(2.0, "route cost: a metre through cells no window has seen costs 1 + this",
+                                    lo=0.0)
+    switch_margin: float = setting(0.5, "hysteresis: a re-plan switches routes only if the new one is cheaper by "
+                                   "max(this, switch_ratio x the kept route's cost), or the kept one is cut",
+                                   unit="m", lo=0.0)
+    switch_ratio: float = setting(0.1, "hysteresis: the relative part of the switching margin", lo=0.0)
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ from ocp_snam.nav.sensing import SensedMap, WindowSensor
 from ocp_snam.robots import robot_for
 from ocp_snam.sim.episode import Episode
 from ocp_snam.sim.simulate import simulate
-from ocp_snam.nav.stages import navigator_stages, tile_depth
+from ocp_snam.nav.stages import exit_map, navigator_stages, tile_depth
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -73,7 +73,8 @@ class StagewiseController(ABC):
         self.workspace = scene.workspace
         self.sensor = WindowSensor(scene.obstacles, settings.sim.window_half)   # the only door to the map
         self.known = SensedMap.initial(scene.workspace, settings.sim)
-        self.stages = navigator_stages(model, scene.workspace, self.goal, settings)   # GRL-SNAM's radii
+        self.stages = navigator_stages(model, scene.workspace, self.goal, settings,   # GRL-SNAM's radii and map
+                                       exit_map(scene, settings))
         self.m_o = float(model.mass[0])
         self.exit = self.goal.copy()
         self.stage = -1

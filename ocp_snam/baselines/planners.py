@@ -43,7 +43,8 @@ import time
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from ocp_snam.geometry.astar import PlannedPath, cell_path, move_graph, polyline_length, refine_grid, shortest_path
+from ocp_snam.geometry.astar import (PlannedPath, cell_path, polyline_length, predecessor_cells, refine_grid,
+                                    shortest_path, squeeze_penalty, weighted_move_graph)
 from ocp_snam.settings import PlannerSettings, Settings
 from ocp_snam.geometry.gridmap import clearance_field, fan_clearance, free_mask, segment_clearance
 from ocp_snam.sim.policy import Context, Weights
@@ -79,13 +80,6 @@ def plan_grid(scene: Scene, robot, ps: PlannerSettings | None = None) -> tuple[P
     return refine_grid(lambda h: cell_path(scene, rho, h, "conservative"), ps.h, ps.refinements)
 
 
-def squeeze_penalty(clr: np.ndarray, r: float, r_min: float) -> np.ndarray:
-    """``clip((r - clr) / (r - r_min), 0, 1)``: 0 where the rest ring fits, 1 at the minimum radius (same shape)."""
-    if r <= r_min:
-        return np.zeros_like(np.asarray(clr, float))
-    return np.clip((r - np.asarray(clr, float)) / (r - r_min), 0.0, 1.0)
-
-
 _TIE = 1e-7
 
 
@@ -101,26 +95,21 @@ def deformable_grid_path(scene: Scene, robot, h: float, w: float, margin: float)
     s, t = grid.cell_of(scene.start), grid.cell_of(scene.goal)
     if not (free[s] and free[t]):
         return None
-    G = move_graph(free)
-    pen = squeeze_penalty(clr, r, r_min).ravel()
+    pen = squeeze_penalty(clr, r, r_min)
     # Tie-break (why): octile metrics have many equally short cell paths, and Dijkstra returns any of them; one that
     # keeps away from an obstacle hides the tangent shortcut from string pulling. A relative 1e-7 preference for
     # low clearance picks, among (near-)optimal paths, the one that hugs the obstacles (the taut one), and is too
     # small to trade real cost: distinct octile lengths of cell paths this size differ by far more.
-    cl = np.clip(clr.ravel(), 0.0, None) / max(float(clr.max()), 1e-12)
-    src = np.repeat(np.arange(G.shape[0]), np.diff(G.indptr))
-    length = G.data.copy()
-    G.data = length * (1.0 + 0.5 * w * (pen[src] + pen[G.indices]) + _TIE * 0.5 * (cl[src] + cl[G.indices]))
+    cl = np.clip(clr, 0.0, None) / max(float(clr.max()), 1e-12)
+    G = weighted_move_graph(free, 1.0 + w * pen + _TIE * cl)
     W = grid.nx
     si, ti = s[0] * W + s[1], t[0] * W + t[1]
     dist, pred = dijkstra(G, directed=True, indices=si, return_predecessors=True)
     if not np.isfinite(dist[ti]):
         return None
-    flat = [ti]
-    while flat[-1] != si:
-        flat.append(int(pred[flat[-1]]))
-    flat = np.array(flat[::-1])
-    cells = np.stack([flat // W, flat % W], axis=1)
+    cells = predecessor_cells(pred, si, ti, W)[::-1]
+    flat = cells[:, 0] * W + cells[:, 1]
+    pen = pen.ravel()
     steps = np.where(np.abs(np.diff(cells, axis=0)).sum(axis=1) == 2, math.sqrt(2.0), 1.0)
     cost = float((steps * (1.0 + 0.5 * w * (pen[flat[:-1]] + pen[flat[1:]]))).sum()) * h   # without the tie-break
     return grid, clr, cells, cost, float(steps.sum()) * h

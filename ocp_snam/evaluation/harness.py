@@ -144,14 +144,15 @@ def _evaluate(split, n_envs, methods, out, seed, workers, executor, settings, pr
     summ = summarize(table, methods)
     write_csv(out / "summary.csv", summ, list(summ[0]))
     with atomic_path(out / "summary.md") as tmp:
-        tmp.write_text(summary_markdown(summ, split, n_envs, pairs, seed, d_thr))
+        tmp.write_text(summary_markdown(summ, split, n_envs, pairs, seed, d_thr, settings.stages.exits))
     write_json(out / "config.json", dict(split=split, n_envs=n_envs, pairs=pairs, seed=seed, methods=methods,
-                                         d_thr=d_thr, workers=workers, executor=executor))
+                                         d_thr=d_thr, exits=settings.stages.exits, workers=workers,
+                                         executor=executor))
     if figures:
         from ocp_snam.plotting.evaluation import plot_dashboard, plot_paths
 
         plot_dashboard(table, methods, out / "dashboard.png", d_thr,
-                       title=f"{split}: {n_envs} environments x {pairs} pairs")
+                       title=f"{split}: {n_envs} environments x {pairs} pairs, {settings.stages.exits}-map exits")
         show = next((sc for sc in scenes if not sc.meta.get("rigid_feasible", True)), scenes[0])
         runs, models = showcase(show, methods, settings)
         plot_paths(show, runs, out / "paths.png", models)
@@ -276,11 +277,14 @@ def summarize(rows: list[dict], methods) -> list[dict]:
     return out
 
 
-def summary_markdown(summ: list[dict], split: str, n_envs: int, pairs: int, seed: int, d_thr: float) -> str:
-    """The aggregate table: mean ± std per method, all episodes then successful ones only."""
+def summary_markdown(summ: list[dict], split: str, n_envs: int, pairs: int, seed: int, d_thr: float,
+                     exits: str = "sensed") -> str:
+    """The aggregate table: mean ± std per method, all episodes then successful ones only; the heading names the
+    stage-exit protocol ``exits`` (``stages.exits``) of the stagewise methods."""
     cols = ("success", "spl", "detour", "path_length", "min_clearance", "collisions", "barrier_violations",
             "unsafe", "grazing", "mapping_ratio", "compute_time_s")
-    lines = [f"# {split}: {n_envs} environments x {pairs} pairs (seed {seed}); grazing: clr_min <= {d_thr} m", ""]
+    lines = [f"# {split}: {n_envs} environments x {pairs} pairs (seed {seed}); stage exits: {exits} map; "
+             f"grazing: clr_min <= {d_thr} m", ""]
     for subset in ("all", "success"):
         lines += [f"## {'all episodes' if subset == 'all' else 'successful episodes only'}", "",
                   "| method | n | " + " | ".join(cols) + " |", "|---|---|" + "---|" * len(cols)]

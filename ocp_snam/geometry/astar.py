@@ -148,6 +148,35 @@ def grid_distances(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:
     return dijkstra(move_graph(free), directed=True, indices=s).reshape(free.shape)
 
 
+def squeeze_penalty(clr: np.ndarray, r: float, r_min: float) -> np.ndarray:
+    """``clip((r - clr) / (r - r_min), 0, 1)``: 0 where a robot of rest radius ``r`` fits, 1 where it must shrink
+    to its minimum radius ``r_min`` (m; same shape as ``clr``). A rigid robot (``r <= r_min``) has nothing to
+    squeeze: all zeros."""
+    if r <= r_min:
+        return np.zeros_like(np.asarray(clr, float))
+    return np.clip((r - np.asarray(clr, float)) / (r - r_min), 0.0, 1.0)
+
+
+def weighted_move_graph(free: np.ndarray, cell_cost: np.ndarray) -> csr_matrix:
+    """:func:`move_graph` with each move ``u -> v`` of length ``l`` (cells) costing ``l (f_u + f_v) / 2``, the
+    trapezoidal rule for ``int f ds`` with the per-cell cost ``cell_cost`` (H, W) (> 0, 1 = plain length)."""
+    G = move_graph(free)
+    f = np.asarray(cell_cost, float).ravel()
+    src = np.repeat(np.arange(G.shape[0]), np.diff(G.indptr))
+    G.data = G.data * 0.5 * (f[src] + f[G.indices])
+    return G
+
+
+def predecessor_cells(pred: np.ndarray, source: int, target: int, width: int) -> np.ndarray:
+    """Cells (n, 2) (row, col) from ``target`` back along Dijkstra's predecessor array ``pred`` to ``source``
+    (flat indices, grid ``width`` columns), listed from ``target`` to ``source``; ``target`` must be reached."""
+    flat = [int(target)]
+    while flat[-1] != source:
+        flat.append(int(pred[flat[-1]]))
+    flat = np.array(flat)
+    return np.stack([flat // width, flat % width], axis=1)
+
+
 def shortcut(points_xy: np.ndarray, segment_ok: Callable[[np.ndarray, np.ndarray], bool],
              segments_ok: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> np.ndarray:
     """Greedy string pulling of a polyline ``points_xy`` (n, 2); returns the kept points (m, 2).

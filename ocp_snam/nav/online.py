@@ -34,7 +34,7 @@ import numpy as np
 
 from ocp_snam.nav.adaptation import SecantAdapter, desired_increment, port_sensitivity
 from ocp_snam.nav.sensing import SensedMap, WindowSensor
-from ocp_snam.nav.stages import navigator_stages
+from ocp_snam.nav.stages import exit_map, navigator_stages
 from ocp_snam.physics.dynamics import PortParams, integrator, kinetic, symplectic_euler
 from ocp_snam.physics.energy import PreparedObstacles
 from ocp_snam.robots import robot_for
@@ -83,19 +83,20 @@ class Previous:
 
 
 class OnlineNavigator:
-    """The navigator side of the loop: a robot, the goal, a weight policy and a sensor; no map.
+    """The navigator side of the loop: a robot, the goal, a weight policy and a sensor; no map (``full_map``: the
+    true obstacles for the stage manager alone, under the full-map exit protocol, :func:`~ocp_snam.nav.stages.exit_map`).
 
     :meth:`step` advances ``(q, p)`` by one step and returns the next state with a record of the step.
     ``timings`` accumulates seconds per phase when ``timed`` is set.
     """
 
     def __init__(self, model, workspace: Workspace, goal, policy: WeightPolicy, settings: Settings,
-                 sensor: WindowSensor, timed: bool = False):
+                 sensor: WindowSensor, timed: bool = False, full_map: np.ndarray | None = None):
         self.model, self.settings, self.policy, self.sensor = model, settings, policy, sensor
         self.s = settings.online
         self.goal = np.asarray(goal, float)
         self.known = SensedMap.initial(workspace, settings.sim)
-        self.stages = navigator_stages(model, workspace, self.goal, settings)
+        self.stages = navigator_stages(model, workspace, self.goal, settings, full_map)
         self.m_inv = 1.0 / model.mass
         self.step_fn = integrator(settings.sim.integrator)
         self.timed = timed
@@ -338,7 +339,7 @@ def navigate(scene: Scene, policy: WeightPolicy | None = None, settings: Setting
     q, p = initial_state(scene, model)
     goal = np.asarray(scene.goal, float)
     nav = OnlineNavigator(model, scene.workspace, scene.goal, policy, settings,
-                          WindowSensor(scene.obstacles, sim.window_half), timed)
+                          WindowSensor(scene.obstacles, sim.window_half), timed, exit_map(scene, settings))
     truth = PreparedObstacles.of(scene.obstacles)   # environment side only
     rec = EpisodeRecorder(sim.tau)
     steps: list[dict] = []

@@ -1,18 +1,35 @@
-"""The stage manager: a tiling of the workspace into overlapping stages, and exits chosen on the sensed map.
+"""The stage manager: a tiling of the workspace into overlapping stages, and exits chosen on a map.
 
 Stages are ``W x H = 2.6 x 2.0`` m rectangles laid with overlap ratio 0.3 (stride ``W (1 - 0.3)``; the last
 tile of a row or column is shifted back to end at the wall). The **stage signal** is the index of the tile
 the robot is deepest inside, so the signal switches half way through an overlap band, before the robot
 reaches the exit it was heading for.
 
-Exits come from the sensed map only (unknown space is free). On a grid of the workspace, obstacles are
-inflated by ``r_inflate`` and the clearance of every cell centre is taken; cells nearer a wall than the robot's
-minimum radius plus ``r_inflate`` are closed. The planner looks for the widest
-path from the robot to the goal: the largest threshold ``t`` such that cells of clearance ``>= t`` connect
-them, capped at the robot's rest radius, since a passage wider than the rest ring gains nothing. It then
-takes the shortest path through the cells of clearance ``>= t``. The exit ``g_t`` is the last point of that
-path inside the current stage, or the goal itself when the goal lies in the stage. The path is re-planned
-when a newly sensed obstacle cuts it, or when the robot has strayed more than a stage height from it.
+**Which map** (``stages.exits``): ``sensed`` (the default) plans on the sensed map only, with unknown space free
+but costly; ``full-map`` plans on the true obstacle list, as the paper's public code reads its stage exits (the
+controller still senses obstacles only through the window). On a grid of the workspace, obstacles are inflated by
+``r_inflate`` and the clearance of every cell centre is taken; cells nearer a wall than the robot's minimum radius
+plus ``r_inflate`` are closed.
+
+**Which route** (``stages.route``), docs/online.md:
+
+* ``cost`` (the default): the least route cost ``int (1 + w_sq pen(clr) + w_unk [unseen]) ds`` over the cells with
+  clearance ``>= r_pass`` (the robot at its smallest), Dijkstra on the 8-connected grid. ``pen`` is the squeeze
+  penalty of the deformable planner, 0 where the rest ring fits with ``r_inflate`` to spare and 1 at ``r_pass``;
+  ``[unseen]`` marks the cells no sensing window has covered. A sensed gap thus beats a tour of unknown space when
+  it is cheaper. The inflation only prices the squeeze here: the generator's gaps are certified for ``r_pass`` plus
+  less than ``r_inflate`` on each side, and a hard inflated limit sealed them.
+* ``widest``: the widest path (largest threshold ``t`` connecting robot and goal, capped at the rest radius), then
+  the shortest through the cells of clearance ``>= t`` (the rule before issue 14, kept for comparison).
+
+When nothing connects at ``r_pass`` on the map, the widest passage is still taken (``feasible`` is then False):
+the map is partial and the inflation conservative.
+
+**Hysteresis** (route ``cost``). Every update re-prices the kept route on the current map. A re-plan replaces it
+only when the new least-cost route is cheaper by ``max(switch_margin, switch_ratio x kept cost)``, or when the
+kept route is cut (a cell of it fell below ``r_pass``), or the robot strayed more than a stage height from it. The
+exit ``g_t`` is the last point of the route inside the current stage (or the goal, when it lies there), pulled
+back to the farthest point the robot reaches in a straight line with the route's clearance.
 """
 
 from __future__ import annotations
@@ -22,12 +39,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from scipy.sparse.csgraph import dijkstra
 
-from ocp_snam.geometry.astar import grid_distances
+from ocp_snam.geometry.astar import grid_distances, predecessor_cells, squeeze_penalty, weighted_move_graph
 from ocp_snam.settings import StageSettings
 from ocp_snam.geometry.gridmap import HALF_DIAG, clearance_on, segment_disc_clearance, wall_clearance, workspace_grid
 from ocp_snam.scene import Workspace
-
 
 def stage_tiling(ws: Workspace, width: float, height: float, overlap: float) -> np.ndarray:
     """(n, 4) tiles ``(xmin, xmax, ymin, ymax)`` covering ``ws``, row-major from the lower left."""
@@ -54,11 +71,23 @@ def tile_depth(tiles: np.ndarray, p) -> np.ndarray:
     return np.minimum.reduce([x - t[..., 0], t[..., 1] - x, y - t[..., 2], t[..., 3] - y])
 
 
-def navigator_stages(robot, workspace: Workspace, goal, settings) -> "StageManager":
+def exit_map(scene, settings):
+    """The obstacles the stage manager of a navigator on ``scene`` may read besides what it senses: the true map
+    (C, 4) under ``stages.exits = "full-map"``, else None (``settings``: the full Settings)."""
+    return np.asarray(scene.obstacles, float).reshape(-1, 4) if settings.stages.exits == "full-map" else None
+
+
+def navigator_stages(robot, workspace: Workspace, goal, settings, full_map: np.ndarray | None = None) -> "StageManager":
     """The stage manager of a navigator driving ``robot`` (GRL-SNAM's loop and the staged baselines alike):
     routes for the robot's smallest radius (``Robot.min_radius``: ``s_min r`` for the ring), exits for its rest
-    radius r (m); ``settings`` is the full :class:`~ocp_snam.settings.Settings`."""
-    return StageManager(workspace, goal, robot.min_radius, robot.rest_radius, settings.stages)
+    radius r (m), unseen cells tracked through the sensor's window (``sim.window_half``); ``settings`` is the full
+    :class:`~ocp_snam.settings.Settings`. ``full_map`` (:func:`exit_map`) is required under the full-map
+    protocol and refused otherwise, so that a sensed-protocol navigator cannot be handed the map by mistake."""
+    if (settings.stages.exits == "full-map") != (full_map is not None):
+        raise ValueError(f"stages.exits = {settings.stages.exits!r} " +
+                         ("needs the full map" if full_map is None else "must not be given the full map"))
+    return StageManager(workspace, goal, robot.min_radius, robot.rest_radius, settings.stages,
+                        window_half=settings.sim.window_half, full_map=full_map)
 
 
 @dataclass(frozen=True)
@@ -73,13 +102,15 @@ class StageSignal:
 class StageManager:
     """Plans exits for a robot of minimum passing radius ``r_pass`` and rest radius ``r_rest`` (m) towards ``goal``.
 
-    It reads nothing but the workspace box, the goal and the sensed obstacles handed to :meth:`update`
-    (rows in order of discovery: rows past those seen at the previous update are the new ones). When no
-    passage of inflated clearance ``r_pass`` connects the robot to the goal on the sensed map, the widest one
-    is still taken (``feasible`` is then False): the map is partial and the inflation conservative.
+    It reads nothing but the workspace box, the goal, the sensed obstacles handed to :meth:`update` (rows in order
+    of discovery: rows past those seen at the previous update are the new ones) and, under the full-map protocol,
+    ``full_map`` (C, 4). :meth:`update` is called right after the sensor looked through the window of half side
+    ``window_half`` (m) at the robot's centre: those cells count as seen. ``window_half = None`` (or a full map)
+    counts every cell as seen.
     """
 
-    def __init__(self, workspace: Workspace, goal, r_pass: float, r_rest: float, settings: StageSettings):
+    def __init__(self, workspace: Workspace, goal, r_pass: float, r_rest: float, settings: StageSettings,
+                 window_half: float | None = None, full_map: np.ndarray | None = None):
         self.settings = s = settings
         self.workspace = workspace
         self.goal = np.asarray(goal, float)
@@ -88,36 +119,64 @@ class StageManager:
         self.grid = workspace_grid(workspace, s.h)
         # routes keep the centre at least r_pass + r_inflate from the walls (fixed: the walls are known)
         self._near_wall = wall_clearance(self.grid, workspace) < self.r_pass + s.r_inflate
+        self.full_map = None if full_map is None else np.asarray(full_map, float).reshape(-1, 4)
+        self.window_half = None if window_half is None else float(window_half)
+        self.seen = np.full(self.grid.shape, self.full_map is not None or self.window_half is None)
         self.path = np.zeros((0, 2))   # current plan, world points from the robot to the goal
-        self.width = math.nan           # its widest-path threshold t (m)
+        self._cells = np.zeros((0, 2), int)   # its grid cells: path[i] lies in _cells[min(i, len - 1)]
+        self.width = math.nan           # its clearance threshold t (m): the tube the exits keep
+        self.cost = math.nan            # its route cost from the robot (m) when last priced
         self._k = 0                     # index of the path point the robot has progressed to
         self._version = -1
-        self._obs = np.zeros((0, 4))
-        self._n_seen = 0                # sensed rows already checked against the plan
+        self._obs = np.zeros((0, 4)) if self.full_map is None else self.full_map
+        self._n_seen = 0                # sensed rows already checked against the plan (route "widest")
         self.replans = 0
         self.feasible = True
+        # the least inflated clearance a route may keep: the cost rule's hard limit is the robot at its smallest
+        # (raw clearance r_pass; the inflation only prices the squeeze), the widest rule's the inflated r_pass
+        self.floor = self.r_pass - s.r_inflate if s.route == "cost" else self.r_pass
 
     def stage_of(self, c) -> int:
         """The stage signal: the tile the point ``c`` is deepest inside."""
         return int(np.argmax(tile_depth(self.tiles, c)))
 
     def update(self, c, sensed_obstacles: np.ndarray, version: int) -> StageSignal:
-        """The stage signal at robot centre ``c`` (2,), given the sensed map (rows (x, y, r, w)) at ``version``."""
+        """The stage signal at robot centre ``c`` (2,), given the sensed map (rows (x, y, r, w)) at ``version``,
+        just after the sensor looked through the window at ``c``."""
         c = np.asarray(c, float)
-        self._obs = np.asarray(sensed_obstacles, float).reshape(-1, 4)
-        replan = len(self.path) == 0
-        if version != self._version:
-            replan |= self._blocked(self._obs[self._n_seen :])
-            self._version, self._n_seen = version, len(self._obs)
-        if not replan:
+        sensed = np.asarray(sensed_obstacles, float).reshape(-1, 4)
+        if self.full_map is None:
+            self._obs = sensed
+        news = self._observe(c)
+        new_rows = sensed[self._n_seen :] if version != self._version else sensed[:0]
+        self._version, self._n_seen = version, len(sensed)
+        if len(self.path) == 0:
+            replanned = self._plan(c, force=True, grew=True)
+        else:
             self._advance(c)
-            replan = float(np.hypot(*(self.path[self._k] - c))) > self.settings.height
-        if replan:
-            self._plan(c, sensed_obstacles)
+            strayed = float(np.hypot(*(self.path[self._k] - c))) > self.settings.height
+            grew = self.full_map is None and len(new_rows) > 0
+            if self.settings.route == "widest":
+                replanned = (strayed or (grew and self._blocked(new_rows))) and self._plan(c, True)
+            else:
+                replanned = (strayed or news or grew) and self._plan(c, force=strayed, grew=grew)
         idx = self.stage_of(c)
-        return StageSignal(idx, self._exit(idx), replan)
+        return StageSignal(idx, self._exit(idx), replanned)
 
     # ------------------------------------------------------------------ internals
+    def _observe(self, c) -> bool:
+        """Mark the cells of the window at ``c`` seen; True if any was unseen."""
+        if self.window_half is None or self.full_map is not None:
+            return False
+        xs, ys = self.grid.centers()
+        cols = np.abs(xs - c[0]) <= self.window_half
+        rows = np.abs(ys - c[1]) <= self.window_half
+        win = self.seen[np.ix_(rows, cols)]
+        if win.all():
+            return False
+        self.seen[np.ix_(rows, cols)] = True
+        return True
+
     def _advance(self, c) -> None:
         seg = self.path[self._k : self._k + 40]
         self._k += int(np.argmin(np.hypot(seg[:, 0] - c[0], seg[:, 1] - c[1])))
@@ -160,20 +219,94 @@ class StageManager:
             ok = ok[ok < hidden[0]]
         return int(ok[-1]) + 1 if len(ok) else 1
 
-    def _plan(self, c, obs: np.ndarray) -> None:
-        s, grid = self.settings, self.grid
-        clr = clearance_on(grid, self.workspace, obs, s.r_inflate)
+    def _clearance(self, c) -> tuple[np.ndarray, tuple, tuple]:
+        """Inflated clearance (m) of every cell on the map, walls closed, robot and goal cells open; their cells."""
+        grid = self.grid
+        clr = clearance_on(grid, self.workspace, self._obs, self.settings.r_inflate)
         clr[self._near_wall] = -1e9
         start, goal = grid.cell_of(c), grid.cell_of(self.goal)
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
-        t = self._widest(clr, start, goal)
-        self.width = t
-        self.feasible = bool(t >= self.r_pass)
-        free = clr >= t
-        dist = grid_distances(free, goal)
-        self.path = self._descend(dist, start, c)
+        return clr, start, goal
+
+    def _plan(self, c, force: bool, grew: bool = False) -> bool:
+        """Re-plan from ``c``; adopt the new route if ``force``, if the kept one is cut or if the new one is cheaper
+        by the switching margin (``grew``: the map gained obstacles since the last update). Returns whether the
+        route changed."""
+        s = self.settings
+        clr, start, goal = self._clearance(c)
+        if s.route == "widest":
+            self._adopt(c, *self._widest_route(clr, start, goal))
+            return True
+        free = clr >= self.floor
+        f = 1.0 + s.squeeze_weight * squeeze_penalty(clr, self.r_rest, self.floor) + s.unknown_weight * ~self.seen
+        G = weighted_move_graph(free, f)
+        W = self.grid.nx
+        si, gi = start[0] * W + start[1], goal[0] * W + goal[1]
+        # from the goal: the moves' costs are symmetric, so this is every cell's cost to go
+        to_go, pred = dijkstra(G, directed=True, indices=gi, return_predecessors=True)
+        if not math.isfinite(to_go[si]):            # nothing passes at r_pass on this map: the widest passage
+            if not (force or grew):
+                return False
+            self._adopt(c, *self._widest_route(clr, start, goal))
+            self.cost = math.nan
+            return True
+        new = float(to_go[si]) * self.grid.h
+        cells = predecessor_cells(pred, gi, si, W)
+        if not force and self.feasible:
+            rest = np.vstack([np.asarray(start)[None], self._cells[min(max(self._k, 1), len(self._cells) - 1) :]])
+            old = self._keep_or_repair(rest, free, f, G)
+            if old is not None and new >= old[1] - max(s.switch_margin, s.switch_ratio * old[1]):
+                if old[0] is None:                  # the kept route, unchanged
+                    self.cost = old[1]
+                    return False
+                cells, new = old                    # the kept route, repaired around its cut
+        inner = cells[1:-1]
+        self._adopt(c, cells, min(self.r_rest, float(clr[inner[:, 0], inner[:, 1]].min()) if len(inner) else np.inf))
+        self.cost = new
+        return True
+
+    def _price(self, cells: np.ndarray, f: np.ndarray) -> float:
+        """Route cost (m) of the cell chain ``cells`` (n, 2) under the per-cell cost ``f``: the planner's
+        trapezoidal rule, ``sum l (f_u + f_v) / 2`` with the move lengths l."""
+        fc = f[cells[:, 0], cells[:, 1]]
+        step = np.hypot(*np.diff(cells, axis=0).T)
+        return float((step * 0.5 * (fc[:-1] + fc[1:])).sum()) * self.grid.h
+
+    def _keep_or_repair(self, rest: np.ndarray, free: np.ndarray, f: np.ndarray, G):
+        """The kept route's rest ``rest`` (n, 2) from the robot's cell, priced on the current map: ``(None, cost)``
+        when none of its cells is closed; when it is cut, ``(cells, cost)`` of its repair, the least-cost way
+        from the robot to the first cell after the last cut and then the old route on (a detour on the same side
+        of what cut it, so that a cut alone does not flip the route to the other side); None if none exists."""
+        inner = rest[1:-1]
+        closed = np.flatnonzero(~free[inner[:, 0], inner[:, 1]]) + 1 if len(inner) else np.zeros(0, int)
+        if not len(closed):
+            return None, self._price(rest, f)
+        tail = rest[closed[-1] + 1 :]
+        W = self.grid.nx
+        si, pi = rest[0, 0] * W + rest[0, 1], tail[0, 0] * W + tail[0, 1]
+        d, pred = dijkstra(G, directed=True, indices=pi, return_predecessors=True)
+        if not math.isfinite(d[si]):
+            return None
+        return np.vstack([predecessor_cells(pred, pi, si, W), tail[1:]]), float(d[si]) * self.grid.h + \
+            self._price(tail, f)
+
+    def _adopt(self, c, cells: np.ndarray, width: float) -> None:
+        """Make ``cells`` (n, 2), from the robot's cell to the goal's, the route from ``c``, with tube ``width`` (m):
+        its least inflated clearance, capped at the rest radius (the threshold, for the widest rule)."""
+        self._cells = np.asarray(cells, int)
+        self.path = np.vstack([c, self.grid.center_of(self._cells)[1:], self.goal]) if len(cells) > 1 else \
+            np.vstack([c, self.goal])
+        self.width = float(width)
+        self.feasible = bool(self.width >= self.floor)
         self._k = 0
         self.replans += 1
+
+    def _widest_route(self, clr: np.ndarray, start, goal) -> tuple[np.ndarray, float]:
+        """``(cells (n, 2), t)`` of the widest-then-shortest route: the largest threshold t <= r_rest connecting
+        start and goal, then the steepest descent of the distance to the goal through the cells of clearance >= t."""
+        t = self._widest(clr, start, goal)
+        dist = grid_distances(clr >= t, goal)
+        return self._descend(dist, start), t
 
     def _widest(self, clr: np.ndarray, start, goal) -> float:
         """Largest threshold in [.., r_rest] at which start and goal are 4-connected in ``clr >= t``."""
@@ -193,13 +326,14 @@ class StageManager:
             lo, hi = (mid, hi) if connected(mid) else (lo, mid)
         return lo
 
-    def _descend(self, dist: np.ndarray, start, c) -> np.ndarray:
-        """World path from ``c`` down the distance field to the goal (8-neighbour steepest descent)."""
+    def _descend(self, dist: np.ndarray, start) -> np.ndarray:
+        """Cells (n, 2) from ``start`` down the distance field to the goal (8-neighbour steepest descent); only the
+        start when the goal is unreachable (the route then heads straight for it)."""
         H, W = dist.shape
         r, col = start
         cells = [(r, col)]
-        if not math.isfinite(dist[r, col]):   # the goal is unreachable on the sensed map: head straight for it
-            return np.vstack([c, self.goal])
+        if not math.isfinite(dist[r, col]):
+            return np.array(cells)
         while dist[r, col] > 0:
             best, nxt = dist[r, col], None
             for dr in (-1, 0, 1):
@@ -211,4 +345,4 @@ class StageManager:
                 break
             r, col = nxt
             cells.append(nxt)
-        return np.vstack([c, self.grid.center_of(np.array(cells))[1:], self.goal])
+        return np.array(cells)

@@ -8,12 +8,12 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from ocp_snam.geometry.astar import astar, grid_distances, shortest_path
+from ocp_snam.geometry.astar import astar, grid_distances, shortest_path, squeeze_penalty
 from ocp_snam.settings import PlannerSettings, Settings
 from ocp_snam.geometry.gridmap import clearance_field, free_mask, segment_clearance
 from ocp_snam.evaluation.metrics import episode_metrics, reference_lengths
 from ocp_snam.baselines.planners import (deformable_grid_path, plan_deformable, plan_grid, plan_rigid,
-                                         run_astar_deformable, run_astar_grid, run_astar_rigid, squeeze_penalty)
+                                         run_astar_deformable, run_astar_grid, run_astar_rigid)
 from ocp_snam.robots import robot_for
 from tests.problems import open_scene, squeeze_scene
 

@@ -1,4 +1,5 @@
-"""The stage manager: the tiling, the deepest-tile stage signal and the widest-path exits (ocp_snam.nav.stages)."""
+"""The stage manager (ocp_snam.nav.stages): the tiling, the deepest-tile stage signal, the widest-path rule, the
+route-cost rule with unseen cells and hysteresis, and the full-map protocol."""
 
 import numpy as np
 import pytest
@@ -6,11 +7,13 @@ import pytest
 from ocp_snam.settings import StageSettings
 from ocp_snam.geometry.gridmap import HALF_DIAG
 from ocp_snam.scene import Workspace
+from ocp_snam.nav.sensing import WindowSensor, window_hits
 from ocp_snam.nav.stages import StageManager, stage_tiling, tile_depth
 from tests.problems import disc_wall
 
 WS = Workspace(0.0, 8.0, 0.0, 8.0)
 S = StageSettings()
+WIDEST = StageSettings(route="widest")   # the rule before issue 14
 
 
 def inflated_clearance(pts: np.ndarray, obs: np.ndarray, inflate: float) -> np.ndarray:
@@ -116,8 +119,8 @@ def test_free_workspace_gives_a_straight_path_and_the_goal_as_exit_in_its_stage(
     np.testing.assert_array_equal(sig.exit, (7.0, 4.05))
 
 
-def test_one_gap_wall_routes_through_the_gap_and_width_is_its_inflated_half_clearance():
-    sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4, StageSettings())
+def test_widest_rule_one_gap_wall_routes_through_the_gap_and_width_is_its_inflated_half_clearance():
+    sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4, WIDEST)
     xs, ys = sm.grid.centers()
     x_wall, y_gap, g = xs[40], ys[50], 0.6              # the gap's centre on a cell centre (4.05, 5.05)
     obs = disc_wall(x_wall, [(y_gap, g)], R=0.25, spacing=0.3, lo=WS.ymin, hi=WS.ymax)
@@ -135,7 +138,7 @@ def test_one_gap_wall_routes_through_the_gap_and_width_is_its_inflated_half_clea
     assert inflated_clearance(mids, obs, S.r_inflate).min() >= sm.width - S.h * HALF_DIAG - 1e-12
 
     # an off-grid gap: the width is that value to within the grid resolution h
-    sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4, StageSettings())
+    sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4, WIDEST)
     obs = disc_wall(4.0, [(5.0, g)], R=0.25, spacing=0.3, lo=WS.ymin, hi=WS.ymax)
     sm.update((1.0, 4.0), obs, 1)
     assert abs(sm.width - expected) <= S.h
@@ -143,11 +146,11 @@ def test_one_gap_wall_routes_through_the_gap_and_width_is_its_inflated_half_clea
     assert abs(crossing_y(sm.path, 4.0)[0] - 5.0) <= g / 2
 
 
-def test_two_gaps_the_path_takes_the_one_wider_than_the_rest_diameter():
+def test_widest_rule_two_gaps_the_path_takes_the_one_wider_than_the_rest_diameter():
     r_rest = 0.4
     narrow, wide = 0.7, 1.2                      # < 2 r_rest on the straight line, > 2 (r_rest + r_inflate) off it
     obs = disc_wall(4.0, [(4.0, narrow), (6.5, wide)], R=0.25, spacing=0.3, lo=WS.ymin, hi=WS.ymax)
-    sm = StageManager(WS, (7.0, 4.0), 0.24, r_rest, StageSettings())
+    sm = StageManager(WS, (7.0, 4.0), 0.24, r_rest, WIDEST)
     sm.update((1.0, 4.0), obs, 1)
     assert sm.width == r_rest                    # the wide gap passes the capped threshold
     cross = crossing_y(sm.path, 4.0)
@@ -155,14 +158,14 @@ def test_two_gaps_the_path_takes_the_one_wider_than_the_rest_diameter():
     assert inflated_clearance(sm.path[1:-1], obs, S.r_inflate).min() >= r_rest - 1e-12
     # without the wide gap the narrow one is taken, at its own (smaller) width
     obs1 = disc_wall(4.0, [(4.0, narrow)], R=0.25, spacing=0.3, lo=WS.ymin, hi=WS.ymax)
-    sm1 = StageManager(WS, (7.0, 4.0), 0.24, r_rest, StageSettings())
+    sm1 = StageManager(WS, (7.0, 4.0), 0.24, r_rest, WIDEST)
     sm1.update((1.0, 4.0), obs1, 1)
     assert abs(crossing_y(sm1.path, 4.0)[0] - 4.0) < narrow / 2
     assert abs(sm1.width - (narrow / 2 - S.r_inflate)) <= S.h and sm1.width < r_rest
 
 
-def test_replans_when_a_new_obstacle_cuts_the_path_and_not_for_a_far_one():
-    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4, StageSettings())
+def test_widest_rule_replans_when_a_new_obstacle_cuts_the_path_and_not_for_a_far_one():
+    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4, WIDEST)
     c = np.array([1.0, 4.05])
     sm.update(c, np.zeros((0, 4)), 0)
     old = sm.path.copy()
@@ -190,3 +193,152 @@ def test_replans_when_a_new_obstacle_cuts_the_path_and_not_for_a_far_one():
     near = np.r_[far, [[2.5, new[np.argmin(np.abs(new[:, 0] - 2.5)), 1] + 0.35, 0.1, 1.0]]]
     sig = sm.update(c, near, 3)
     assert sig.replanned and sm.replans == 3
+
+
+# ---------------------------------------------------------------------------------------------- the route-cost rule
+def priced(sm: StageManager, obs: np.ndarray) -> float:
+    """The documented route cost of ``sm``'s route, recomputed here: ``sum l (f_u + f_v) / 2`` over its cells, with
+    ``f = 1 + w_sq pen + w_unk [unseen]`` and ``pen = clip((r + r_inflate - clr) / (r + r_inflate - r_pass), 0, 1)``
+    on the raw clearance of the cell centres to ``obs`` and the walls (the robot's and the goal's cells: pen 0)."""
+    s, grid = sm.settings, sm.grid
+    cells = np.array([grid.cell_of(p) for p in sm.path[:-1]])
+    xy = grid.center_of(cells)
+    d = np.hypot(xy[:, None, 0] - obs[None, :, 0], xy[:, None, 1] - obs[None, :, 1]) - obs[None, :, 2]
+    clr = np.minimum(d.min(axis=1), np.minimum.reduce([xy[:, 0], 8.0 - xy[:, 0], xy[:, 1], 8.0 - xy[:, 1]]))
+    pen = np.clip((sm.r_rest + s.r_inflate - clr) / (sm.r_rest + s.r_inflate - sm.r_pass), 0.0, 1.0)
+    pen[0] = pen[-1] = 0.0
+    f = 1.0 + s.squeeze_weight * pen + s.unknown_weight * ~sm.seen[cells[:, 0], cells[:, 1]]
+    step = np.hypot(*np.diff(cells, axis=0).T)
+    return float((step * 0.5 * (f[:-1] + f[1:])).sum()) * grid.h
+
+
+def test_cost_rule_keeps_the_robot_at_its_smallest_and_prices_the_route_as_documented():
+    r_pass = 0.24
+    obs = disc_wall(4.0, [(4.0, 0.6)], R=0.25, spacing=0.3)     # g/2 = 0.3: the rest ring (0.4) must squeeze
+    sm = StageManager(WS, (7.0, 4.0), r_pass, 0.4, S)            # window_half None: every cell counts as seen
+    sm.update((1.0, 4.0), obs, 1)
+    assert sm.replans == 1 and sm.feasible and sm.seen.all()
+    assert abs(crossing_y(sm.path, 4.0)[0] - 4.0) < 0.3          # through the gap
+    raw = inflated_clearance(sm.path[1:-1], obs, 0.0)
+    assert raw.min() >= r_pass - 1e-12                           # the hard limit is the robot at its smallest...
+    assert raw.min() < r_pass + S.r_inflate                      # ...not the inflated one, which seals this gap
+    assert sm.width == pytest.approx(raw.min() - S.r_inflate)    # the tube the exits keep: its least clearance
+    assert sm.cost == pytest.approx(priced(sm, obs), rel=1e-12)
+    assert sm.cost > np.hypot(*np.diff(sm.path, axis=0).T).sum()  # the squeeze costs
+
+
+def test_a_sensed_gap_beats_a_tour_of_unknown_space_when_it_is_cheaper():
+    """Issue 14's worst episodes toured unknown space along a wall instead of squeezing through a gap they had
+    sensed. The robot at (3.2, 4) has sensed the part of a wall that its window meets, a gap that needs a squeeze
+    straight ahead; beyond the window the map is unknown (free to the planner)."""
+    true_wall = disc_wall(4.0, [(4.0, 0.6)], R=0.25, spacing=0.3)
+    c = np.array([3.2, 4.0])
+    sensed = true_wall[window_hits(true_wall, c, 1.0)]
+    tip = sensed[:, 1].max() + sensed[:, 2].max()                 # the sensed wall ends here; beyond: unknown
+
+    def crossing(**kw):
+        sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4, StageSettings(**kw), window_half=1.0)
+        sm.update(c, sensed, 1)
+        assert sm.feasible and sm.cost == pytest.approx(priced(sm, sensed), rel=1e-12) or kw.get("route")
+        return crossing_y(sm.path, 4.0)[0]
+
+    assert crossing(route="widest") > tip                        # the old rule: the widest way, round the unknown
+    assert abs(crossing() - 4.0) < 0.3                            # the default cost: through the sensed gap
+    # the same rule trades: when squeezing costs more than the tour, the tour; pricing the unknown turns it back
+    assert crossing(squeeze_weight=8.0, unknown_weight=0.0) > tip
+    assert abs(crossing(squeeze_weight=8.0, unknown_weight=2.0) - 4.0) < 0.3
+
+
+def walk(true_obs: np.ndarray, settings: StageSettings, start=(1.0, 4.0), goal=(7.5, 4.0), x_wall=5.0):
+    """A kinematic point (0.5 m/s, tau 0.03 s) following the stage exits; the sensor refreshes every 10 steps as in
+    the online loop. Returns the side (0 below y = 4, 1 above) of the wall crossing of each route adopted while
+    the point is still before the wall, and whether it reached the goal."""
+    sm = StageManager(WS, goal, 0.24, 0.4, settings, window_half=1.0)
+    sensor, known, version = WindowSensor(true_obs, 1.0), np.zeros((0, 4)), 0
+    c, sides = np.array(start, float), []
+    for n in range(3000):
+        if n % 10 == 0:
+            delta = sensor.sense(c)
+            if len(delta):
+                known, version = np.vstack([known, delta]), version + 1
+            sig = sm.update(c, known, version)
+            cross = crossing_y(sm.path, x_wall)
+            if sig.replanned and c[0] < x_wall - 0.3 and len(cross):
+                sides.append(int(cross[0] > 4.0))
+        if np.hypot(*(c - goal)) < 0.1:
+            return sides, True
+        e = sig.exit - c
+        c = c + e * min(1.0, 0.015 / max(np.hypot(*e), 1e-12))
+    return sides, False
+
+
+def flip_flops(sides: list[int]) -> int:
+    """How often a route went back to the side of the wall it had left (A, B, A counts one)."""
+    changes = [s for i, s in enumerate(sides) if i == 0 or s != sides[i - 1]]
+    return sum(1 for i in range(2, len(changes)) if changes[i] == changes[i - 2])
+
+
+def test_routes_do_not_flip_flop_as_the_sensed_wall_grows():
+    """A wall with a gap above and one below the start's line, and clutter on the way (seeded): each window shows
+    a little more of the wall, and under the widest rule every small difference switched the route between the
+    two sides. With the cost rule's hysteresis and its repair of a cut route on the same side, it keeps one."""
+    rng = np.random.default_rng(33)
+    clutter = np.c_[rng.uniform(1.8, 4.5, 6), rng.uniform(0.5, 7.5, 6), rng.uniform(0.15, 0.35, 6), np.ones(6)]
+    clutter = clutter[np.hypot(clutter[:, 0] - 1.0, clutter[:, 1] - 4.0) > 0.9]
+    obs = np.vstack([disc_wall(5.0, [(2.0, 0.9), (6.0, 0.9)]), clutter])
+    old, reached_old = walk(obs, WIDEST)
+    new, reached_new = walk(obs, S)
+    assert reached_old and reached_new
+    assert flip_flops(old) >= 2
+    assert flip_flops(new) == 0
+    # without the hysteresis margin the cost rule alone re-plans at almost every refresh
+    eager = StageSettings(switch_margin=0.0, switch_ratio=0.0)
+    assert len(walk(obs, eager)[0]) >= 2 * len(new)
+
+
+def test_a_cut_route_is_replaced_at_once_even_inside_the_margin():
+    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4, S)
+    c = np.array([1.0, 4.05])
+    sm.update(c, np.zeros((0, 4)), 0)
+    assert sm.replans == 1
+    sig = sm.update(c, np.zeros((0, 4)), 0)            # nothing new: nothing to do
+    assert not sig.replanned and sm.replans == 1
+    blocker = np.array([[4.0, 4.05, 0.3, 1.0]])         # cuts the straight route; the detour costs < the margin
+    sig = sm.update(c, blocker, 1)
+    assert sig.replanned and sm.replans == 2
+    assert inflated_clearance(sm.path[1:-1], blocker, 0.0).min() >= sm.r_pass - 1e-12
+    # a far obstacle changes no cost on the route: kept as it is
+    path = sm.path.copy()
+    sig = sm.update(c, np.r_[blocker, [[7.5, 0.5, 0.2, 1.0]]], 2)
+    assert not sig.replanned
+    np.testing.assert_array_equal(sm.path, path)
+
+
+# ---------------------------------------------------------------------------------------------- the full-map protocol
+def test_full_map_protocol_plans_once_on_the_true_map_and_needs_it_given():
+    from ocp_snam.nav.stages import exit_map, navigator_stages
+    from ocp_snam.robots import robot_for
+    from ocp_snam.settings import Settings, replace
+    from tests.problems import squeeze_scene
+
+    scene = squeeze_scene()
+    full = replace(Settings(), {"stages.exits": "full-map"})
+    robot = robot_for(scene, full)
+    with pytest.raises(ValueError, match="needs the full map"):
+        navigator_stages(robot, scene.workspace, scene.goal, full)
+    with pytest.raises(ValueError, match="must not be given the full map"):
+        navigator_stages(robot, scene.workspace, scene.goal, Settings(), scene.obstacles)
+    assert exit_map(scene, Settings()) is None
+    sm = navigator_stages(robot, scene.workspace, scene.goal, full, exit_map(scene, full))
+    assert sm.seen.all()                                 # no unknown cells under this protocol
+    sig = sm.update(scene.start, np.zeros((0, 4)), 0)    # nothing sensed yet: the route still knows every obstacle
+    assert sig.replanned and sm.feasible
+    assert inflated_clearance(sm.path[1:-1], scene.obstacles, 0.0).min() >= sm.r_pass - 1e-12
+    # the same as the sensed protocol's plan when the whole map has been sensed
+    sensed = navigator_stages(robot, scene.workspace, scene.goal, Settings())
+    sensed.seen[:] = True
+    sensed.update(scene.start, scene.obstacles, 1)
+    np.testing.assert_array_equal(sm.path, sensed.path)
+    # newly sensed rows change nothing: no re-plan while the robot keeps to the route
+    sig = sm.update(sm.path[3], scene.obstacles[:2], 1)
+    assert not sig.replanned and sm.replans == 1
