@@ -132,6 +132,10 @@ class StageManager:
         self._n_seen = 0                # sensed rows already checked against the plan (route "widest")
         self.replans = 0
         self.feasible = True
+        #: one ``(reason, kept cost, new cost)`` per route adopted: reason "first", "strayed", "cut" (the kept route
+        #: was cut, the new least-cost one won), "repaired" (cut, and its same-side repair won), "cheaper" (by the
+        #: margin), "no passage" (the widest passage, nothing connects at r_pass) or "widest" (that rule)
+        self.switches: list[tuple[str, float, float]] = []
         # the least inflated clearance a route may keep: the cost rule's hard limit is the robot at its smallest
         # (raw clearance r_pass; the inflation only prices the squeeze), the widest rule's the inflated r_pass
         self.floor = self.r_pass - s.r_inflate if s.route == "cost" else self.r_pass
@@ -151,15 +155,15 @@ class StageManager:
         new_rows = sensed[self._n_seen :] if version != self._version else sensed[:0]
         self._version, self._n_seen = version, len(sensed)
         if len(self.path) == 0:
-            replanned = self._plan(c, force=True, grew=True)
+            replanned = self._plan(c, force=True, grew=True, why="first")
         else:
             self._advance(c)
             strayed = float(np.hypot(*(self.path[self._k] - c))) > self.settings.height
             grew = self.full_map is None and len(new_rows) > 0
             if self.settings.route == "widest":
-                replanned = (strayed or (grew and self._blocked(new_rows))) and self._plan(c, True)
+                replanned = (strayed or (grew and self._blocked(new_rows))) and self._plan(c, True, why="widest")
             else:
-                replanned = (strayed or news or grew) and self._plan(c, force=strayed, grew=grew)
+                replanned = (strayed or news or grew) and self._plan(c, force=strayed, grew=grew, why="strayed")
         idx = self.stage_of(c)
         return StageSignal(idx, self._exit(idx), replanned)
 
@@ -228,14 +232,15 @@ class StageManager:
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         return clr, start, goal
 
-    def _plan(self, c, force: bool, grew: bool = False) -> bool:
-        """Re-plan from ``c``; adopt the new route if ``force``, if the kept one is cut or if the new one is cheaper
-        by the switching margin (``grew``: the map gained obstacles since the last update). Returns whether the
-        route changed."""
+    def _plan(self, c, force: bool, grew: bool = False, why: str = "first") -> bool:
+        """Re-plan from ``c``; adopt the new route if ``force`` (logged as ``why``), if the kept one is cut or if the
+        new one is cheaper by the switching margin (``grew``: the map gained obstacles since the last update).
+        Returns whether the route changed."""
         s = self.settings
         clr, start, goal = self._clearance(c)
         if s.route == "widest":
             self._adopt(c, *self._widest_route(clr, start, goal))
+            self.switches.append((why, math.nan, math.nan))
             return True
         free = clr >= self.floor
         f = 1.0 + s.squeeze_weight * squeeze_penalty(clr, self.r_rest, self.floor) + s.unknown_weight * ~self.seen
@@ -248,22 +253,35 @@ class StageManager:
             if not (force or grew):
                 return False
             self._adopt(c, *self._widest_route(clr, start, goal))
+            self.switches.append(("no passage", self.cost, math.nan))
             self.cost = math.nan
             return True
         new = float(to_go[si]) * self.grid.h
         cells = predecessor_cells(pred, gi, si, W)
+        kept = math.nan
         if not force and self.feasible:
             rest = np.vstack([np.asarray(start)[None], self._cells[min(max(self._k, 1), len(self._cells) - 1) :]])
             old = self._keep_or_repair(rest, free, f, G)
-            if old is not None and new >= old[1] - max(s.switch_margin, s.switch_ratio * old[1]):
-                if old[0] is None:                  # the kept route, unchanged
-                    self.cost = old[1]
-                    return False
-                cells, new = old                    # the kept route, repaired around its cut
-        inner = cells[1:-1]
-        self._adopt(c, cells, min(self.r_rest, float(clr[inner[:, 0], inner[:, 1]].min()) if len(inner) else np.inf))
+            why = "cut"
+            if old is not None:
+                kept = old[1]
+                why = "cheaper" if old[0] is None else "cut"
+                if new >= kept - max(s.switch_margin, s.switch_ratio * kept):
+                    if old[0] is None:              # the kept route, re-priced; its tube narrows with the map
+                        self.cost = kept
+                        self.width = self._tube(rest, clr)
+                        return False
+                    cells, new, why = old[0], kept, "repaired"   # the kept route, repaired around its cut
+        self._adopt(c, cells, self._tube(cells, clr))
+        self.switches.append((why, kept, new))
         self.cost = new
         return True
+
+    def _tube(self, cells: np.ndarray, clr: np.ndarray) -> float:
+        """The tube width (m) of a route's cells (n, 2) from the robot's to the goal's: the least inflated clearance
+        of the cells between them, capped at the rest radius."""
+        inner = cells[1:-1]
+        return min(self.r_rest, float(clr[inner[:, 0], inner[:, 1]].min()) if len(inner) else np.inf)
 
     def _price(self, cells: np.ndarray, f: np.ndarray) -> float:
         """Route cost (m) of the cell chain ``cells`` (n, 2) under the per-cell cost ``f``: the planner's

@@ -88,6 +88,31 @@ def test_an_obstacle_inside_a_seen_window_changes_the_run(scene, episode):
     assert np.hypot(*(episode.q[:m, :2] - ep2.q[:m, :2]).T).max() > extra[2]
 
 
+def test_full_map_protocol_gives_the_map_to_the_stage_manager_only(scene, episode):
+    """stages.exits = full-map (the paper's protocol): the stage manager plans on the true map, so an obstacle near
+    the start-goal line that the sensed run never sees changes its route at once; the energy, the tokens and the
+    sensed rows still come from the window only: every obstacle the run knows was met by a window it sensed."""
+    full = build(overrides=["stages.exits=full-map"])
+    ep = navigate(scene, settings=full)
+    assert ep.status == "goal"
+    assert ep.extras["replans"] == 1                                   # planned once, on the whole map
+    sensed = ep.extras["sensed"]
+    centres = ep.q[sensing_steps(ep, full), :2]
+    for row in sensed:                                                 # nothing beyond the windows
+        assert any(window_hits(row[None], c, HALF)[0] for c in centres)
+    assert len(sensed) < len(scene.obstacles)
+    # the route it followed keeps the robot at its smallest off every true obstacle, including unsensed ones
+    path = ep.extras["path"]
+    unsensed = np.array([o for o in scene.obstacles if not np.any(np.all(sensed == o, axis=1))])
+    assert len(unsensed)
+    d = np.hypot(path[1:-1, None, 0] - unsensed[None, :, 0], path[1:-1, None, 1] - unsensed[None, :, 1])
+    d = d - unsensed[None, :, 2]
+    r_pass = SET.ring.s_min * scene.robot_radius
+    assert d.min() >= r_pass - 1e-9
+    # and the sensed protocol's run of the same scene differs (the exits come from another map)
+    assert ep.extras["replans"] < episode.extras["replans"]
+
+
 # ------------------------------------------------------------------------------------ bookkeeping
 def test_episode_rows_and_what_was_sensed(scene, episode):
     ep, N = episode, episode.steps

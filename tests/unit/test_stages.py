@@ -252,7 +252,7 @@ def test_a_sensed_gap_beats_a_tour_of_unknown_space_when_it_is_cheaper():
 def walk(true_obs: np.ndarray, settings: StageSettings, start=(1.0, 4.0), goal=(7.5, 4.0), x_wall=5.0):
     """A kinematic point (0.5 m/s, tau 0.03 s) following the stage exits; the sensor refreshes every 10 steps as in
     the online loop. Returns the side (0 below y = 4, 1 above) of the wall crossing of each route adopted while
-    the point is still before the wall, and whether it reached the goal."""
+    the point is still before the wall, whether it reached the goal, and the stage manager."""
     sm = StageManager(WS, goal, 0.24, 0.4, settings, window_half=1.0)
     sensor, known, version = WindowSensor(true_obs, 1.0), np.zeros((0, 4)), 0
     c, sides = np.array(start, float), []
@@ -266,10 +266,10 @@ def walk(true_obs: np.ndarray, settings: StageSettings, start=(1.0, 4.0), goal=(
             if sig.replanned and c[0] < x_wall - 0.3 and len(cross):
                 sides.append(int(cross[0] > 4.0))
         if np.hypot(*(c - goal)) < 0.1:
-            return sides, True
+            return sides, True, sm
         e = sig.exit - c
         c = c + e * min(1.0, 0.015 / max(np.hypot(*e), 1e-12))
-    return sides, False
+    return sides, False, sm
 
 
 def flip_flops(sides: list[int]) -> int:
@@ -280,20 +280,64 @@ def flip_flops(sides: list[int]) -> int:
 
 def test_routes_do_not_flip_flop_as_the_sensed_wall_grows():
     """A wall with a gap above and one below the start's line, and clutter on the way (seeded): each window shows
-    a little more of the wall, and under the widest rule every small difference switched the route between the
-    two sides. With the cost rule's hysteresis and its repair of a cut route on the same side, it keeps one."""
-    rng = np.random.default_rng(33)
+    a little more of the wall. Under the widest rule the small differences switched the route between the two
+    sides three times; the cost rule keeps one side. Every switch it makes is one the hysteresis allows: the first
+    plan, a cut, or a route cheaper by the margin."""
+    rng = np.random.default_rng(30)
     clutter = np.c_[rng.uniform(1.8, 4.5, 6), rng.uniform(0.5, 7.5, 6), rng.uniform(0.15, 0.35, 6), np.ones(6)]
     clutter = clutter[np.hypot(clutter[:, 0] - 1.0, clutter[:, 1] - 4.0) > 0.9]
     obs = np.vstack([disc_wall(5.0, [(2.0, 0.9), (6.0, 0.9)]), clutter])
-    old, reached_old = walk(obs, WIDEST)
-    new, reached_new = walk(obs, S)
+    old, reached_old, _ = walk(obs, WIDEST)
+    new, reached_new, sm = walk(obs, S)
     assert reached_old and reached_new
     assert flip_flops(old) >= 2
     assert flip_flops(new) == 0
+    for why, kept, cost in sm.switches:
+        assert why in ("first", "cut", "repaired", "cheaper")
+        if why == "cheaper":
+            assert cost <= kept - max(S.switch_margin, S.switch_ratio * kept) + 1e-9
     # without the hysteresis margin the cost rule alone re-plans at almost every refresh
     eager = StageSettings(switch_margin=0.0, switch_ratio=0.0)
     assert len(walk(obs, eager)[0]) >= 2 * len(new)
+
+
+def test_hysteresis_keeps_a_route_unless_the_new_one_is_cheaper_by_the_margin():
+    """Round a disc on the straight line: two mirror routes, above and below. Seeing cells (unseen ones cost
+    1 + unknown_weight per metre) makes the other side cheaper; a little of that keeps the route, a lot switches."""
+    goal, c = (7.0, 4.05), np.array([1.0, 4.05])
+    disc = np.array([[4.0, 4.05, 0.6, 1.0]])
+    sm = StageManager(WS, goal, 0.24, 0.4, S, window_half=0.05)   # a window of one cell: the map stays unseen
+    sm.update(c, disc, 1)
+    side = np.sign(crossing_y(sm.path, 4.0)[0] - 4.05)
+    xs, ys = sm.grid.centers()
+
+    far = np.array([[7.6, 0.4, 0.1, 1.0], [7.6, 7.6, 0.1, 1.0]])   # new rows that re-price the route, nothing else
+
+    def see_other_side(x_hi: float, version: int):
+        other = (ys - 4.05) * side < -0.3
+        sm.seen[np.ix_(other, xs <= x_hi)] = True
+        return sm.update(c, np.vstack([disc, far[: version - 1]]), version)
+
+    def fresh_plan(version: int) -> StageManager:
+        """What a planner without hysteresis would take on the same map."""
+        other = StageManager(WS, goal, 0.24, 0.4, S, window_half=0.05)
+        other.seen[:] = sm.seen
+        other.update(c, np.vstack([disc, far[: version - 1]]), version)
+        return other
+
+    # a little: the other side gets cheaper, by less than the margin
+    before = sm.cost
+    sig = see_other_side(1.6, 2)                                  # x <= 1.6 m seen below
+    alt = fresh_plan(2)
+    assert np.sign(crossing_y(alt.path, 4.0)[0] - 4.05) == -side
+    assert 0 < sm.cost - alt.cost < max(S.switch_margin, S.switch_ratio * sm.cost)
+    assert not sig.replanned and np.sign(crossing_y(sm.path, 4.0)[0] - 4.05) == side
+    assert sm.cost == pytest.approx(before)                        # the kept route's cells were not seen
+    # a lot: the whole other side seen; the new route is cheaper by more than the margin, and wins
+    sig = see_other_side(8.0, 3)
+    assert sig.replanned and np.sign(crossing_y(sm.path, 4.0)[0] - 4.05) == -side
+    why, kept, cost = sm.switches[-1]
+    assert why == "cheaper" and cost < kept - max(S.switch_margin, S.switch_ratio * kept)
 
 
 def test_a_cut_route_is_replaced_at_once_even_inside_the_margin():
