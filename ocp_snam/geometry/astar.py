@@ -160,11 +160,17 @@ def squeeze_penalty(clr: np.ndarray, r: float, r_min: float) -> np.ndarray:
 def weighted_move_graph(free: np.ndarray, cell_cost: np.ndarray) -> csr_matrix:
     """:func:`move_graph` with each move ``u -> v`` of length ``l`` (cells) costing ``l (f_u + f_v) / 2``, the
     trapezoidal rule for ``int f ds`` with the per-cell cost ``cell_cost`` (H, W) (> 0, 1 = plain length)."""
-    G = move_graph(free)
+    return reweighted(move_graph(free), cell_cost)
+
+
+def reweighted(G: csr_matrix, cell_cost: np.ndarray) -> csr_matrix:
+    """A copy of the move graph ``G`` (:func:`move_graph`) whose moves cost ``l (f_u + f_v) / 2`` under the per-cell
+    cost ``cell_cost`` (H, W), as :func:`weighted_move_graph`; lets a caller keep ``G`` while only the costs change."""
     f = np.asarray(cell_cost, float).ravel()
     src = np.repeat(np.arange(G.shape[0]), np.diff(G.indptr))
-    G.data = G.data * 0.5 * (f[src] + f[G.indices])
-    return G
+    out = G.copy()
+    out.data = G.data * 0.5 * (f[src] + f[G.indices])
+    return out
 
 
 def predecessor_cells(pred: np.ndarray, source: int, target: int, width: int) -> np.ndarray:

@@ -41,7 +41,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.sparse.csgraph import dijkstra
 
-from ocp_snam.geometry.astar import grid_distances, predecessor_cells, squeeze_penalty, weighted_move_graph
+from ocp_snam.geometry.astar import grid_distances, move_graph, predecessor_cells, reweighted, squeeze_penalty
 from ocp_snam.settings import StageSettings
 from ocp_snam.geometry.gridmap import HALF_DIAG, clearance_on, segment_disc_clearance, wall_clearance, workspace_grid
 from ocp_snam.scene import Workspace
@@ -130,6 +130,8 @@ class StageManager:
         self._version = -1
         self._obs = np.zeros((0, 4)) if self.full_map is None else self.full_map
         self._n_seen = 0                # sensed rows already checked against the plan (route "widest")
+        self._field, self._field_rows = None, np.zeros((0, 4))   # the clearance field of these map rows
+        self._graph = None              # (free mask, its move graph)
         self.replans = 0
         self.feasible = True
         #: one ``(reason, kept cost, new cost)`` per route adopted: reason "first", "strayed", "cut" (the kept route
@@ -226,11 +228,25 @@ class StageManager:
     def _clearance(self, c) -> tuple[np.ndarray, tuple, tuple]:
         """Inflated clearance (m) of every cell on the map, walls closed, robot and goal cells open; their cells."""
         grid = self.grid
-        clr = clearance_on(grid, self.workspace, self._obs, self.settings.r_inflate)
-        clr[self._near_wall] = -1e9
+        # maps only grow (rows are appended), so the field is updated with the new rows alone
+        n, k = len(self._obs), len(self._field_rows)
+        if self._field is None or n < k or not np.array_equal(self._obs[:k], self._field_rows):
+            self._field = clearance_on(grid, self.workspace, self._obs, self.settings.r_inflate)
+            self._field[self._near_wall] = -1e9
+        elif n > k:
+            new = clearance_on(grid, self.workspace, self._obs[k:], self.settings.r_inflate)
+            np.minimum(self._field, new, out=self._field)
+        self._field_rows = self._obs.copy()
+        clr = self._field.copy()
         start, goal = grid.cell_of(c), grid.cell_of(self.goal)
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         return clr, start, goal
+
+    def _moves(self, free: np.ndarray):
+        """The move graph of ``free``, rebuilt only when the mask changed (new obstacles, or the robot's cell)."""
+        if self._graph is None or not np.array_equal(self._graph[0], free):
+            self._graph = (free.copy(), move_graph(free))
+        return self._graph[1]
 
     def _plan(self, c, force: bool, grew: bool = False, why: str = "first") -> bool:
         """Re-plan from ``c``; adopt the new route if ``force`` (logged as ``why``), if the kept one is cut or if the
@@ -244,7 +260,7 @@ class StageManager:
             return True
         free = clr >= self.floor
         f = 1.0 + s.squeeze_weight * squeeze_penalty(clr, self.r_rest, self.floor) + s.unknown_weight * ~self.seen
-        G = weighted_move_graph(free, f)
+        G = reweighted(self._moves(free), f)
         W = self.grid.nx
         si, gi = start[0] * W + start[1], goal[0] * W + goal[1]
         # from the goal: the moves' costs are symmetric, so this is every cell's cost to go
