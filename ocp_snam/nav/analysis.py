@@ -1,5 +1,6 @@
 """Analysis of online-loop episodes for figures and tables: correction-event bands, the barrier weights of the
-active obstacles, what the navigator knew at a step, and the frame-force field it felt."""
+active obstacles, what the navigator knew at a step, the frame-force field it felt, and a kinematic point that
+follows the stage exits (what the exits alone cost)."""
 
 from __future__ import annotations
 
@@ -86,3 +87,49 @@ def force_field(model, q, obs, beta, lam, alpha, goal, u_f, goal_saturation, xs,
             if nf > 1e-12:
                 U[i, j], V[i, j] = f / nf
     return U, V
+
+
+def follow_exits(manager, sensor, known, start, goal, speed: float, tau: float, T_y: int, eps_goal: float,
+                 n_max: int, on_update=None) -> tuple[np.ndarray, bool]:
+    """A kinematic point driven by a stage manager: ``(xy (N+1, 2) m, reached)``.
+
+    It moves straight to the current exit at ``speed`` (m/s) every step of ``tau`` (s), queries ``sensor`` (a
+    :class:`~ocp_snam.nav.sensing.WindowSensor`) and updates ``known`` (a
+    :class:`~ocp_snam.nav.sensing.SensedMap`) and ``manager`` every ``T_y`` steps or within ``eps_goal`` (m) of the
+    exit, as the online loop does, and stops within ``eps_goal`` of ``goal`` or after ``n_max`` steps. With no
+    dynamics, its excess length over the shortest path is what the exits alone cost: exploring the unknown map
+    and the route rule. ``on_update(c, signal)`` is called after every manager update."""
+    c, goal = np.asarray(start, float).copy(), np.asarray(goal, float)
+    step = speed * tau
+    exit_ = goal
+    xy = [c.copy()]
+    for n in range(n_max):
+        if n % T_y == 0 or math.hypot(*(c - exit_)) < eps_goal:
+            known.update(sensor.sense(c))
+            sig = manager.update(c, known.revealed, known.version)
+            exit_ = sig.exit
+            if on_update is not None:
+                on_update(c.copy(), sig)
+        if math.hypot(*(c - goal)) < eps_goal:
+            return np.array(xy), True
+        e = exit_ - c
+        c = c + e * min(1.0, step / max(math.hypot(*e), 1e-12))
+        xy.append(c.copy())
+    return np.array(xy), bool(math.hypot(*(c - goal)) < eps_goal)
+
+
+def kinematic_episode(scene, settings, speed: float = 0.5) -> dict:
+    """:func:`follow_exits` on ``scene`` with the navigator's stage manager, sensor and walls (``settings``: the full
+    Settings, its ``stages.exits`` protocol included): ``{path_length (m), reached, replans, xy}``."""
+    from ocp_snam.nav.sensing import SensedMap, WindowSensor
+    from ocp_snam.nav.stages import exit_map, navigator_stages
+    from ocp_snam.robots import robot_for
+
+    sim = settings.sim
+    manager = navigator_stages(robot_for(scene, settings), scene.workspace, scene.goal, settings,
+                               exit_map(scene, settings))
+    xy, reached = follow_exits(manager, WindowSensor(scene.obstacles, sim.window_half),
+                               SensedMap.initial(scene.workspace, sim), scene.start, scene.goal, speed, sim.tau,
+                               settings.online.T_y, sim.eps_goal, 2 * sim.n_max)
+    return dict(path_length=float(np.hypot(*np.diff(xy, axis=0).T).sum()), reached=reached,
+                replans=manager.replans, xy=xy)

@@ -7,7 +7,8 @@ import pytest
 from ocp_snam.settings import StageSettings
 from ocp_snam.geometry.gridmap import HALF_DIAG
 from ocp_snam.scene import Workspace
-from ocp_snam.nav.sensing import WindowSensor, window_hits
+from ocp_snam.nav.analysis import follow_exits
+from ocp_snam.nav.sensing import SensedMap, WindowSensor, window_hits
 from ocp_snam.nav.stages import StageManager, stage_tiling, tile_depth
 from tests.problems import disc_wall
 
@@ -250,26 +251,21 @@ def test_a_sensed_gap_beats_a_tour_of_unknown_space_when_it_is_cheaper():
 
 
 def walk(true_obs: np.ndarray, settings: StageSettings, start=(1.0, 4.0), goal=(7.5, 4.0), x_wall=5.0):
-    """A kinematic point (0.5 m/s, tau 0.03 s) following the stage exits; the sensor refreshes every 10 steps as in
-    the online loop. Returns the side (0 below y = 4, 1 above) of the wall crossing of each route adopted while
-    the point is still before the wall, whether it reached the goal, and the stage manager."""
+    """A kinematic point (0.5 m/s, tau 0.03 s) following the stage exits, sensing every 10 steps as the online
+    loop does (:func:`ocp_snam.nav.analysis.follow_exits`). Returns the side (0 below y = 4, 1 above) of the wall
+    crossing of each route adopted while the point is still before the wall, whether it reached the goal, and
+    the stage manager."""
     sm = StageManager(WS, goal, 0.24, 0.4, settings, window_half=1.0)
-    sensor, known, version = WindowSensor(true_obs, 1.0), np.zeros((0, 4)), 0
-    c, sides = np.array(start, float), []
-    for n in range(3000):
-        if n % 10 == 0:
-            delta = sensor.sense(c)
-            if len(delta):
-                known, version = np.vstack([known, delta]), version + 1
-            sig = sm.update(c, known, version)
-            cross = crossing_y(sm.path, x_wall)
-            if sig.replanned and c[0] < x_wall - 0.3 and len(cross):
-                sides.append(int(cross[0] > 4.0))
-        if np.hypot(*(c - goal)) < 0.1:
-            return sides, True, sm
-        e = sig.exit - c
-        c = c + e * min(1.0, 0.015 / max(np.hypot(*e), 1e-12))
-    return sides, False, sm
+    sides: list[int] = []
+
+    def record(c, sig):
+        cross = crossing_y(sm.path, x_wall)
+        if sig.replanned and c[0] < x_wall - 0.3 and len(cross):
+            sides.append(int(cross[0] > 4.0))
+
+    _, reached = follow_exits(sm, WindowSensor(true_obs, 1.0), SensedMap(), start, goal, 0.5, 0.03, 10, 0.1, 3000,
+                              record)
+    return sides, reached, sm
 
 
 def flip_flops(sides: list[int]) -> int:
