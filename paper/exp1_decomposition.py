@@ -1,6 +1,6 @@
 """Where the excess path length of the exp1 runs comes from: route rule, exploration, controller.
 
-    python paper/exp1_decomposition.py --runs DIR [--n 20] [--pairs 5] [--seed 0] [--workers 2]
+    python paper/exp1_decomposition.py --runs DIR [--large DIR_L] [--n 20] [--pairs 5] [--seed 0] [--workers 2]
                                        [--out paper/results/exp1/decomposition.md]
 
 ``DIR`` holds the exp1 evaluations of ``paper/results/exp1/README.md``: ``DIR/<arm>/<split>/episodes.csv`` with the
@@ -13,6 +13,11 @@ splits into
 * the route choice when the map is known: the kinematic point, full-map protocol;
 * exploring the unknown map: the kinematic point, sensed minus full-map;
 * the ring's controller: the ring minus the kinematic point, under the same protocol.
+
+It also sets each stagewise method's mapping ratio (the fraction of the workspace its windows swept) under sensed
+exits beside the same method's under full-map exits: the mapping effort that exploring costs. ``--large DIR_L``
+adds the same comparison from ``DIR_L/<sensed|full-map>/episodes.csv``, runs in a larger workspace (``--set
+worlds.test_id.L=16``).
 
 Writes ``--out`` (markdown) and the same numbers as JSON beside it (``.json``), atomically.
 """
@@ -37,6 +42,8 @@ KINEMATIC = {
 }
 #: ring arms: directory under --runs -> the kinematic variant with the same exits
 RING = {"sensed": "cost, sensed", "full-map": "cost, full map", "widest": "widest, sensed"}
+#: the methods that take the stage manager's exits
+STAGEWISE = ("grl-snam", "pf", "cbf", "dwa")
 
 
 def kinematic_task(scene_dict: dict, overrides: tuple) -> dict:
@@ -61,6 +68,21 @@ def ring_rows(path: Path, method: str = "grl-snam") -> dict[str, dict]:
         return {r["scene"]: r for r in csv.DictReader(fh) if r["method"] == method}
 
 
+def mapping_effort(sensed: Path, full: Path) -> list[str]:
+    """Markdown rows ``| method | success, detour, mapping ratio (sensed) | the same (full map) | excess |`` for the
+    stagewise methods found in both episodes.csv files (mapping ratio over all episodes)."""
+    lines = []
+    for m in STAGEWISE:
+        a, b = ring_rows(sensed, m), ring_rows(full, m)
+        if not a or not b:
+            continue
+        ra, rb = [np.mean([float(r["mapping_ratio"]) for r in x.values()]) for x in (a, b)]
+        ea, eb = excess(list(a.values())), excess(list(b.values()))
+        lines.append(f"| {m} | {ea['success']:.2f} / {ea['detour']:.3f} / {ra:.3f} | "
+                     f"{eb['success']:.2f} / {eb['detour']:.3f} / {rb:.3f} | {ra - rb:+.3f} |")
+    return lines
+
+
 def excess(rows: list[dict]) -> dict:
     """Mean excess length (m) over L_ref and mean detour of the successful rows (``reached`` or ``success``)."""
     ok = [r for r in rows if str(r.get("reached", r.get("success"))) == "True"]
@@ -74,6 +96,7 @@ def excess(rows: list[dict]) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", required=True, type=Path)
+    ap.add_argument("--large", type=Path, default=None)
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--pairs", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
@@ -134,6 +157,19 @@ def main(argv=None) -> int:
             lines.append(f"| {name} | {e['n']} | {e['success']:.2f} | {e['detour']:.3f} | {e['median_detour']:.3f} | "
                          f"{e['excess_m']:.2f} |")
         lines.append("")
+        if (args.runs / "sensed" / split / "episodes.csv").exists() and \
+                (args.runs / "full-map" / split / "episodes.csv").exists():
+            lines += ["Mapping effort: success / mean detour / mean mapping ratio, sensed vs full-map exits.", "",
+                      "| method | sensed exits | full-map exits | mapping excess |", "|---|---|---|---|",
+                      *mapping_effort(args.runs / "sensed" / split / "episodes.csv",
+                                      args.runs / "full-map" / split / "episodes.csv"), ""]
+    if args.large is not None and (args.large / "sensed" / "episodes.csv").exists():
+        with open(args.large / "sensed" / "config.json") as fh:
+            cfg = json.load(fh)
+        lines += [f"## A larger workspace ({cfg['split']}, {cfg['n_envs']} environments x {cfg['pairs']} pairs, "
+                  f"`{args.large}`)", "", "| method | sensed exits | full-map exits | mapping excess |",
+                  "|---|---|---|---|", *mapping_effort(args.large / "sensed" / "episodes.csv",
+                                                       args.large / "full-map" / "episodes.csv"), ""]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out) as tmp:
         tmp.write_text("\n".join(lines))
