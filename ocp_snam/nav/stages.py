@@ -27,8 +27,9 @@ the map is partial and the inflation conservative.
 
 **Hysteresis** (route ``cost``). Every update re-prices the kept route on the current map. A re-plan replaces it
 only when the new least-cost route is cheaper by ``max(switch_margin, switch_ratio x kept cost)``, or when the
-kept route is cut (a cell of it fell below ``r_pass``), or the robot strayed more than a stage height from it. The
-exit ``g_t`` is the last point of the route inside the current stage (or the goal, when it lies there), pulled
+kept route is cut (a cell of it fell below ``r_pass``; it is then first repaired on the same side of the cut), or
+the robot strayed more than a stage height from it. A robot that stalls has the pinch before it closed, when a way
+round exists (``stall_*`` settings). The exit ``g_t`` is the last point of the route inside the current stage (or the goal, when it lies there), pulled
 back to the farthest point the robot reaches in a straight line with the route's clearance.
 """
 
@@ -132,11 +133,14 @@ class StageManager:
         self._n_seen = 0                # sensed rows already checked against the plan (route "widest")
         self._field, self._field_rows = None, np.zeros((0, 4))   # the clearance field of these map rows
         self._graph = None              # (free mask, its move graph)
+        self._trail: list[np.ndarray] = []        # robot centres at the last updates (the stall test)
+        self.closed = np.zeros(self.grid.shape, bool)   # pinch cells where this robot stalled: not for routes
         self.replans = 0
         self.feasible = True
         #: one ``(reason, kept cost, new cost)`` per route adopted: reason "first", "strayed", "cut" (the kept route
         #: was cut, the new least-cost one won), "repaired" (cut, and its same-side repair won), "cheaper" (by the
-        #: margin), "no passage" (the widest passage, nothing connects at r_pass) or "widest" (that rule)
+        #: margin), "stalled" (round the pinch where the robot stalled), "no passage" (the widest passage, nothing
+        #: connects at r_pass) or "widest" (that rule)
         self.switches: list[tuple[str, float, float]] = []
         # the least inflated clearance a route may keep: the cost rule's hard limit is the robot at its smallest
         # (raw clearance r_pass; the inflation only prices the squeeze), the widest rule's the inflated r_pass
@@ -166,10 +170,25 @@ class StageManager:
                 replanned = (strayed or (grew and self._blocked(new_rows))) and self._plan(c, True, why="widest")
             else:
                 replanned = (strayed or news or grew) and self._plan(c, force=strayed, grew=grew, why="strayed")
+                if not replanned and self._stalled(c):
+                    replanned = self._plan(c, force=True, grew=True, why="stalled", close_pinch=True)
         idx = self.stage_of(c)
         return StageSignal(idx, self._exit(idx), replanned)
 
     # ------------------------------------------------------------------ internals
+    def _stalled(self, c) -> bool:
+        """True when the robot's centres at the last ``stall_updates`` updates all lie within ``stall_distance`` of
+        ``c`` (then the record restarts, so that one stall triggers one re-plan)."""
+        s = self.settings
+        self._trail.append(np.asarray(c, float))
+        del self._trail[: -(s.stall_updates + 1)]
+        if len(self._trail) <= s.stall_updates:
+            return False
+        if max(float(np.hypot(*(p - c))) for p in self._trail) >= s.stall_distance:
+            return False
+        self._trail.clear()
+        return True
+
     def _observe(self, c) -> bool:
         """Mark the cells of the window at ``c`` seen; True if any was unseen."""
         if self.window_half is None or self.full_map is not None:
@@ -238,6 +257,7 @@ class StageManager:
             np.minimum(self._field, new, out=self._field)
         self._field_rows = self._obs.copy()
         clr = self._field.copy()
+        clr[self.closed] = -1e9
         start, goal = grid.cell_of(c), grid.cell_of(self.goal)
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         return clr, start, goal
@@ -248,12 +268,18 @@ class StageManager:
             self._graph = (free.copy(), move_graph(free))
         return self._graph[1]
 
-    def _plan(self, c, force: bool, grew: bool = False, why: str = "first") -> bool:
+    def _plan(self, c, force: bool, grew: bool = False, why: str = "first", close_pinch: bool = False) -> bool:
         """Re-plan from ``c``; adopt the new route if ``force`` (logged as ``why``), if the kept one is cut or if the
         new one is cheaper by the switching margin (``grew``: the map gained obstacles since the last update).
-        Returns whether the route changed."""
+        ``close_pinch`` (the robot stalled): first close the squeezed cells of the route near the robot, and keep
+        them closed only if a route around them exists. Returns whether the route changed."""
         s = self.settings
         clr, start, goal = self._clearance(c)
+        if close_pinch:
+            pinch = self._pinch(c, clr)
+            if not len(pinch):
+                return False
+            clr[pinch[:, 0], pinch[:, 1]] = -1e9
         if s.route == "widest":
             self._adopt(c, *self._widest_route(clr, start, goal))
             self.switches.append((why, math.nan, math.nan))
@@ -265,6 +291,10 @@ class StageManager:
         si, gi = start[0] * W + start[1], goal[0] * W + goal[1]
         # from the goal: the moves' costs are symmetric, so this is every cell's cost to go
         to_go, pred = dijkstra(G, directed=True, indices=gi, return_predecessors=True)
+        if close_pinch:
+            if not math.isfinite(to_go[si]):        # the pinch is the only way: keep trying it
+                return False
+            self.closed[pinch[:, 0], pinch[:, 1]] = True
         if not math.isfinite(to_go[si]):            # nothing passes at r_pass on this map: the widest passage
             if not (force or grew):
                 return False
@@ -298,6 +328,19 @@ class StageManager:
         of the cells between them, capped at the rest radius."""
         inner = cells[1:-1]
         return min(self.r_rest, float(clr[inner[:, 0], inner[:, 1]].min()) if len(inner) else np.inf)
+
+    def _pinch(self, c, clr: np.ndarray) -> np.ndarray:
+        """Cells (k, 2) of the pinch the robot at ``c`` stalled before: the squeezed cells (inflated clearance below
+        the rest radius, not closed) within ``stall_reach`` (m) of ``c`` that connect to a squeezed cell of the rest
+        of the route; the robot's own cell left out."""
+        rest = self._cells[min(max(self._k, 1), len(self._cells) - 1) :][:-1]
+        xs, ys = self.grid.centers()
+        reach = np.hypot(xs[None, :] - c[0], ys[:, None] - c[1]) <= self.settings.stall_reach
+        squeezed = reach & (clr < self.r_rest) & (clr >= self.floor)
+        squeezed[self.grid.cell_of(c)] = False
+        lab, _ = ndimage.label(squeezed, structure=np.ones((3, 3)))
+        on_route = np.unique(lab[rest[:, 0], rest[:, 1]]) if len(rest) else np.zeros(0, int)
+        return np.argwhere(np.isin(lab, on_route[on_route > 0]))
 
     def _price(self, cells: np.ndarray, f: np.ndarray) -> float:
         """Route cost (m) of the cell chain ``cells`` (n, 2) under the per-cell cost ``f``: the planner's

@@ -354,6 +354,39 @@ def test_a_cut_route_is_replaced_at_once_even_inside_the_margin():
     np.testing.assert_array_equal(sm.path, path)
 
 
+def test_a_robot_stalled_before_a_pinch_is_routed_round_it_when_a_way_round_exists():
+    """A wall with a squeeze straight ahead and a wide gap 2.5 m up: the route takes the squeeze. A robot that stays
+    put for ``stall_updates`` updates gets the squeezed cells near it closed and the wide gap instead; with no
+    other gap, the closure would leave no route, so it is not made and the robot keeps trying the squeeze."""
+    c, goal = np.array([3.3, 4.0]), (7.0, 4.0)
+    both = disc_wall(4.0, [(4.0, 0.6), (6.5, 1.2)], R=0.25, spacing=0.3)
+    sm = StageManager(WS, goal, 0.24, 0.4, S)
+    sm.update(c, both, 1)
+    assert abs(crossing_y(sm.path, 4.0)[0] - 4.0) < 0.3
+    for _ in range(S.stall_updates):                   # still moving, as far as the test can tell: nothing yet
+        assert not sm.update(c + [0.0, 0.2 * S.stall_distance], both, 1).replanned
+    sig = sm.update(c, both, 1)                         # stall_updates + 1 centres within stall_distance
+    assert sig.replanned and sm.switches[-1][0] == "stalled"
+    assert abs(crossing_y(sm.path, 4.0)[0] - 6.5) < 0.6
+    closed = sm.grid.center_of(np.argwhere(sm.closed))
+    assert len(closed) and np.hypot(*(closed - (4.0, 4.0)).T).max() < S.stall_reach + 1.0
+    assert np.hypot(*(closed - c).T).max() <= S.stall_reach + 1e-9
+    # a moving robot is never stalled: centres stall_distance apart
+    sm2 = StageManager(WS, goal, 0.24, 0.4, S)
+    for i in range(3 * S.stall_updates):
+        sm2.update(c + [0.0, (i % 2) * 1.5 * S.stall_distance], both, 1)
+    assert "stalled" not in [w for w, _, _ in sm2.switches]
+    # one gap only: nothing is closed, the route stays
+    one = disc_wall(4.0, [(4.0, 0.6)], R=0.25, spacing=0.3)
+    sm3 = StageManager(WS, goal, 0.24, 0.4, S)
+    sm3.update(c, one, 1)
+    path = sm3.path.copy()
+    for _ in range(3 * S.stall_updates):
+        assert not sm3.update(c, one, 1).replanned
+    assert not sm3.closed.any()
+    np.testing.assert_array_equal(sm3.path, path)
+
+
 # ---------------------------------------------------------------------------------------------- the full-map protocol
 def test_full_map_protocol_plans_once_on_the_true_map_and_needs_it_given():
     from ocp_snam.nav.stages import exit_map, navigator_stages
