@@ -29,8 +29,9 @@ the map is partial and the inflation conservative.
 only when the new least-cost route is cheaper by ``max(switch_margin, switch_ratio x kept cost)``, or when the
 kept route is cut (a cell of it fell below ``r_pass``; it is then first repaired on the same side of the cut), or
 the robot strayed more than a stage height from it. A robot that stalls has the pinch before it closed, when a way
-round exists (``stall_*`` settings). The exit ``g_t`` is the last point of the route inside the current stage (or the goal, when it lies there), pulled
-back to the farthest point the robot reaches in a straight line with the route's clearance.
+round exists (``stall_*`` settings). The exit ``g_t`` is the last point of the route inside the current stage, or up to ``lookahead`` further along it
+(or the goal, when it lies in the stage), pulled back to the farthest point the robot reaches in a straight line
+with the route's clearance.
 """
 
 from __future__ import annotations
@@ -224,6 +225,10 @@ class StageManager:
         inside = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1)
         out = np.flatnonzero(~inside)
         last = max((out[0] - 1) if len(out) else len(pts) - 1, 0)
+        if self.settings.lookahead > 0:   # past the border, towards the next stage's exit
+            along = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
+            last = min(max(last, int(np.searchsorted(along, along[last] + self.settings.lookahead)) - 1),
+                       len(pts) - 1)   # the farthest point less than lookahead past the border
         return pts[self._visible(pts[: last + 1])].copy()
 
     def _visible(self, pts: np.ndarray) -> int:

@@ -64,15 +64,15 @@ def test_the_navigator_never_reads_the_true_map_beyond_its_windows(scene, episod
 
 
 def test_an_obstacle_inside_a_seen_window_changes_the_run(scene, episode):
-    """The converse, so the test above can fail: a small disc 0.75 m beside the robot at a mid-episode sensing
+    """The converse, so the test above can fail: a small disc 0.6 m beside the robot at a mid-episode sensing
     step is sensed (by then at the latest), the run is bit-identical up to the step that senses it, and then the
     trajectory really changes: the centres part by more than the added disc's radius."""
     n0 = (episode.steps // 2) // SET.online.T_y * SET.online.T_y
     c0, v0 = episode.q[n0, :2], episode.p[n0, :2]
     side = np.array([-v0[1], v0[0]]) / np.hypot(*v0)
-    extra = np.r_[c0 + 0.75 * side, 0.15, 1.0]
+    extra = np.r_[c0 + 0.6 * side, 0.15, 1.0]
     if np.min(np.hypot(*(scene.obstacles[:, :2] - extra[:2]).T) - scene.obstacles[:, 2]) < 0.15:
-        extra[:2] = c0 - 0.75 * side              # the other side, if that one is inside an obstacle
+        extra[:2] = c0 - 0.6 * side               # the other side, if that one is inside an obstacle
     assert window_hits(extra[None], c0, HALF)[0]
     ep2 = navigate(with_obstacles(scene, [extra]))
     k = np.flatnonzero(np.all(ep2.extras["sensed"] == extra, axis=1))

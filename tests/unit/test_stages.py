@@ -14,7 +14,7 @@ from tests.problems import disc_wall
 
 WS = Workspace(0.0, 8.0, 0.0, 8.0)
 S = StageSettings()
-WIDEST = StageSettings(route="widest")   # the rule before issue 14
+WIDEST = StageSettings(route="widest", lookahead=0.0)   # the rule before issue 14
 
 
 def inflated_clearance(pts: np.ndarray, obs: np.ndarray, inflate: float) -> np.ndarray:
@@ -97,7 +97,7 @@ def test_stage_signal_switches_half_way_through_the_overlap_before_the_old_borde
 
 # ---------------------------------------------------------------------------------------------- exits
 def test_free_workspace_gives_a_straight_path_and_the_goal_as_exit_in_its_stage():
-    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4, StageSettings())
+    sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4, StageSettings(lookahead=0.0))
     c = np.array([1.0, 4.05])
     sig = sm.update(c, np.zeros((0, 4)), 0)
     assert sig.replanned and sm.replans == 1
@@ -118,6 +118,22 @@ def test_free_workspace_gives_a_straight_path_and_the_goal_as_exit_in_its_stage(
     x0, x1, y0, y1 = sm.tiles[sig.index]
     assert x0 <= 7.0 <= x1 and y0 <= 4.05 <= y1
     np.testing.assert_array_equal(sig.exit, (7.0, 4.05))
+
+
+def test_the_exit_looks_ahead_past_the_stage_border_along_the_route():
+    """With ``lookahead`` L the exit is the farthest route point less than L along the route past its last point
+    inside the stage (and visible from the robot), so the robot does not aim at the border."""
+    c = np.array([1.0, 4.05])
+    for L in (0.0, 0.5, 1.0):
+        sm = StageManager(WS, (7.0, 4.05), 0.24, 0.4, StageSettings(lookahead=L))
+        sig = sm.update(c, np.zeros((0, 4)), 0)
+        x1 = sm.tiles[sig.index][1]                       # the straight route leaves the stage at x = x1
+        x_in = sm.path[sm.path[:, 0] <= x1][-1, 0]        # its last point inside
+        assert sig.exit[1] == pytest.approx(4.05)
+        if L == 0.0:
+            assert sig.exit[0] == x_in
+        else:
+            assert x_in + L - S.h - 1e-9 <= sig.exit[0] < x_in + L
 
 
 def test_widest_rule_one_gap_wall_routes_through_the_gap_and_width_is_its_inflated_half_clearance():
