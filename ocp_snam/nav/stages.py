@@ -29,7 +29,9 @@ the map is partial and the inflation conservative.
 only when the new least-cost route is cheaper by ``max(switch_margin, switch_ratio x kept cost)``, or when the
 kept route is cut (a cell of it fell below ``r_pass``; it is then first repaired on the same side of the cut), or
 the robot strayed more than a stage height from it. A robot that stalls has the pinch before it closed, when a way
-round exists (``stall_*`` settings). The exit ``g_t`` is the last point of the route inside the current stage, or up to ``lookahead`` further along it
+round exists (``stall_*`` settings).
+
+**Exit.** ``g_t`` is the last point of the route inside the current stage, or up to ``lookahead`` further along it
 (or the goal, when it lies in the stage), pulled back to the farthest point the robot reaches in a straight line
 with the route's clearance.
 """
