@@ -154,7 +154,7 @@ class StageSettings:
     lookahead: float = setting(1.0, "the exit may lie this far along the route past the stage's border (0: inside "
                                "the stage, as in the paper), so that the robot does not aim at the border and turn "
                                "there", unit="m", lo=0.0)
-    stall_updates: int = setting(8, "stall: a robot whose centre stayed within stall_distance over this many updates "
+    stall_updates: int = setting(4, "stall: a robot whose centre stayed within stall_distance over this many updates "
                                  "has its route's pinch near it closed, if a way round exists", lo=1)
     stall_distance: float = setting(0.1, "stall: the distance a robot must leave behind to count as moving", unit="m",
                                     lo=0.0)
