@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from ocp_snam.geometry.astar import grid_distances, move_graph, predecessor_cells, reweighted, squeeze_penalty
@@ -269,8 +270,12 @@ class StageManager:
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         return clr, start, goal
 
-    def _moves(self, free: np.ndarray):
-        """The move graph of ``free``, rebuilt only when the mask changed (new obstacles, or the robot's cell)."""
+    def _moves(self, free: np.ndarray, start) -> csr_matrix:
+        """The move graph of ``free`` (the robot's cell ``start`` forced open). When that cell is free anyway the
+        graph is the map's own, which is kept until the mask changes (new obstacles), not rebuilt as the robot
+        moves; a robot squeezed below the floor gets one built for it."""
+        if not (self._field[start] >= self.floor and not self.closed[start]):
+            return move_graph(free)
         if self._graph is None or not np.array_equal(self._graph[0], free):
             self._graph = (free.copy(), move_graph(free))
         return self._graph[1]
@@ -293,7 +298,7 @@ class StageManager:
             return True
         free = clr >= self.floor
         f = 1.0 + s.squeeze_weight * squeeze_penalty(clr, self.r_rest, self.floor) + s.unknown_weight * ~self.seen
-        G = reweighted(self._moves(free), f)
+        G = reweighted(self._moves(free, start), f)
         W = self.grid.nx
         si, gi = start[0] * W + start[1], goal[0] * W + goal[1]
         # from the goal: the moves' costs are symmetric, so this is every cell's cost to go

@@ -39,6 +39,9 @@ def test_every_method_meets_the_same_scenes_and_every_metric_is_a_column(run):
     assert all(float(r["mapping_ratio"]) < 1.0 for r in rows if r["method"] == "grl-snam")   # windows only
     for f in ("summary.csv", "summary.md", "dashboard.png", "paths.png", "config.json"):
         assert (run / f).stat().st_size > 0
+    # every table says which stage-exit protocol it used
+    assert "stage exits: sensed map" in (run / "summary.md").read_text().splitlines()[0]
+    assert json.loads((run / "config.json").read_text())["exits"] == "sensed"
 
 
 def test_the_summary_is_the_mean_and_std_of_the_episode_rows(run):
