@@ -313,6 +313,31 @@ def test_routes_do_not_flip_flop_as_the_sensed_wall_grows():
     assert len(walk(obs, eager)[0]) >= 2 * len(new)
 
 
+def test_a_passed_gap_is_not_crossed_back_on_a_generated_zigzag():
+    """test-id (seed 0) environment 5, pair 1: a zig-zag whose second wall the widest rule crossed three times (it
+    passed the gap, then turned back through it when sensing changed the widest route, then passed it again). The
+    kinematic point on the cost rule crosses every wall once. Both runs reach the goal."""
+    from ocp_snam.nav.analysis import kinematic_episode
+    from ocp_snam.settings import build
+    from ocp_snam.worlds.procedural import generate_scenes
+
+    scene = generate_scenes("test-id", 6 * 5, 0, pairs_per_env=5)[5 * 5 + 1]
+    walls = sorted({g["x"] for g in scene.meta["gaps"]})
+    assert scene.meta["layout"] == "zigzag" and len(walls) >= 2
+
+    def crossings(xy, x):
+        side = np.sign(xy[:, 0] - x)
+        side = side[side != 0]
+        return int(np.sum(side[1:] != side[:-1]))
+
+    old = kinematic_episode(scene, build(overrides=["stages.route=widest", "stages.lookahead=0"]))
+    new = kinematic_episode(scene, build())
+    assert old["reached"] and new["reached"]
+    assert max(crossings(old["xy"], x) for x in walls) == 3
+    assert [crossings(new["xy"], x) for x in walls] == [1] * len(walls)
+    assert new["path_length"] < old["path_length"]
+
+
 def test_hysteresis_keeps_a_route_unless_the_new_one_is_cheaper_by_the_margin():
     """Round a disc on the straight line: two mirror routes, above and below. Seeing cells (unseen ones cost
     1 + unknown_weight per metre) makes the other side cheaper; a little of that keeps the route, a lot switches."""
