@@ -151,6 +151,8 @@ class StageSettings:
                                    "max(this, switch_ratio x the kept route's cost), or the kept one is cut",
                                    unit="m", lo=0.0)
     switch_ratio: float = setting(0.1, "hysteresis: the relative part of the switching margin", lo=0.0)
+    rejoin: float = setting(1.0, "hysteresis: a cut route's repair rejoins it at most this far along it past the cut "
+                            "(the window's half side: what one window past the cut has shown)", unit="m", lo=0.0)
     lookahead: float = setting(1.0, "the exit may lie this far along the route past the stage's border (0: inside "
                                "the stage, as in the paper), so that the robot does not aim at the border and turn "
                                "there", unit="m", lo=0.0)

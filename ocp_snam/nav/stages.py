@@ -363,21 +363,33 @@ class StageManager:
 
     def _keep_or_repair(self, rest: np.ndarray, free: np.ndarray, f: np.ndarray, G):
         """The kept route's rest ``rest`` (n, 2) from the robot's cell, priced on the current map: ``(None, cost)``
-        when none of its cells is closed; when it is cut, ``(cells, cost)`` of its repair, the least-cost way
-        from the robot to the first cell after the last cut and then the old route on (a detour on the same side
-        of what cut it, so that a cut alone does not flip the route to the other side); None if none exists."""
+        when none of its cells is closed; when it is cut, ``(cells, cost)`` of its repair: the least-cost way from
+        the robot to a cell of the old route at most ``rejoin`` (m) along it past the last cut, then the old route
+        on (a detour on the same side of what cut it, so that a cut alone does not flip the route to the other
+        side); None if none exists."""
         inner = rest[1:-1]
         closed = np.flatnonzero(~free[inner[:, 0], inner[:, 1]]) + 1 if len(inner) else np.zeros(0, int)
         if not len(closed):
             return None, self._price(rest, f)
         tail = rest[closed[-1] + 1 :]
-        W = self.grid.nx
-        si, pi = rest[0, 0] * W + rest[0, 1], tail[0, 0] * W + tail[0, 1]
-        d, pred = dijkstra(G, directed=True, indices=pi, return_predecessors=True)
-        if not math.isfinite(d[si]):
+        if not len(tail):
             return None
-        return np.vstack([predecessor_cells(pred, pi, si, W), tail[1:]]), float(d[si]) * self.grid.h + \
-            self._price(tail, f)
+        W = self.grid.nx
+        si = rest[0, 0] * W + rest[0, 1]
+        d, pred = dijkstra(G, directed=True, indices=si, return_predecessors=True)
+        # rejoin the old route anywhere within `rejoin` (m) along it past the cut: the repair may round the new
+        # obstacle's end, but a detour round its far side rejoins too late to compete
+        along = np.r_[0.0, np.cumsum(np.hypot(*np.diff(tail, axis=0).T))] * self.grid.h
+        fc = f[tail[:, 0], tail[:, 1]]
+        to_end = np.r_[np.cumsum((np.hypot(*np.diff(tail, axis=0).T) * 0.5 * (fc[:-1] + fc[1:]))[::-1])[::-1], 0.0]
+        cand = np.flatnonzero(along <= self.settings.rejoin)
+        total = d[tail[cand, 0] * W + tail[cand, 1]] * self.grid.h + to_end[cand] * self.grid.h
+        j = int(cand[np.argmin(total)])
+        if not math.isfinite(total.min()):
+            return None
+        pj = tail[j, 0] * W + tail[j, 1]
+        head = predecessor_cells(pred, si, pj, W)[::-1]
+        return np.vstack([head, tail[j + 1 :]]), float(total.min())
 
     def _adopt(self, c, cells: np.ndarray, width: float) -> None:
         """Make ``cells`` (n, 2), from the robot's cell to the goal's, the route from ``c``, with tube ``width`` (m):
