@@ -43,8 +43,8 @@ import time
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-from ocp_snam.geometry.astar import (PlannedPath, cell_path, polyline_length, predecessor_cells, refine_grid,
-                                    shortest_path, squeeze_penalty, weighted_move_graph)
+from ocp_snam.geometry.astar import (PlannedPath, cell_path, chain_moves, polyline_length, predecessor_cells,
+                                    refine_grid, shortest_path, squeeze_penalty, weighted_move_graph)
 from ocp_snam.settings import PlannerSettings, Settings
 from ocp_snam.geometry.gridmap import clearance_field, fan_clearance, free_mask, segment_clearance
 from ocp_snam.sim.policy import Context, Weights
@@ -108,11 +108,8 @@ def deformable_grid_path(scene: Scene, robot, h: float, w: float, margin: float)
     if not np.isfinite(dist[ti]):
         return None
     cells = predecessor_cells(pred, si, ti, W)[::-1]
-    flat = cells[:, 0] * W + cells[:, 1]
-    pen = pen.ravel()
-    steps = np.where(np.abs(np.diff(cells, axis=0)).sum(axis=1) == 2, math.sqrt(2.0), 1.0)
-    cost = float((steps * (1.0 + 0.5 * w * (pen[flat[:-1]] + pen[flat[1:]]))).sum()) * h   # without the tie-break
-    return grid, clr, cells, cost, float(steps.sum()) * h
+    steps, cost = chain_moves(cells, 1.0 + w * pen)   # without the tie-break
+    return grid, clr, cells, float(cost.sum()) * h, float(steps.sum()) * h
 
 
 def _penalised_costs(scene: Scene, grid, clr: np.ndarray, a: np.ndarray, B: np.ndarray, r: float, r_min: float,

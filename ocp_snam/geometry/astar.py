@@ -173,6 +173,16 @@ def reweighted(G: csr_matrix, cell_cost: np.ndarray) -> csr_matrix:
     return out
 
 
+def chain_moves(cells: np.ndarray, cell_cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per move of the cell chain ``cells`` (n, 2) (8-neighbours): ``(lengths, costs)``, each (n-1,) in cells, the
+    cost of a move of length ``l`` being ``l (f_u + f_v) / 2`` under ``cell_cost`` (H, W), as in
+    :func:`weighted_move_graph`. Multiply by the cell size for metres."""
+    cells = np.asarray(cells, int)
+    fc = np.asarray(cell_cost, float)[cells[:, 0], cells[:, 1]]
+    lengths = np.hypot(*np.diff(cells, axis=0).T)
+    return lengths, lengths * 0.5 * (fc[:-1] + fc[1:])
+
+
 def predecessor_cells(pred: np.ndarray, source: int, target: int, width: int) -> np.ndarray:
     """Cells (n, 2) (row, col) from ``target`` back along Dijkstra's predecessor array ``pred`` to ``source``
     (flat indices, grid ``width`` columns), listed from ``target`` to ``source``; ``target`` must be reached."""

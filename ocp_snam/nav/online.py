@@ -84,7 +84,8 @@ class Previous:
 
 class OnlineNavigator:
     """The navigator side of the loop: a robot, the goal, a weight policy and a sensor; no map (``full_map``: the
-    true obstacles for the stage manager alone, under the full-map exit protocol, :func:`~ocp_snam.nav.stages.exit_map`).
+    true obstacles for the stage manager alone, under the full-map exit protocol,
+    :func:`~ocp_snam.nav.stages.exit_map`).
 
     :meth:`step` advances ``(q, p)`` by one step and returns the next state with a record of the step.
     ``timings`` accumulates seconds per phase when ``timed`` is set.

@@ -46,7 +46,8 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from ocp_snam.geometry.astar import grid_distances, move_graph, predecessor_cells, reweighted, squeeze_penalty
+from ocp_snam.geometry.astar import (chain_moves, grid_distances, move_graph, predecessor_cells, reweighted,
+                                    squeeze_penalty)
 from ocp_snam.settings import StageSettings
 from ocp_snam.geometry.gridmap import HALF_DIAG, clearance_on, segment_disc_clearance, wall_clearance, workspace_grid
 from ocp_snam.scene import Workspace
@@ -139,7 +140,6 @@ class StageManager:
         self._graph = None              # (free mask, its move graph)
         self._trail: list[np.ndarray] = []        # robot centres at the last updates (the stall test)
         self.closed = np.zeros(self.grid.shape, bool)   # pinch cells where this robot stalled: not for routes
-        self.replans = 0
         self.feasible = True
         #: one ``(reason, kept cost, new cost)`` per route adopted: reason "first", "strayed", "cut" (the kept route
         #: was cut, the new least-cost one won), "repaired" (cut, and its same-side repair won), "cheaper" (by the
@@ -149,6 +149,11 @@ class StageManager:
         # the least inflated clearance a route may keep: the cost rule's hard limit is the robot at its smallest
         # (raw clearance r_pass; the inflation only prices the squeeze), the widest rule's the inflated r_pass
         self.floor = self.r_pass - s.r_inflate if s.route == "cost" else self.r_pass
+
+    @property
+    def replans(self) -> int:
+        """Routes adopted so far (the first plan included): one per entry of :attr:`switches`."""
+        return len(self.switches)
 
     def stage_of(self, c) -> int:
         """The stage signal: the tile the point ``c`` is deepest inside."""
@@ -318,12 +323,11 @@ class StageManager:
         cells = predecessor_cells(pred, gi, si, W)
         kept = math.nan
         if not force and self.feasible:
-            rest = np.vstack([np.asarray(start)[None], self._cells[min(max(self._k, 1), len(self._cells) - 1) :]])
+            rest = np.vstack([np.asarray(start)[None], self._rest()])
             old = self._keep_or_repair(rest, free, f, G)
-            why = "cut"
+            why = "cheaper" if old is not None and old[0] is None else "cut"
             if old is not None:
                 kept = old[1]
-                why = "cheaper" if old[0] is None else "cut"
                 if new >= kept - max(s.switch_margin, s.switch_ratio * kept):
                     if old[0] is None:              # the kept route, re-priced; its tube narrows with the map
                         self.cost = kept
@@ -335,6 +339,11 @@ class StageManager:
         self.cost = new
         return True
 
+    def _rest(self) -> np.ndarray:
+        """The route's cells (n, 2) ahead of the robot, from the one of the path point it has progressed to (never
+        the route's first cell, where the robot was when it was planned) to the goal's."""
+        return self._cells[min(max(self._k, 1), len(self._cells) - 1) :]
+
     def _tube(self, cells: np.ndarray, clr: np.ndarray) -> float:
         """The tube width (m) of a route's cells (n, 2) from the robot's to the goal's: the least inflated clearance
         of the cells between them, capped at the rest radius."""
@@ -345,7 +354,7 @@ class StageManager:
         """Cells (k, 2) of the pinch the robot at ``c`` stalled before: the squeezed cells (inflated clearance below
         the rest radius, not closed) within ``stall_reach`` (m) of ``c`` that connect to a squeezed cell of the rest
         of the route; the robot's own cell left out."""
-        rest = self._cells[min(max(self._k, 1), len(self._cells) - 1) :][:-1]
+        rest = self._rest()[:-1]
         xs, ys = self.grid.centers()
         reach = np.hypot(xs[None, :] - c[0], ys[:, None] - c[1]) <= self.settings.stall_reach
         squeezed = reach & (clr < self.r_rest) & (clr >= self.floor)
@@ -357,9 +366,7 @@ class StageManager:
     def _price(self, cells: np.ndarray, f: np.ndarray) -> float:
         """Route cost (m) of the cell chain ``cells`` (n, 2) under the per-cell cost ``f``: the planner's
         trapezoidal rule, ``sum l (f_u + f_v) / 2`` with the move lengths l."""
-        fc = f[cells[:, 0], cells[:, 1]]
-        step = np.hypot(*np.diff(cells, axis=0).T)
-        return float((step * 0.5 * (fc[:-1] + fc[1:])).sum()) * self.grid.h
+        return float(chain_moves(cells, f)[1].sum()) * self.grid.h
 
     def _keep_or_repair(self, rest: np.ndarray, free: np.ndarray, f: np.ndarray, G):
         """The kept route's rest ``rest`` (n, 2) from the robot's cell, priced on the current map: ``(None, cost)``
@@ -379,17 +386,16 @@ class StageManager:
         d, pred = dijkstra(G, directed=True, indices=si, return_predecessors=True)
         # rejoin the old route anywhere within `rejoin` (m) along it past the cut: the repair may round the new
         # obstacle's end, but a detour round its far side rejoins too late to compete
-        along = np.r_[0.0, np.cumsum(np.hypot(*np.diff(tail, axis=0).T))] * self.grid.h
-        fc = f[tail[:, 0], tail[:, 1]]
-        to_end = np.r_[np.cumsum((np.hypot(*np.diff(tail, axis=0).T) * 0.5 * (fc[:-1] + fc[1:]))[::-1])[::-1], 0.0]
-        cand = np.flatnonzero(along <= self.settings.rejoin)
+        lengths, costs = chain_moves(tail, f)
+        along, to_end = np.r_[0.0, np.cumsum(lengths)], np.r_[np.cumsum(costs[::-1])[::-1], 0.0]
+        cand = np.flatnonzero(along * self.grid.h <= self.settings.rejoin)
         total = d[tail[cand, 0] * W + tail[cand, 1]] * self.grid.h + to_end[cand] * self.grid.h
-        j = int(cand[np.argmin(total)])
-        if not math.isfinite(total.min()):
+        k = int(np.argmin(total))
+        if not math.isfinite(total[k]):
             return None
-        pj = tail[j, 0] * W + tail[j, 1]
-        head = predecessor_cells(pred, si, pj, W)[::-1]
-        return np.vstack([head, tail[j + 1 :]]), float(total.min())
+        j = int(cand[k])
+        head = predecessor_cells(pred, si, tail[j, 0] * W + tail[j, 1], W)[::-1]
+        return np.vstack([head, tail[j + 1 :]]), float(total[k])
 
     def _adopt(self, c, cells: np.ndarray, width: float) -> None:
         """Make ``cells`` (n, 2), from the robot's cell to the goal's, the route from ``c``, with tube ``width`` (m):
@@ -400,7 +406,6 @@ class StageManager:
         self.width = float(width)
         self.feasible = bool(self.width >= self.floor)
         self._k = 0
-        self.replans += 1
 
     def _widest_route(self, clr: np.ndarray, start, goal) -> tuple[np.ndarray, float]:
         """``(cells (n, 2), t)`` of the widest-then-shortest route: the largest threshold t <= r_rest connecting
