@@ -143,8 +143,10 @@ class StageSettings:
                          choices=("sensed", "full-map"))
     route: str = setting("cost", "route rule: least route cost (length, squeeze, unknown), or the widest path then "
                          "the shortest (the rule before issue 14)", choices=("cost", "widest"))
-    squeeze_weight: float = setting(4.0, "route cost: squeezing all the way to s_min r costs 1 + this per metre",
+    squeeze_weight: float = setting(16.0, "route cost: squeezing all the way to s_min r costs 1 + this per metre",
                                     lo=0.0)
+    squeeze_power: float = setting(2.0, "route cost: the squeeze penalty's exponent (pen^this; above 1, a deep "
+                                   "squeeze costs more than a shallow one per unit of depth)", lo=1.0)
     unknown_weight: float = setting(2.0, "route cost: a metre through cells no window has seen costs 1 + this",
                                     lo=0.0)
     switch_margin: float = setting(0.5, "hysteresis: a re-plan switches routes only if the new one is cheaper by "
@@ -156,6 +158,10 @@ class StageSettings:
     lookahead: float = setting(1.0, "the exit may lie this far along the route past the stage's border (0: inside "
                                "the stage, as in the paper), so that the robot does not aim at the border and turn "
                                "there", unit="m", lo=0.0)
+    gap_aim: float = setting(0.5, "when the route to the exit passes a gap (its narrowest point squeezed between "
+                             "obstacles on both sides), the exit is put this far past the gap's medial point on the "
+                             "straight line from the robot through it, so that the ring passes the gap centred (0: "
+                             "off)", unit="m", lo=0.0)
     stall_updates: int = setting(4, "stall: a robot whose centre stayed within stall_distance over this many updates "
                                  "has its route's pinch near it closed, if a way round exists", lo=1)
     stall_distance: float = setting(0.1, "stall: the distance a robot must leave behind to count as moving", unit="m",

@@ -5,10 +5,10 @@
 
 ``DIR`` holds the exp1 evaluations of ``paper/results/exp1/README.md``: ``DIR/<arm>/<split>/episodes.csv`` with the
 arms ``sensed`` (the defaults), ``full-map`` (``--set stages.exits=full-map``) and ``widest`` (``--set
-stages.route=widest --set stages.lookahead=0``, the rule before issue 14). On the same scenes, the script runs a
-kinematic point that follows the stage exits (:func:`ocp_snam.nav.analysis.kinematic_episode`, 0.5 m/s, no
-dynamics) under both route rules and both protocols. The excess length over ``L_ref`` (the shortest path of the
-robot at its smallest) then splits into
+stages.route=widest --set stages.lookahead=0 --set stages.gap_aim=0``, the rule before issue 14). On the same
+scenes, the script runs a kinematic point that follows the stage exits
+(:func:`ocp_snam.nav.analysis.kinematic_episode`, 0.5 m/s, no dynamics) under both route rules and both protocols.
+The excess length over ``L_ref`` (the shortest path of the robot at its smallest) then splits into
 
 * the route choice when the map is known: the kinematic point, full-map protocol;
 * exploring the unknown map: the kinematic point, sensed minus full-map;
@@ -37,8 +37,9 @@ import numpy as np
 KINEMATIC = {
     "cost, full map": ("stages.exits=full-map",),
     "cost, sensed": (),
-    "widest, full map": ("stages.exits=full-map", "stages.route=widest", "stages.lookahead=0"),
-    "widest, sensed": ("stages.route=widest", "stages.lookahead=0"),
+    "widest, full map": ("stages.exits=full-map", "stages.route=widest", "stages.lookahead=0",
+                         "stages.gap_aim=0"),
+    "widest, sensed": ("stages.route=widest", "stages.lookahead=0", "stages.gap_aim=0"),
 }
 #: ring arms: directory under --runs -> the kinematic variant with the same exits
 RING = {"sensed": "cost, sensed", "full-map": "cost, full map", "widest": "widest, sensed"}

@@ -13,12 +13,13 @@ plus ``r_inflate`` are closed.
 
 **Which route** (``stages.route``), docs/online.md:
 
-* ``cost`` (the default): the least route cost ``int (1 + w_sq pen(clr) + w_unk [unseen]) ds`` over the cells with
+* ``cost`` (the default): the least route cost ``int (1 + w_sq pen(clr)^p + w_unk [unseen]) ds`` over the cells with
   clearance ``>= r_pass`` (the robot at its smallest), Dijkstra on the 8-connected grid. ``pen`` is the squeeze
-  penalty of the deformable planner, 0 where the rest ring fits with ``r_inflate`` to spare and 1 at ``r_pass``;
-  ``[unseen]`` marks the cells no sensing window has covered. A sensed gap thus beats a tour of unknown space when
-  it is cheaper. The inflation only prices the squeeze here: the generator's gaps are certified for ``r_pass`` plus
-  less than ``r_inflate`` on each side, and a hard inflated limit sealed them.
+  penalty of the deformable planner, 0 where the rest ring fits with ``r_inflate`` to spare and 1 at ``r_pass`` (its
+  power ``p = squeeze_power`` makes a deep squeeze dearer than a shallow one); ``[unseen]`` marks the cells no
+  sensing window has covered. A sensed gap thus beats a tour of unknown space when it is cheaper. The inflation only
+  prices the squeeze here: the generator's gaps are certified for ``r_pass`` plus less than ``r_inflate`` on each
+  side, and a hard inflated limit sealed them.
 * ``widest``: the widest path (largest threshold ``t`` connecting robot and goal, capped at the rest radius), then
   the shortest through the cells of clearance ``>= t`` (the rule before issue 14, kept for comparison).
 
@@ -33,7 +34,9 @@ round exists (``stall_*`` settings).
 
 **Exit.** ``g_t`` is the last point of the route inside the current stage, or up to ``lookahead`` further along it
 (or the goal, when it lies in the stage), pulled back to the farthest point the robot reaches in a straight line
-with the route's clearance.
+keeping the clearance the route keeps up to there. When the route to it passes a gap (a squeeze with obstacles on
+both sides), the exit moves onto the straight line from the robot through the gap's medial point, ``gap_aim``
+past it, so that the goal force pulls the ring through the gap's centre.
 """
 
 from __future__ import annotations
@@ -237,17 +240,60 @@ class StageManager:
             along = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
             last = min(max(last, int(np.searchsorted(along, along[last] + self.settings.lookahead)) - 1),
                        len(pts) - 1)   # the farthest point less than lookahead past the border
-        return pts[self._visible(pts[: last + 1])].copy()
+        j = self._visible(pts[: last + 1])
+        aim = self._gap_aim(pts, j)
+        return pts[j].copy() if aim is None else aim
+
+    def _gap_aim(self, pts: np.ndarray, j: int) -> np.ndarray | None:
+        """With ``gap_aim > 0``, when the route from the robot (``pts[0]``) to the exit ``pts[j]`` passes a gap
+        before the exit, the point ``gap_aim`` (m) past the gap's medial point on the straight line from the robot
+        through it; else None. The gap is the route's narrowest point there, if it is squeezed (inflated clearance
+        below the rest radius) between obstacles on both sides (within ``r_rest + r_inflate`` of it)."""
+        s = self.settings
+        if s.gap_aim <= 0 or j < 2 or len(self._obs) == 0:
+            return None
+        cells = self._cells[np.minimum(self._k + np.arange(1, j), len(self._cells) - 1)]
+        route = self._field[cells[:, 0], cells[:, 1]]
+        route[route < -1e8] = np.inf   # the goal's cell by a wall: no gap
+        i = int(np.argmin(route)) + 1
+        if route[i - 1] >= self.r_rest:
+            return None
+        g = self._medial(pts[i - 1], pts[i], pts[i + 1])
+        if g is None:
+            return None
+        u = g - pts[0]
+        n = float(np.hypot(*u))
+        return pts[0] + u * (1.0 + s.gap_aim / n) if n > 1e-9 else None
+
+    def _medial(self, a: np.ndarray, p: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+        """The point of largest clearance to the map's obstacles within one cell of the route point ``p`` across
+        the route (whose neighbours are ``a``, ``b``), if obstacles lie within ``r_rest + r_inflate`` of it on both
+        sides; else None (a corner, not a gap)."""
+        t = b - a
+        nrm = np.array([-t[1], t[0]]) / max(float(np.hypot(*t)), 1e-12)
+        obs = self._obs
+        cand = p[None, :] + np.linspace(-self.settings.h, self.settings.h, 21)[:, None] * nrm[None, :]
+        d = np.hypot(cand[:, None, 0] - obs[None, :, 0], cand[:, None, 1] - obs[None, :, 1]) - obs[None, :, 2]
+        k = int(np.argmax(d.min(axis=1)))
+        side = (obs[:, :2] - cand[k]) @ nrm
+        near = d[k] < self.r_rest + self.settings.r_inflate
+        return cand[k].copy() if (near & (side > 0)).any() and (near & (side < 0)).any() else None
 
     def _visible(self, pts: np.ndarray) -> int:
         """Index of the farthest of ``pts`` (the path from the robot on) that the robot at ``pts[0]`` reaches in a
-        straight line keeping the tube's clearance (or its own, if it is squeezed tighter than that now)."""
+        straight line keeping the least clearance the route itself keeps up to that point (capped at the rest
+        radius; the widest rule: its tube's width), or its own, if it is squeezed tighter than that now."""
         obs = self._obs
         if len(obs) == 0 or len(pts) < 2:
             return len(pts) - 1
         a = pts[0]
         d_a = float((np.hypot(obs[:, 0] - a[0], obs[:, 1] - a[1]) - obs[:, 2]).min()) - self.settings.r_inflate
-        thr = min(self.width - self.settings.h * HALF_DIAG, d_a) - 1e-9
+        if self.settings.route == "widest":     # that rule's exits: the tube's least width everywhere
+            route = np.full(len(pts) - 1, self.width)
+        else:   # per point: a squeeze somewhere on the route must not let every straight line cut corners down to it
+            cells = self._cells[np.minimum(self._k + np.arange(1, len(pts)), len(self._cells) - 1)]
+            route = np.minimum.accumulate(np.clip(self._field[cells[:, 0], cells[:, 1]], self.floor, self.r_rest))
+        thr = np.minimum(route - self.settings.h * HALF_DIAG, d_a) - 1e-9
         clr = segment_disc_clearance(a, pts[1:], obs) - self.settings.r_inflate
         ok = np.flatnonzero(clr >= thr)
         # the farthest visible point before the first hidden one (a path point behind a wall may be "visible"
@@ -302,7 +348,8 @@ class StageManager:
             self.switches.append((why, math.nan, math.nan))
             return True
         free = clr >= self.floor
-        f = 1.0 + s.squeeze_weight * squeeze_penalty(clr, self.r_rest, self.floor) + s.unknown_weight * ~self.seen
+        f = 1.0 + s.squeeze_weight * squeeze_penalty(clr, self.r_rest, self.floor) ** s.squeeze_power \
+            + s.unknown_weight * ~self.seen
         G = reweighted(self._moves(free, start), f)
         W = self.grid.nx
         si, gi = start[0] * W + start[1], goal[0] * W + goal[1]

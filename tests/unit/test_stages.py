@@ -14,7 +14,7 @@ from tests.problems import disc_wall
 
 WS = Workspace(0.0, 8.0, 0.0, 8.0)
 S = StageSettings()
-WIDEST = StageSettings(route="widest", lookahead=0.0)   # the rule before issue 14
+WIDEST = StageSettings(route="widest", lookahead=0.0, gap_aim=0.0)   # the rule before issue 14
 
 
 def inflated_clearance(pts: np.ndarray, obs: np.ndarray, inflate: float) -> np.ndarray:
@@ -136,6 +136,33 @@ def test_the_exit_looks_ahead_past_the_stage_border_along_the_route():
             assert x_in + L - S.h - 1e-9 <= sig.exit[0] < x_in + L
 
 
+def test_a_gap_ahead_puts_the_exit_on_the_line_through_its_centre():
+    """A squeeze (g/2 = 0.34 m for a rest ring of 0.4 m) between the robot and its exit: the exit moves onto the
+    straight line from the robot through the gap's centre, ``gap_aim`` past it, so that the goal force pulls the
+    ring through the centre (without it the line passes 0.07-0.08 m off it from two of these starts). A corner
+    (an obstacle on one side only) leaves the exit where the route puts it."""
+    wall = disc_wall(4.0, [(4.0, 0.68)], R=0.25, spacing=0.3)
+    centre = np.array([4.0, 4.0])
+
+    def exit_from(c, aim, obs=wall, goal=(7.0, 4.6)):
+        sm = StageManager(WS, goal, 0.24, 0.4, StageSettings(gap_aim=aim))
+        return sm.update(c, obs, 1).exit, sm
+
+    for c in ([2.8, 3.6], [3.0, 4.5], [3.5, 3.9]):
+        c = np.array(c)
+        e, _ = exit_from(c, 0.5)
+        u = (e - c) / np.hypot(*(e - c))
+        off = abs(u[0] * (centre - c)[1] - u[1] * (centre - c)[0])
+        assert off < 0.03                                             # the line passes through the gap's centre
+        assert abs(float(np.dot(e - centre, u)) - 0.5) < 0.06         # gap_aim past it
+        e0, sm0 = exit_from(c, 0.0)
+        assert np.hypot(*(sm0.path - e0).T).min() < 1e-12            # off: a point of the route, as before
+    corner, c = np.array([[4.0, 4.0, 0.5, 1.0]]), np.array([3.7, 4.75])   # the robot starts squeezed by it
+    e, sm = exit_from(c, 0.5, corner, (7.0, 4.75))
+    assert sm.width < sm.r_rest                                       # the route is squeezed, on one side only
+    np.testing.assert_array_equal(e, exit_from(c, 0.0, corner, (7.0, 4.75))[0])
+
+
 def test_widest_rule_one_gap_wall_routes_through_the_gap_and_width_is_its_inflated_half_clearance():
     sm = StageManager(WS, (7.0, 4.0), 0.24, 0.4, WIDEST)
     xs, ys = sm.grid.centers()
@@ -215,7 +242,7 @@ def test_widest_rule_replans_when_a_new_obstacle_cuts_the_path_and_not_for_a_far
 # ---------------------------------------------------------------------------------------------- the route-cost rule
 def priced(sm: StageManager, obs: np.ndarray) -> float:
     """The documented route cost of ``sm``'s route, recomputed here: ``sum l (f_u + f_v) / 2`` over its cells, with
-    ``f = 1 + w_sq pen + w_unk [unseen]`` and ``pen = clip((r + r_inflate - clr) / (r + r_inflate - r_pass), 0, 1)``
+    ``f = 1 + w_sq pen^p + w_unk [unseen]`` and ``pen = clip((r + r_inflate - clr) / (r + r_inflate - r_pass), 0, 1)``
     on the raw clearance of the cell centres to ``obs`` and the walls (the robot's and the goal's cells: pen 0)."""
     s, grid = sm.settings, sm.grid
     cells = np.array([grid.cell_of(p) for p in sm.path[:-1]])
@@ -224,7 +251,7 @@ def priced(sm: StageManager, obs: np.ndarray) -> float:
     clr = np.minimum(d.min(axis=1), np.minimum.reduce([xy[:, 0], 8.0 - xy[:, 0], xy[:, 1], 8.0 - xy[:, 1]]))
     pen = np.clip((sm.r_rest + s.r_inflate - clr) / (sm.r_rest + s.r_inflate - sm.r_pass), 0.0, 1.0)
     pen[0] = pen[-1] = 0.0
-    f = 1.0 + s.squeeze_weight * pen + s.unknown_weight * ~sm.seen[cells[:, 0], cells[:, 1]]
+    f = 1.0 + s.squeeze_weight * pen ** s.squeeze_power + s.unknown_weight * ~sm.seen[cells[:, 0], cells[:, 1]]
     step = np.hypot(*np.diff(cells, axis=0).T)
     return float((step * 0.5 * (f[:-1] + f[1:])).sum()) * grid.h
 
@@ -248,7 +275,7 @@ def test_a_sensed_gap_beats_a_tour_of_unknown_space_when_it_is_cheaper():
     """Issue 14's worst episodes toured unknown space along a wall instead of squeezing through a gap they had
     sensed. The robot at (3.2, 4) has sensed the part of a wall that its window meets, a gap that needs a squeeze
     straight ahead; beyond the window the map is unknown (free to the planner)."""
-    true_wall = disc_wall(4.0, [(4.0, 0.6)], R=0.25, spacing=0.3)
+    true_wall = disc_wall(4.0, [(4.0, 0.68)], R=0.25, spacing=0.3)   # g/2 = 0.34: the rest ring (0.4) squeezes
     c = np.array([3.2, 4.0])
     sensed = true_wall[window_hits(true_wall, c, 1.0)]
     tip = sensed[:, 1].max() + sensed[:, 2].max()                 # the sensed wall ends here; beyond: unknown
@@ -262,32 +289,69 @@ def test_a_sensed_gap_beats_a_tour_of_unknown_space_when_it_is_cheaper():
     assert crossing(route="widest") > tip                        # the old rule: the widest way, round the unknown
     assert abs(crossing() - 4.0) < 0.3                            # the default cost: through the sensed gap
     # the same rule trades: when squeezing costs more than the tour, the tour; pricing the unknown turns it back
-    assert crossing(squeeze_weight=8.0, unknown_weight=0.0) > tip
-    assert abs(crossing(squeeze_weight=8.0, unknown_weight=2.0) - 4.0) < 0.3
+    assert crossing(squeeze_weight=32.0, unknown_weight=2.0) > tip
+    assert abs(crossing(squeeze_weight=32.0, unknown_weight=4.0) - 4.0) < 0.3
 
 
 def walk(true_obs: np.ndarray, settings: StageSettings, start=(1.0, 4.0), goal=(7.5, 4.0), x_wall=5.0):
     """A kinematic point (0.5 m/s, tau 0.03 s) following the stage exits, sensing every 10 steps as the online
-    loop does (:func:`ocp_snam.nav.analysis.follow_exits`). Returns the side (0 below y = 4, 1 above) of the wall
-    crossing of each route adopted while the point is still before the wall, whether it reached the goal, and
-    the stage manager."""
+    loop does (:func:`ocp_snam.nav.analysis.follow_exits`). Returns the option (-1: the wall's lower end, y < 3; 1:
+    its upper end, y > 5; 0: straight through the part of it not yet sensed) of the wall crossing of each route
+    adopted while the point is still before the wall, the reason of each (``StageManager.switches``), whether it
+    reached the goal, and the stage manager. (The
+    first version labelled the sides by y > 4, so that a first route straight through the unknown counted as one
+    of the two ends: of its 9 "flip-flops" on :func:`two_gap_variant`, 7 were that route followed by the two ends
+    in turn.)"""
     sm = StageManager(WS, goal, 0.24, 0.4, settings, window_half=1.0)
     sides: list[int] = []
+    why: list[str] = []
 
     def record(c, sig):
         cross = crossing_y(sm.path, x_wall)
         if sig.replanned and c[0] < x_wall - 0.3 and len(cross):
-            sides.append(int(cross[0] > 4.0))
+            sides.append(int(cross[0] > 5.0) - int(cross[0] < 3.0))
+            why.append(sm.switches[-1][0])
 
     _, reached = follow_exits(sm, WindowSensor(true_obs, 1.0), SensedMap(), start, goal, 0.5, 0.03, 10, 0.1, 3000,
                               record)
-    return sides, reached, sm
+    return sides, why, reached, sm
 
 
-def flip_flops(sides: list[int]) -> int:
-    """How often a route went back to the side of the wall it had left (A, B, A counts one)."""
-    changes = [s for i, s in enumerate(sides) if i == 0 or s != sides[i - 1]]
-    return sum(1 for i in range(2, len(changes)) if changes[i] == changes[i - 2])
+def returns(sides: list[int], why: list) -> list:
+    """The reason (``why``, one per entry of ``sides``) of each return of the route to an option it had left: a
+    flip-flop (A, B, A counts one)."""
+    out, changes = [], []
+    for s, w in zip(sides, why):
+        if not changes or s != changes[-1]:
+            if len(changes) >= 2 and s == changes[-2]:
+                out.append(w)
+            changes.append(s)
+    return out
+
+
+def two_gap_variant(seed: int) -> np.ndarray:
+    """A wall at x = 5 with 0.9 m gaps at y = 2 and y = 6, and six clutter discs before it drawn with ``seed``
+    (those within 0.9 m of the start (1, 4) dropped)."""
+    rng = np.random.default_rng(seed)
+    clutter = np.c_[rng.uniform(1.8, 4.5, 6), rng.uniform(0.5, 7.5, 6), rng.uniform(0.15, 0.35, 6), np.ones(6)]
+    clutter = clutter[np.hypot(clutter[:, 0] - 1.0, clutter[:, 1] - 4.0) > 0.9]
+    return np.vstack([disc_wall(5.0, [(2.0, 0.9), (6.0, 0.9)]), clutter])
+
+
+def test_routes_return_to_an_abandoned_option_rarely_and_only_when_a_new_observation_cuts_the_route():
+    """40 seeded variants of the two-gap wall: the widest rule returns to an option it abandoned 30 times in 21
+    variants; the cost rule twice (2 variants), each time because a new observation cut the route it was on."""
+    old = new = 0
+    for seed in range(40):
+        obs = two_gap_variant(seed)
+        sides, why, _, _ = walk(obs, WIDEST)
+        old += len(returns(sides, why))
+        sides, why, reached, _ = walk(obs, S)
+        assert reached
+        back = returns(sides, why)
+        assert set(back) <= {"cut", "no passage"}, (seed, sides, why)
+        new += len(back)
+    assert old >= 20 and new <= 2, (old, new)
 
 
 def test_routes_do_not_flip_flop_as_the_sensed_wall_grows():
@@ -295,15 +359,12 @@ def test_routes_do_not_flip_flop_as_the_sensed_wall_grows():
     a little more of the wall. Under the widest rule the small differences switched the route between the two
     sides three times; the cost rule keeps one side. Every switch it makes is one the hysteresis allows: the first
     plan, a cut, or a route cheaper by the margin."""
-    rng = np.random.default_rng(30)
-    clutter = np.c_[rng.uniform(1.8, 4.5, 6), rng.uniform(0.5, 7.5, 6), rng.uniform(0.15, 0.35, 6), np.ones(6)]
-    clutter = clutter[np.hypot(clutter[:, 0] - 1.0, clutter[:, 1] - 4.0) > 0.9]
-    obs = np.vstack([disc_wall(5.0, [(2.0, 0.9), (6.0, 0.9)]), clutter])
-    old, reached_old, _ = walk(obs, WIDEST)
-    new, reached_new, sm = walk(obs, S)
+    obs = two_gap_variant(30)
+    old, why_old, reached_old, _ = walk(obs, WIDEST)
+    new, why_new, reached_new, sm = walk(obs, S)
     assert reached_old and reached_new
-    assert flip_flops(old) >= 2
-    assert flip_flops(new) == 0
+    assert len(returns(old, why_old)) >= 2
+    assert len(returns(new, why_new)) == 0
     for why, kept, cost in sm.switches:
         assert why in ("first", "cut", "repaired", "cheaper")
         if why == "cheaper":
@@ -330,7 +391,7 @@ def test_a_passed_gap_is_not_crossed_back_on_a_generated_zigzag():
         side = side[side != 0]
         return int(np.sum(side[1:] != side[:-1]))
 
-    old = kinematic_episode(scene, build(overrides=["stages.route=widest", "stages.lookahead=0"]))
+    old = kinematic_episode(scene, build(overrides=["stages.route=widest", "stages.lookahead=0", "stages.gap_aim=0"]))
     new = kinematic_episode(scene, build())
     assert old["reached"] and new["reached"]
     assert max(crossings(old["xy"], x) for x in walls) == 3
@@ -400,6 +461,7 @@ def test_a_robot_stalled_before_a_pinch_is_routed_round_it_when_a_way_round_exis
     put for ``stall_updates`` updates gets the squeezed cells near it closed and the wide gap instead; with no
     other gap, the closure would leave no route, so it is not made and the robot keeps trying the squeeze."""
     c, goal = np.array([3.3, 4.0]), (7.0, 4.0)
+    S = StageSettings(squeeze_weight=4.0, squeeze_power=1.0)   # a squeeze cheap enough to be the first choice
     both = disc_wall(4.0, [(4.0, 0.6), (6.5, 1.2)], R=0.25, spacing=0.3)
     sm = StageManager(WS, goal, 0.24, 0.4, S)
     sm.update(c, both, 1)
