@@ -34,7 +34,7 @@ round exists (``stall_*`` settings).
 
 **Exit.** ``g_t`` is the last point of the route inside the current stage, or up to ``lookahead`` further along it
 (or the goal, when it lies in the stage), pulled back to the farthest point the robot reaches in a straight line
-keeping the clearance the route keeps up to there. When the route to it passes a gap (a squeeze with obstacles on
+with the route's clearance. When the route to it passes a gap (a squeeze with obstacles on
 both sides), the exit moves onto the straight line from the robot through the gap's medial point, ``gap_aim``
 past it, so that the goal force pulls the ring through the gap's centre.
 """
@@ -281,19 +281,13 @@ class StageManager:
 
     def _visible(self, pts: np.ndarray) -> int:
         """Index of the farthest of ``pts`` (the path from the robot on) that the robot at ``pts[0]`` reaches in a
-        straight line keeping the least clearance the route itself keeps up to that point (capped at the rest
-        radius; the widest rule: its tube's width), or its own, if it is squeezed tighter than that now."""
+        straight line keeping the tube's clearance (or its own, if it is squeezed tighter than that now)."""
         obs = self._obs
         if len(obs) == 0 or len(pts) < 2:
             return len(pts) - 1
         a = pts[0]
         d_a = float((np.hypot(obs[:, 0] - a[0], obs[:, 1] - a[1]) - obs[:, 2]).min()) - self.settings.r_inflate
-        if self.settings.route == "widest":     # that rule's exits: the tube's least width everywhere
-            route = np.full(len(pts) - 1, self.width)
-        else:   # per point: a squeeze somewhere on the route must not let every straight line cut corners down to it
-            cells = self._cells[np.minimum(self._k + np.arange(1, len(pts)), len(self._cells) - 1)]
-            route = np.minimum.accumulate(np.clip(self._field[cells[:, 0], cells[:, 1]], self.floor, self.r_rest))
-        thr = np.minimum(route - self.settings.h * HALF_DIAG, d_a) - 1e-9
+        thr = min(self.width - self.settings.h * HALF_DIAG, d_a) - 1e-9
         clr = segment_disc_clearance(a, pts[1:], obs) - self.settings.r_inflate
         ok = np.flatnonzero(clr >= thr)
         # the farthest visible point before the first hidden one (a path point behind a wall may be "visible"
