@@ -339,7 +339,7 @@ def two_gap_variant(seed: int) -> np.ndarray:
 
 
 def test_routes_return_to_an_abandoned_option_rarely_and_only_when_a_new_observation_cuts_the_route():
-    """40 seeded variants of the two-gap wall: the widest rule returns to an option it abandoned 30 times in 21
+    """40 seeded variants of the two-gap wall: the widest rule returns to an option it abandoned 29 times in 20
     variants; the cost rule twice (2 variants), each time because a new observation cut the route it was on."""
     old = new = 0
     for seed in range(40):
