@@ -397,6 +397,25 @@ class EvaluationSettings:
 
 
 @dataclass(frozen=True)
+class LearnerSettings:
+    """The navigator g_xi (learners/navigator.py, issue 20; docs/learner.md): its set encoder and output heads."""
+
+    heads: int = setting(4, "attention heads of the set encoder", lo=1)
+    head_width: int = setting(16, "width per head: the token embedding is heads x this wide", lo=1)
+    layers: int = setting(2, "Transformer encoder layers", lo=1)
+    alpha_floor: float = setting(0.1, "the least barrier weight the heads give an obstacle (softplus + this): a "
+                                 "barrier weight that vanishes lets the ring through obstacles (issue 20's probe)",
+                                 symbol="alpha_i", lo=0.0)
+    beta_floor: float = setting(0.0, "the least goal weight (softplus + this)", symbol="beta", lo=0.0)
+    lam_floor: float = setting(0.1, "the least shape weight (softplus + this): the adaptation scales lambda "
+                               "relatively", symbol="lambda", lo=0.0)
+    mu_floor: float = setting(0.0, "the least frame damping (softplus + this)", unit="kg/s", symbol="mu", lo=0.0)
+    u_max: float = setting(5.0, "bound of each port force component (u_max tanh)", unit="N", symbol="u_f", lo=0.0)
+    clr_cap: float = setting(1.0, "token clearances are capped here (the shape clearance is +inf without "
+                             "obstacles)", unit="m", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
 class LimitSettings:
     """Size budgets: what would allocate more is refused before any work (exit 2, naming the setting or option)
     instead of running for a minute and dying of MemoryError."""
@@ -429,6 +448,7 @@ class Settings:
     ocp: OcpSettings = branch(OcpSettings)
     references: ReferenceSettings = branch(ReferenceSettings)
     evaluation: EvaluationSettings = branch(EvaluationSettings)
+    learner: LearnerSettings = branch(LearnerSettings)
     limits: LimitSettings = branch(LimitSettings)
 
 

@@ -1,0 +1,81 @@
+"""The navigator g_xi (learners/navigator.py): a set function of the obstacle tokens, with nonnegative heads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+torch.set_num_threads(1)
+
+from learners.navigator import Navigator, batch_tokens  # noqa: E402
+from ocp_snam.settings import LearnerSettings  # noqa: E402
+
+S = LearnerSettings()
+
+
+def context(rng, c: int) -> np.ndarray:
+    """Tokens (1 + c, 6) shaped like build_tokens' (robot row: exit offset, velocity, scale, shape clearance)."""
+    t = np.zeros((1 + c, 6))
+    t[0] = (*rng.normal(size=2), *rng.normal(size=2) * 0.3, rng.uniform(0.6, 1.0), rng.uniform(0.0, 0.3))
+    t[1:, :2] = rng.normal(size=(c, 2))
+    t[1:, 2] = rng.uniform(0.1, 0.4, c)
+    t[1:, 3] = rng.uniform(0.0, 0.3, c)
+    t[1:, 4] = 1.0
+    return t
+
+
+def run(net, tokens):
+    X, pad = batch_tokens(tokens, S.clr_cap)
+    with torch.no_grad():
+        return net(X, pad), pad
+
+
+def test_heads_are_nonnegative_with_their_floors_and_padding_gets_no_barrier():
+    torch.manual_seed(0)
+    net = Navigator(S).eval()
+    rng = np.random.default_rng(0)
+    out, pad = run(net, [context(rng, 5), context(rng, 2), context(rng, 0)])
+    assert out["alpha"].shape == (3, 5) and out["beta"].shape == (3,) and out["u_f"].shape == (3, 2)
+    real = ~pad[:, 1:]
+    assert (out["alpha"][real] >= S.alpha_floor).all() and (out["alpha"][~real] == 0).all()
+    assert (out["lam"] >= S.lam_floor).all() and (out["beta"] >= S.beta_floor).all() and (out["mu"] >= 0).all()
+    assert (out["u_f"].abs() <= S.u_max).all()
+
+
+def test_permuting_obstacles_permutes_alpha_and_padding_changes_nothing():
+    torch.manual_seed(1)
+    net = Navigator(S).eval()
+    rng = np.random.default_rng(1)
+    t = context(rng, 6)
+    perm = rng.permutation(6)
+    tp = np.vstack([t[:1], t[1:][perm]])
+    a, _ = run(net, [t])
+    b, _ = run(net, [tp])
+    c, _ = run(net, [t, context(rng, 11)])        # the same context, padded to 11 obstacles in a batch
+    np.testing.assert_allclose(b["alpha"][0].numpy(), a["alpha"][0].numpy()[perm], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(c["alpha"][0, :6].numpy(), a["alpha"][0].numpy(), rtol=1e-5, atol=1e-6)
+    for k in ("beta", "lam", "mu", "u_f"):
+        np.testing.assert_allclose(b[k][0].numpy(), a[k][0].numpy(), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(c[k][0].numpy(), a[k][0].numpy(), rtol=1e-5, atol=1e-6)
+    # and the obstacles matter: moving one changes the outputs
+    t2 = t.copy()
+    t2[1, :2] += 0.5
+    d, _ = run(net, [t2])
+    assert abs(float(d["beta"][0] - a["beta"][0])) > 1e-6
+
+
+def test_non_finite_shape_clearance_is_capped_and_every_parameter_gets_a_gradient():
+    torch.manual_seed(2)
+    net = Navigator(S)
+    rng = np.random.default_rng(2)
+    t = context(rng, 3)
+    t[0, 5] = np.inf
+    X, pad = batch_tokens([t, context(rng, 1)], S.clr_cap)
+    assert float(X[0, 0, 5]) == S.clr_cap and torch.isfinite(X).all()
+    out = net(X, pad)
+    loss = sum(v.square().sum() for v in out.values())
+    loss.backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0
+               for p in net.parameters())
+    assert {id(p) for h in net.heads() for p in h.parameters()} < {id(p) for p in net.parameters()}
