@@ -49,11 +49,13 @@ def potential(robot, q: torch.Tensor, obs: np.ndarray, w: TorchWeights, goal, go
 
 
 def rollout(robot, q0, p0, obs, goal, w: TorchWeights, H: int, tau: float, goal_saturation: float = math.inf,
-            scheme: str = "symplectic_euler", create_graph: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
-    """``H`` steps of ``robot`` from ``(q0, p0)`` (nq,) under fixed weights ``w``: the states ``Q, P``
-    (H+1, nq), row 0 the start. ``tau`` in s; ``scheme`` as :func:`~ocp_snam.physics.dynamics.integrator`;
-    ``create_graph=False`` (or a call under ``torch.no_grad``) gives the same numbers with no graph (evaluation
-    only)."""
+            scheme: str = "symplectic_euler", create_graph: bool = True, substeps: int = 1
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``H`` knots of ``robot`` from ``(q0, p0)`` (nq,) under fixed weights ``w``: the states ``Q, P``
+    (H+1, nq) every ``tau`` s, row 0 the start, each knot ``substeps`` integrator steps of ``tau / substeps`` after
+    the last (the references' 0.1 s knots are too far apart for one stable step of the ring's stiff energy).
+    ``scheme`` as :func:`~ocp_snam.physics.dynamics.integrator`; ``create_graph=False`` (or a call under
+    ``torch.no_grad``) gives the same numbers with no graph (evaluation only)."""
     dtype = w.beta.dtype
     q = torch.as_tensor(q0, dtype=dtype)
     p = torch.as_tensor(p0, dtype=dtype)
@@ -74,9 +76,11 @@ def rollout(robot, q0, p0, obs, goal, w: TorchWeights, H: int, tau: float, goal_
 
     step = integrator(scheme)
     Q, P = [q], [p]
+    dt = tau / int(substeps)
     for _ in range(int(H)):
-        out = step(q, p, grad, m_inv, tau, port)
-        q, p = out[0], out[1]
+        for _ in range(int(substeps)):
+            out = step(q, p, grad, m_inv, dt, port)
+            q, p = out[0], out[1]
         Q.append(q)
         P.append(p)
     return torch.stack(Q), torch.stack(P)

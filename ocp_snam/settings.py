@@ -413,6 +413,24 @@ class LearnerSettings:
     u_max: float = setting(5.0, "bound of each port force component (u_max tanh)", unit="N", symbol="u_f", lo=0.0)
     clr_cap: float = setting(1.0, "token clearances are capped here (the shape clearance is +inf without "
                              "obstacles)", unit="m", lo=0.0, lo_open=True)
+    H: int = setting(6, "rollout horizon of a training window (paper: 2--6)", symbol="H", lo=1)
+    stride: int = setting(3, "knots between the starts of consecutive windows of a reference", lo=1)
+    w_traj: float = setting(1.0, "loss weight of the trajectory term", symbol="w_traj", lo=0.0)
+    w_vel: float = setting(1.0, "loss weight of the velocity term", symbol="w_vel", lo=0.0)
+    w_fric: float = setting(0.1, "loss weight of the damping term (mu against the reference's NNLS mu)",
+                            symbol="w_fric", lo=0.0)
+    w_multi: float = setting(0.5, "loss weight of the multi-start safety term", symbol="w_multi", lo=0.0)
+    multi_starts: int = setting(2, "multi-start rollouts per window (seeded starts near obstacles, momentum "
+                                "towards them)", symbol="M", lo=0)
+    multi_speed: tuple = setting((0.2, 0.6), "speed of a multi-start towards its obstacle, uniform", unit="m/s",
+                                 lo=0.0, increasing=True)
+    lr: float = setting(2e-4, "Adam learning rate (paper: 1e-4--3e-4)", symbol="eta", lo=0.0, lo_open=True)
+    clip: float = setting(5.0, "gradient clipping norm", lo=0.0, lo_open=True)
+    batch: int = setting(16, "windows per gradient step", lo=1)
+    steps: int = setting(200, "gradient steps of `train`", lo=1)
+    val_fraction: float = setting(0.2, "share of the scenes held out for validation", lo=0.0, hi=1.0, hi_open=True)
+    val_every: int = setting(20, "steps between validation losses (and the last step)", lo=1)
+    checkpoint_every: int = setting(20, "steps between checkpoints (and the last step)", lo=1)
 
 
 @dataclass(frozen=True)
