@@ -81,6 +81,21 @@ def run_episode(scene, method: str, settings, out: Path | None = None, title: st
     return metrics
 
 
+def _checkpoint(args, settings):
+    """``settings`` with ``online.checkpoint`` set from ``--checkpoint`` (an absolute path), the checkpoint loaded
+    once here so that a missing or unreadable one is bad input before any episode runs."""
+    from ocp_snam.robots import make_robot
+    from ocp_snam.settings import replace
+    from ocp_snam.sim.policy import checkpoint_policy
+
+    if getattr(args, "checkpoint", None) is None:
+        return settings
+    path = str(Path(args.checkpoint).resolve())
+    settings = replace(settings, {"online.checkpoint": path})
+    checkpoint_policy(path, make_robot("ring", 0.4, settings), settings)
+    return settings
+
+
 def cmd_navigate(args) -> int:
     from ocp_snam.evaluation.methods import available
 
@@ -92,6 +107,9 @@ def cmd_navigate(args) -> int:
         raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(available())})")
     if args.no_adapt and args.method != "grl-snam":
         raise InputError("--no-adapt", "applies to --method grl-snam only")
+    if args.checkpoint is not None and args.method != "grl-snam":
+        raise InputError("--checkpoint", "applies to --method grl-snam only")
+    settings = _checkpoint(args, settings)
     out = prepare_out_dir(args.out)   # before the simulation: an unusable --out is found now, not after it
     m = run_episode(scene, args.method, settings, out, adapt=False if args.no_adapt else None)
     print(table([m], ["status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
@@ -201,7 +219,7 @@ def cmd_evaluate(args) -> int:
     if args.d_thr is not None and not (math.isfinite(args.d_thr) and args.d_thr >= 0):
         raise InputError("--d-thr", f"must be a finite number >= 0, got {args.d_thr}")
     positive(args.seed, "--seed", integer=True, minimum=0)
-    settings = settings_of(args, {"evaluation.d_thr": args.d_thr, "evaluation.pairs": args.pairs})
+    settings = _checkpoint(args, settings_of(args, {"evaluation.d_thr": args.d_thr, "evaluation.pairs": args.pairs}))
     check_run_size(settings, workers=args.workers, scenes=args.n * settings.evaluation.pairs)
     prepare_out_dir(args.out)      # before any episode runs
     rows = evaluate(args.split, args.n, methods, args.out, seed=args.seed, workers=args.workers,
@@ -235,6 +253,7 @@ def register(sub) -> None:
     p.add_argument("scene", help="scene JSON file")
     p.add_argument("--method", default="fixed", help="fixed, grl-snam or a baseline (astar-rigid, pf, cbf, ...)")
     p.add_argument("--no-adapt", action="store_true", help="grl-snam: keep the initial weights (no online adaptation)")
+    p.add_argument("--checkpoint", default=None, help="grl-snam: a trained navigator (train folder or checkpoint.pt)")
     p.add_argument("--out", required=True)
     add_settings_args(p)
     p.set_defaults(func=cmd_navigate)
@@ -257,6 +276,7 @@ def register(sub) -> None:
     p.add_argument("--n", type=int, required=True, help="environments")
     p.add_argument("--pairs", type=int, default=None, help="start-goal pairs per environment (evaluation.pairs)")
     p.add_argument("--methods", required=True, help="comma-separated, e.g. grl-snam,astar-rigid,cbf")
+    p.add_argument("--checkpoint", default=None, help="grl-snam: a trained navigator (train folder or checkpoint.pt)")
     p.add_argument("--seed", type=int, default=0)
     add_parallel_args(p)
     p.add_argument("--d-thr", type=float, default=None, help="grazing threshold on clr_min, m (evaluation.d_thr)")

@@ -178,6 +178,8 @@ class OnlineSettings:
     T_f: int = setting(5, "frame-module rollout period and horizon", unit="steps", symbol="T_f", lo=1)
     T_o: int = setting(1, "shape-module rollout horizon (queried every step)", unit="steps", symbol="T_o", lo=1)
     adapt: bool = setting(True, "online adaptation; False: the proposal is used as is (--no-adapt)")
+    checkpoint: str = setting("", "a trained navigator g_xi (an `ocp-snam train` folder or its checkpoint.pt; "
+                              "--checkpoint): it proposes the weights in place of the fixed ones ('': fixed)")
     k_alpha: int = setting(2, "nearest active obstacles whose alpha is adapted", lo=0)
     kappa_beta: float = setting(0.25, "adaptation rate of beta (tab:hyperparams kappa_beta)", symbol="kappa_beta",
                                 lo=0.0)

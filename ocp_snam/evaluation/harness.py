@@ -147,7 +147,7 @@ def _evaluate(split, n_envs, methods, out, seed, workers, executor, settings, pr
         tmp.write_text(summary_markdown(summ, split, n_envs, pairs, seed, d_thr, settings.stages.exits))
     write_json(out / "config.json", dict(split=split, n_envs=n_envs, pairs=pairs, seed=seed, methods=methods,
                                          d_thr=d_thr, exits=settings.stages.exits, workers=workers,
-                                         executor=executor))
+                                         executor=executor, checkpoint=settings.online.checkpoint or None))
     if figures:
         from ocp_snam.plotting.evaluation import plot_dashboard, plot_paths
 

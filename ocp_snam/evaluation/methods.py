@@ -69,7 +69,11 @@ def run_fixed(scene, settings, model):
 
 
 def run_grl_snam(scene, settings, model, adapt=None):
-    """The online GRL-SNAM loop (fixed initial weights; ``adapt`` overrides ``online.adapt``)."""
+    """The online GRL-SNAM loop: the weights proposed by the trained navigator of ``online.checkpoint``, or the
+    fixed initial weights when it is empty; ``adapt`` overrides ``online.adapt``."""
     from ocp_snam.nav.online import navigate
+    from ocp_snam.sim.policy import checkpoint_policy
 
-    return navigate(scene, settings=settings, model=model, adapt=adapt)
+    ckpt = settings.online.checkpoint
+    policy = checkpoint_policy(ckpt, model, settings) if ckpt else None
+    return navigate(scene, policy, settings=settings, model=model, adapt=adapt)

@@ -77,6 +77,24 @@ class Weights:
             raise ValueError("weights must be nonnegative (eta lies in R_+)")
 
 
+#: the entry-point group whose ``checkpoint`` entry loads a trained policy: ``(path, robot, settings) -> policy``
+POLICIES = "ocp_snam.policies"
+
+
+def checkpoint_policy(path: str, robot, settings) -> "WeightPolicy":
+    """The weight policy of the trained navigator at ``path`` (a training folder or checkpoint file), for
+    ``robot``: loaded by the installed package that provides the ``checkpoint`` entry of :data:`POLICIES`
+    (``learners``), since ``ocp_snam`` does not import the learners."""
+    from importlib.metadata import entry_points
+
+    from ocp_snam.errors import InputError
+
+    found = [ep for ep in entry_points(group=POLICIES) if ep.name == "checkpoint"]
+    if not found:
+        raise InputError("--checkpoint", f"no installed package loads checkpoints (entry point group {POLICIES})")
+    return found[0].load()(path, robot, settings)
+
+
 class WeightPolicy(Protocol):
     """Anything that maps a :class:`Context` to :class:`Weights`."""
 

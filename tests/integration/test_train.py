@@ -69,3 +69,62 @@ def test_train_writes_its_outputs_and_a_resumed_run_repeats_the_uninterrupted_cu
 def test_train_refuses_a_missing_reference_file(tmp_path):
     assert main(["train", "--refs", str(tmp_path / "none.h5"), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture(scope="module")
+def trained(refs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    train(refs, out, build(overrides=[*TINY, "learner.steps=2"]), seed=0, progress=False)
+    return out
+
+
+def test_the_learned_policy_proposes_the_networks_weights_and_floors_the_inactive_obstacles(trained):
+    from learners.data import start_tokens
+    from learners.navigator import batch_tokens
+    from learners.policy import load_navigator
+    from ocp_snam.robots import make_robot
+    from ocp_snam.sim.policy import Context, checkpoint_policy
+
+    s = build()
+    robot = make_robot("ring", 0.4, s)
+    policy = checkpoint_policy(str(trained), robot, s)          # through the entry point, as the CLI loads it
+    obs = [[1.7, 2.4, 0.25, 1.0], [1.2, 1.35, 0.25, 1.0], [4.0, 4.0, 0.3, 1.0]]
+    import numpy as np
+    q, p, goal = robot.rest_state((1.0, 2.0)), np.array([0.3, 0.1, 0.0]), np.array([5.0, 2.0])
+    w = policy(Context(q, p, goal, np.array(obs)))
+    tokens, active = start_tokens(robot, q, p / robot.mass, goal, np.array(obs), s.barrier.dhat)
+    assert list(active) == [0, 1]                                  # the far obstacle is not active
+    X, pad = batch_tokens([tokens], s.learner.clr_cap)
+    with torch.no_grad():
+        out = load_navigator(trained)(X, pad)
+    assert w.beta == pytest.approx(float(out["beta"][0])) and w.mu == pytest.approx(float(out["mu"][0]))
+    np.testing.assert_allclose(w.alpha[:2], out["alpha"][0, :2].numpy(), rtol=1e-6)
+    assert w.alpha[2] == s.learner.alpha_floor
+
+
+def test_navigate_and_evaluate_run_grl_snam_from_a_checkpoint(trained, tmp_path):
+    import json
+
+    from tests.problems import bottleneck_scene
+
+    scene_file = tmp_path / "scene.json"
+    bottleneck_scene().save(scene_file)
+    out = tmp_path / "nav"
+    assert main(["navigate", str(scene_file), "--method", "grl-snam", "--checkpoint", str(trained), "--no-adapt",
+                 "--set", "sim.n_max=40", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["method"] == "grl-snam" and m["steps"] >= 1
+    # the fixed-weight run of the same scene differs: the checkpoint's weights were used
+    assert main(["navigate", str(scene_file), "--method", "grl-snam", "--no-adapt", "--set", "sim.n_max=40",
+                 "--out", str(tmp_path / "fixed")]) == 0
+    assert json.loads((tmp_path / "fixed" / "metrics.json").read_text())["path_length"] != m["path_length"]
+    ev = tmp_path / "ev"
+    assert main(["evaluate", "--split", "test-id", "--n", "1", "--pairs", "1", "--methods", "grl-snam",
+                 "--checkpoint", str(trained / "checkpoint.pt"), "--set", "sim.n_max=40", "--workers", "1",
+                 "--out", str(ev)]) == 0
+    assert json.loads((ev / "config.json").read_text())["checkpoint"] == str((trained / "checkpoint.pt").resolve())
+    # bad input: a method that takes no checkpoint, a folder without one
+    assert main(["navigate", str(scene_file), "--method", "fixed", "--checkpoint", str(trained),
+                 "--out", str(tmp_path / "x")]) == 2
+    assert main(["navigate", str(scene_file), "--method", "grl-snam", "--checkpoint", str(tmp_path),
+                 "--out", str(tmp_path / "y")]) == 2
