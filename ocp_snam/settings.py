@@ -655,6 +655,8 @@ def describe(obj: Any = None, prefix: str = "") -> Iterator[dict]:
             rng = " | ".join(map(str, m["choices"]))
         elif isinstance(v, bool):
             rng = "true | false"
+        elif isinstance(v, str):      # a free string: a path
+            rng = "a path, or empty"
         else:
             lo = "" if m.get("lo") is None else ("(" if m.get("lo_open") else "[") + f"{m['lo']:g}"
             hi = "" if m.get("hi") is None else f"{m['hi']:g}" + (")" if m.get("hi_open") else "]")
