@@ -1,4 +1,7 @@
-"""torch learners: the navigator g_xi, differentiable rollouts, training, adaptation, RL baselines.
+"""torch learners (issue 20; docs/learner.md): the navigator g_xi (``navigator``), differentiable rollouts
+(``rollout``), training windows from reference files (``data``), the loss (``loss``), ``ocp-snam train``
+(``train``, ``cli``) and the trained navigator as the online loop's weight policy (``policy``). The RL baselines
+come with issue 18.
 
-Imports ``references`` and ``ocp_snam``. Filled in by later issues.
+May import ``references`` and ``ocp_snam``, never ``paper``.
 """
