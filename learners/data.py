@@ -14,11 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ocp_snam.physics.xp import NumpyOps
 from ocp_snam.robots import make_robot
 from ocp_snam.sim.policy import build_tokens
-
-_NP = NumpyOps()
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,10 +45,7 @@ def start_tokens(robot, q, v, goal, obstacles: np.ndarray, dhat: float) -> tuple
     clearances of ``robot``, the active set ``d_i <= dhat`` (its indices, the second value), the velocity itself
     for the frame rollout's mean and the least clearance for the shape rollout's (a window has no module
     rollouts)."""
-    if len(obstacles):
-        d = np.asarray(robot.clearances(_NP, np.asarray(q, float), obstacles)).reshape(-1, len(obstacles)).min(axis=0)
-    else:
-        d = np.zeros(0)
+    d = robot.obstacle_clearances(q, obstacles)
     active = np.flatnonzero(d <= dhat)
     shape_clr = np.array([d.min()]) if len(d) else np.zeros(0)
     tokens = build_tokens(q, v, goal, obstacles, d, active, np.asarray(v[:2], float)[None], shape_clr, robot.scale(q))

@@ -31,7 +31,7 @@ TERMS = ("traj", "vel", "fric", "multi")
 def multi_starts(win: Window, n: int, speed: tuple, dhat: float, rng: np.random.Generator) -> list[tuple]:
     """``n`` seeded starts ``(q0, p0)`` (nq,) near the window's obstacles: for each, an obstacle drawn uniformly,
     a direction uniformly, the robot at rest shape with its boundary ``U(0, dhat)`` (m) from that obstacle's
-    surface, moving towards its centre at ``U(speed)`` (m/s). None (an empty list) without obstacles."""
+    surface, moving towards its centre at ``U(speed)`` (m/s). An empty list without obstacles."""
     obs, robot = win.obstacles, win.robot
     out = []
     if not len(obs):

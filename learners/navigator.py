@@ -67,3 +67,13 @@ class Navigator(nn.Module):
         g = self.robot_head(h[:, 0])
         return dict(alpha=alpha, beta=sp(g[:, 0]) + s.beta_floor, lam=sp(g[:, 1]) + s.lam_floor,
                     mu=sp(g[:, 2]) + s.mu_floor, u_f=s.u_max * torch.tanh(g[:, 3:5]))
+
+
+def obstacle_alpha(alpha_rows: torch.Tensor, active, n: int, floor: float) -> torch.Tensor:
+    """Barrier weights (n,) of all ``n`` known obstacles: ``alpha_rows`` (one per token row, the obstacles
+    ``active``) where the network gives them, ``floor`` for the others (their barrier is 0 at the context's state;
+    the network sees only the active ones)."""
+    alpha = torch.full((n,), floor, dtype=alpha_rows.dtype)
+    if len(active):
+        alpha = alpha.index_put((torch.as_tensor(np.asarray(active, int)),), alpha_rows[: len(active)])
+    return alpha

@@ -19,7 +19,7 @@ from ocp_snam.settings import LearnerSettings
 from ocp_snam.sim.policy import Context, Weights
 
 from .data import start_tokens
-from .navigator import Navigator, batch_tokens
+from .navigator import Navigator, batch_tokens, obstacle_alpha
 from .train import CHECKPOINT
 
 
@@ -40,8 +40,7 @@ class LearnedPolicy:
         X, pad = batch_tokens([tokens], self.ls.clr_cap)
         with torch.no_grad():
             out = self.net(X, pad)
-        alpha = np.full(len(obs), self.ls.alpha_floor)
-        alpha[active] = out["alpha"][0, : len(active)].double().numpy()
+        alpha = obstacle_alpha(out["alpha"][0].double(), active, len(obs), self.ls.alpha_floor).numpy()
         return Weights(float(out["beta"][0]), float(out["lam"][0]), alpha, float(out["mu"][0]),
                        out["u_f"][0].double().numpy())
 

@@ -24,7 +24,7 @@ from ocp_snam.io import atomic_path
 
 from .data import read_windows, split_by_scene
 from .loss import TERMS, weighted, window_terms
-from .navigator import Navigator, batch_tokens
+from .navigator import Navigator, batch_tokens, obstacle_alpha
 from .rollout import TorchWeights
 
 CHECKPOINT = "checkpoint.pt"
@@ -32,10 +32,12 @@ COLUMNS = ("step", "loss", *TERMS, "grad_norm", "val_loss", *(f"val_{t}" for t i
 VAL_SEED = 2**31 - 1          # the validation multi-starts' stream, the same at every validation
 
 
-def policy_weights(out: dict, b: int, n_obs: int) -> TorchWeights:
-    """Window ``b``'s weights from a navigator batch output, in float64 for the rollout (the graph is kept)."""
-    return TorchWeights(out["beta"][b].double(), out["lam"][b].double(), out["alpha"][b, :n_obs].double(),
-                        out["mu"][b].double(), out["u_f"][b].double())
+def policy_weights(out: dict, b: int, win, floor: float) -> TorchWeights:
+    """Window ``b``'s weights from a navigator batch output, in float64 for the rollout (the graph is kept); the
+    window's inactive obstacles get the barrier weight ``floor``."""
+    alpha = obstacle_alpha(out["alpha"][b].double(), win.active, len(win.obstacles), floor)
+    return TorchWeights(out["beta"][b].double(), out["lam"][b].double(), alpha, out["mu"][b].double(),
+                        out["u_f"][b].double())
 
 
 def batch_loss(net: Navigator, windows: list, settings, rng: np.random.Generator) -> tuple[torch.Tensor, dict]:
@@ -44,12 +46,7 @@ def batch_loss(net: Navigator, windows: list, settings, rng: np.random.Generator
     out = net(X, pad)
     total, sums = 0.0, dict.fromkeys(TERMS, 0.0)
     for b, win in enumerate(windows):
-        # the tokens list the active obstacles; the others get the floor (their barrier is 0 at the start)
-        w = policy_weights(out, b, len(win.active))
-        alpha = torch.full((len(win.obstacles),), settings.learner.alpha_floor, dtype=torch.float64)
-        if len(win.active):
-            alpha = alpha.index_put((torch.as_tensor(win.active),), w.alpha)
-        terms = window_terms(TorchWeights(w.beta, w.lam, alpha, w.mu, w.u_f), win, settings, rng)
+        terms = window_terms(policy_weights(out, b, win, settings.learner.alpha_floor), win, settings, rng)
         total = total + weighted(terms, settings)
         for k in TERMS:
             sums[k] += float(terms[k].detach())

@@ -34,9 +34,9 @@ round exists (``stall_*`` settings).
 
 **Exit.** ``g_t`` is the last point of the route inside the current stage, or up to ``lookahead`` further along it
 (or the goal, when it lies in the stage), pulled back to the farthest point the robot reaches in a straight line
-with the route's clearance. When the route to it passes a gap (a squeeze with obstacles on
-both sides), the exit moves onto the straight line from the robot through the gap's medial point, ``gap_aim``
-past it, so that the goal force pulls the ring through the gap's centre.
+with the route's clearance. When the route to it passes a gap (a squeeze with obstacles on both sides), the exit
+moves onto the straight line from the robot through the gap's medial point, ``gap_aim`` past it, so that the goal
+force pulls the ring through the gap's centre.
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -89,7 +90,6 @@ def test_the_learned_policy_proposes_the_networks_weights_and_floors_the_inactiv
     robot = make_robot("ring", 0.4, s)
     policy = checkpoint_policy(str(trained), robot, s)          # through the entry point, as the CLI loads it
     obs = [[1.7, 2.4, 0.25, 1.0], [1.2, 1.35, 0.25, 1.0], [4.0, 4.0, 0.3, 1.0]]
-    import numpy as np
     q, p, goal = robot.rest_state((1.0, 2.0)), np.array([0.3, 0.1, 0.0]), np.array([5.0, 2.0])
     w = policy(Context(q, p, goal, np.array(obs)))
     tokens, active = start_tokens(robot, q, p / robot.mass, goal, np.array(obs), s.barrier.dhat)
