@@ -28,24 +28,31 @@ from .rollout import TorchWeights, rollout
 TERMS = ("traj", "vel", "fric", "multi")
 
 
-def multi_starts(win: Window, n: int, speed: tuple, dhat: float, rng: np.random.Generator) -> list[tuple]:
+def multi_starts(win: Window, n: int, speed: tuple, dhat: float, rng: np.random.Generator,
+                 tries: int = 20) -> list[tuple]:
     """``n`` seeded starts ``(q0, p0)`` (nq,) near the window's obstacles: for each, an obstacle drawn uniformly,
     a direction uniformly, the robot at rest shape with its boundary ``U(0, dhat)`` (m) from that obstacle's
-    surface, moving towards its centre at ``U(speed)`` (m/s). An empty list without obstacles."""
+    surface, moving towards its centre at ``U(speed)`` (m/s). A draw that overlaps another obstacle is drawn
+    again (up to ``tries`` times, then that start is left out): a start inside an obstacle is not a state the
+    robot can be in, and the explicit step from it diverges. An empty list without obstacles."""
     obs, robot = win.obstacles, win.robot
     out = []
     if not len(obs):
         return out
     for _ in range(n):
-        o = obs[rng.integers(len(obs))]
-        th = rng.uniform(0.0, 2.0 * math.pi)
-        u = np.array([math.cos(th), math.sin(th)])
-        q = robot.rest_state(o[:2])
-        c = o[:2] + u * (o[2] + robot.extent(q) + rng.uniform(0.0, dhat))
-        q = robot.rest_state(c)
-        p = np.zeros(robot.nq)
-        p[:2] = -u * rng.uniform(*speed) * robot.mass[:2]
-        out.append((q, p))
+        for _ in range(tries):
+            o = obs[rng.integers(len(obs))]
+            th = rng.uniform(0.0, 2.0 * math.pi)
+            u = np.array([math.cos(th), math.sin(th)])
+            q = robot.rest_state(o[:2])
+            c = o[:2] + u * (o[2] + robot.extent(q) + rng.uniform(0.0, dhat))
+            q = robot.rest_state(c)
+            v = rng.uniform(*speed)
+            if robot.obstacle_clearances(q, obs).min() > 0.0:
+                p = np.zeros(robot.nq)
+                p[:2] = -u * v * robot.mass[:2]
+                out.append((q, p))
+                break
     return out
 
 
@@ -80,3 +87,66 @@ def weighted(terms: dict[str, torch.Tensor], settings) -> torch.Tensor:
     """``w_traj traj + w_vel vel + w_fric fric + w_multi multi`` with the weights of ``settings.learner``."""
     ls = settings.learner
     return ls.w_traj * terms["traj"] + ls.w_vel * terms["vel"] + ls.w_fric * terms["fric"] + ls.w_multi * terms["multi"]
+
+
+def pad_obstacles(windows: list[Window]) -> tuple[np.ndarray, np.ndarray]:
+    """The windows' obstacle rows padded to a common count: ``obs`` (B, C, 4) and ``valid`` (B, C)."""
+    C = max(len(w.obstacles) for w in windows)
+    obs = np.zeros((len(windows), C, 4))
+    valid = np.zeros((len(windows), C), bool)
+    for b, w in enumerate(windows):
+        obs[b, : len(w.obstacles)] = w.obstacles
+        valid[b, : len(w.obstacles)] = True
+    return obs, valid
+
+
+def batch_terms(w: TorchWeights, windows: list[Window], settings, rng: np.random.Generator
+                ) -> dict[str, torch.Tensor]:
+    """The four loss terms (unweighted, (B,) each) of the windows under batched weights ``w`` (``beta, lam, mu``
+    (B,), ``alpha`` (B, C) over each window's obstacle rows padded as :func:`pad_obstacles`, ``u_f`` (B, 2)):
+    :func:`window_terms` for a whole batch in one batched rollout (the reference rollouts and every multi-start
+    together), with the same multi-starts drawn from ``rng`` in the same order. The windows share one knot
+    spacing and one robot kind."""
+    from .forces import min_pair_clearance, pair_clearances
+    from .rollout import batch_rollout
+
+    ls = settings.learner
+    robot, h, H = windows[0].robot, windows[0].h, len(windows[0].v_ref)
+    if any(x.h != h or x.robot.kind != robot.kind or len(x.v_ref) != H for x in windows):
+        raise ValueError("a batch of windows must share the knot spacing, the horizon and the robot kind")
+    dtype = w.beta.dtype
+    B = len(windows)
+    sub = max(1, math.ceil(h / settings.sim.tau - 1e-9))
+    owner, q0, p0 = list(range(B)), [x.q_ref[0] for x in windows], [x.p0 for x in windows]
+    for b, x in enumerate(windows):
+        for q, p in multi_starts(x, ls.multi_starts, ls.multi_speed, settings.barrier.dhat, rng):
+            owner.append(b)
+            q0.append(q)
+            p0.append(p)
+    idx = torch.as_tensor(owner)
+    obs, valid = pad_obstacles(windows)
+    obs, valid = obs[owner], valid[owner]
+    radius = np.array([windows[b].robot.radius for b in owner])
+    goal = torch.as_tensor(np.array([windows[b].goal for b in owner]), dtype=dtype)
+    wt = TorchWeights(w.beta[idx], w.lam[idx], w.alpha[idx], w.mu[idx], w.u_f[idx])
+    T = len(owner)
+    Q, P, pairs = batch_rollout(robot, radius, torch.as_tensor(np.array(q0), dtype=dtype),
+                                torch.as_tensor(np.array(p0), dtype=dtype), obs, valid, goal, wt, H, h,
+                                settings.weights.goal_saturation, substeps=sub, margin=ls.pair_margin)
+    m_inv = torch.as_tensor(1.0 / robot.mass, dtype=dtype)
+    q_ref = torch.as_tensor(np.array([x.q_ref[1:] for x in windows]), dtype=dtype).transpose(0, 1)
+    v_ref = torch.as_tensor(np.array([x.v_ref for x in windows]), dtype=dtype).transpose(0, 1)
+    traj = ((Q[1:, :B] - q_ref) ** 2).sum(-1).mean(0)
+    vel = ((P[1:, :B] * m_inv - v_ref) ** 2).sum(-1).mean(0)
+    mu_ref = torch.as_tensor([float(x.eta.get("mu", 0.0)) for x in windows], dtype=dtype)
+    fric = (w.mu - mu_ref) ** 2
+    multi = torch.zeros(B, dtype=dtype)
+    if T > B:
+        ring = robot.kind == "ring"
+        clr = torch.stack([min_pair_clearance(pn, pair_clearances(pn, Qn, ring)[2])[0][B:]
+                           for pn, Qn in zip(pairs, Q)]).amin(0)
+        pen = ipc_barrier(TorchOps(dtype), clr, settings.barrier)
+        own = idx[B:]
+        count = torch.zeros(B, dtype=dtype).index_add(0, own, torch.ones_like(pen))
+        multi = torch.zeros(B, dtype=dtype).index_add(0, own, pen) / count.clamp(min=1.0)
+    return dict(traj=traj, vel=vel, fric=fric, multi=multi)

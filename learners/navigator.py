@@ -8,18 +8,22 @@ Input: the tokens of :func:`ocp_snam.sim.policy.build_tokens`, relative to the r
 mixes the rows, so the obstacle rows are treated as a set: permuting them permutes the per-obstacle outputs and
 leaves the rest unchanged, and padding rows change nothing.
 
-Output heads (softplus, so >= 0, plus the floors of ``settings.learner``; docs/learner.md): ``alpha`` (B, C_max),
-one barrier weight per obstacle row (0 on padding); ``beta``, ``lam``, ``mu`` (B,) from the robot row's encoding;
-``u_f`` (B, 2) N, ``u_max tanh``.
+Output heads (docs/learner.md): ``alpha`` (B, C_max), one barrier weight per obstacle row (0 on padding);
+``beta``, ``lam``, ``mu`` (B,) from the robot row's encoding; ``u_f`` (B, 2) N, ``u_max tanh``. Each weight is
+``w = floor + (w0 - floor) softplus(g) / log 2`` about a prior ``w0`` (the fixed weights ``settings.weights``), so it
+is >= its floor, and the final projections start at zero: an untrained navigator gives exactly the fixed weights
+(``floor + 1e-3`` where a fixed weight lies at or below its floor), and training moves away from them.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import torch
 from torch import nn
 
-from ocp_snam.settings import LearnerSettings
+from ocp_snam.settings import LearnerSettings, WeightSettings
 from ocp_snam.sim.policy import TOKEN_FEATURES
 
 
@@ -39,12 +43,23 @@ def batch_tokens(tokens: list[np.ndarray], clr_cap: float, dtype=torch.float32) 
     return torch.as_tensor(X, dtype=dtype), torch.as_tensor(pad)
 
 
-class Navigator(nn.Module):
-    """g_xi: ``forward(X, pad)`` -> dict of ``alpha`` (B, C_max), ``beta``, ``lam``, ``mu`` (B,), ``u_f`` (B, 2)."""
+PRIOR_KEYS = ("beta", "lam", "alpha", "mu")
+SPAN_MIN = 1e-3          # the least (w0 - floor) of a head: a prior at its floor still gives the head a slope
 
-    def __init__(self, settings: LearnerSettings):
+
+def prior_of(weights: WeightSettings) -> dict[str, float]:
+    """The prior ``w0`` of the heads: the fixed weights ``beta, lam, alpha, mu`` of ``weights``."""
+    return {k: float(getattr(weights, k)) for k in PRIOR_KEYS}
+
+
+class Navigator(nn.Module):
+    """g_xi: ``forward(X, pad)`` -> dict of ``alpha`` (B, C_max), ``beta``, ``lam``, ``mu`` (B,), ``u_f`` (B, 2).
+    ``prior``: the weights an untrained navigator gives (:func:`prior_of`; default the fixed weights)."""
+
+    def __init__(self, settings: LearnerSettings, prior: dict | None = None):
         super().__init__()
         s = self.settings = settings
+        self.prior = dict(prior_of(WeightSettings()) if prior is None else prior)
         width = s.heads * s.head_width
         self.robot_in = nn.Linear(TOKEN_FEATURES, width)
         self.obstacle_in = nn.Linear(TOKEN_FEATURES, width)
@@ -52,28 +67,41 @@ class Navigator(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, s.layers, enable_nested_tensor=False)
         self.alpha_head = nn.Linear(width, 1)
         self.robot_head = nn.Linear(width, 5)       # beta, lam, mu, u_f
+        for head in self.heads():                   # start at the prior
+            nn.init.zeros_(head.weight)
+            nn.init.zeros_(head.bias)
+
+    @property
+    def rest_alpha(self) -> float:
+        """The barrier weight of an obstacle the network does not see (no token row): the untrained value."""
+        floor = self.settings.alpha_floor
+        return floor + max(self.prior["alpha"] - floor, SPAN_MIN)
 
     def heads(self) -> list[nn.Module]:
         """The final projection heads (what test-time adaptation may change)."""
         return [self.alpha_head, self.robot_head]
+
+    def _weight(self, g: torch.Tensor, name: str) -> torch.Tensor:
+        floor = getattr(self.settings, f"{name}_floor")
+        span = max(self.prior[name] - floor, SPAN_MIN)     # a prior at the floor: start just above it
+        return floor + span * nn.functional.softplus(g) / math.log(2.0)
 
     def forward(self, X: torch.Tensor, pad: torch.Tensor) -> dict[str, torch.Tensor]:
         s = self.settings
         # the robot row and the obstacle rows are different kinds of token: separate embeddings
         h = torch.cat([self.robot_in(X[:, :1]), self.obstacle_in(X[:, 1:])], dim=1)
         h = self.encoder(h, src_key_padding_mask=pad)
-        sp = nn.functional.softplus
-        alpha = (sp(self.alpha_head(h[:, 1:]).squeeze(-1)) + s.alpha_floor).masked_fill(pad[:, 1:], 0.0)
+        alpha = self._weight(self.alpha_head(h[:, 1:]).squeeze(-1), "alpha").masked_fill(pad[:, 1:], 0.0)
         g = self.robot_head(h[:, 0])
-        return dict(alpha=alpha, beta=sp(g[:, 0]) + s.beta_floor, lam=sp(g[:, 1]) + s.lam_floor,
-                    mu=sp(g[:, 2]) + s.mu_floor, u_f=s.u_max * torch.tanh(g[:, 3:5]))
+        return dict(alpha=alpha, beta=self._weight(g[:, 0], "beta"), lam=self._weight(g[:, 1], "lam"),
+                    mu=self._weight(g[:, 2], "mu"), u_f=s.u_max * torch.tanh(g[:, 3:5]))
 
 
-def obstacle_alpha(alpha_rows: torch.Tensor, active, n: int, floor: float) -> torch.Tensor:
+def obstacle_alpha(alpha_rows: torch.Tensor, active, n: int, rest: float) -> torch.Tensor:
     """Barrier weights (n,) of all ``n`` known obstacles: ``alpha_rows`` (one per token row, the obstacles
-    ``active``) where the network gives them, ``floor`` for the others (their barrier is 0 at the context's state;
-    the network sees only the active ones)."""
-    alpha = torch.full((n,), floor, dtype=alpha_rows.dtype)
+    ``active``) where the network gives them, ``rest`` (the prior alpha) for the others: their barrier is 0 at
+    the context's state and the network sees only the active ones."""
+    alpha = torch.full((n,), rest, dtype=alpha_rows.dtype)
     if len(active):
         alpha = alpha.index_put((torch.as_tensor(np.asarray(active, int)),), alpha_rows[: len(active)])
     return alpha

@@ -40,7 +40,7 @@ class LearnedPolicy:
         X, pad = batch_tokens([tokens], self.ls.clr_cap)
         with torch.no_grad():
             out = self.net(X, pad)
-        alpha = obstacle_alpha(out["alpha"][0].double(), active, len(obs), self.ls.alpha_floor).numpy()
+        alpha = obstacle_alpha(out["alpha"][0].double(), active, len(obs), self.net.rest_alpha).numpy()
         return Weights(float(out["beta"][0]), float(out["lam"][0]), alpha, float(out["mu"][0]),
                        out["u_f"][0].double().numpy())
 
@@ -55,7 +55,7 @@ def load_navigator(path) -> Navigator:
         state = torch.load(p, weights_only=False, map_location="cpu")
         cfg = state["config"]["learner"]
         ls = LearnerSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
-        net = Navigator(ls)
+        net = Navigator(ls, state["config"]["prior"])
         net.load_state_dict(state["model"])
     except Exception as e:     # a truncated or foreign file: bad input, not a traceback
         raise InputError("--checkpoint", f"{p}: not a navigator checkpoint ({type(e).__name__}: {e})") from None

@@ -84,3 +84,54 @@ def rollout(robot, q0, p0, obs, goal, w: TorchWeights, H: int, tau: float, goal_
         Q.append(q)
         P.append(p)
     return torch.stack(Q), torch.stack(P)
+
+
+def batch_rollout(robot, radius, q0: torch.Tensor, p0: torch.Tensor, obs, valid, goal: torch.Tensor,
+                  w: TorchWeights, H: int, tau: float, goal_saturation: float = math.inf,
+                  scheme: str = "symplectic_euler", substeps: int = 1, margin: float = 0.15):
+    """:func:`rollout` for a batch of ``T`` trajectories with the hand-written batched force
+    (:func:`learners.forces.energy_grad`): starts ``q0, p0`` (T, nq), obstacle rows ``obs`` (T, C, 4) with
+    ``valid`` (T, C), goals (T, 2), rest radii ``radius`` (T,) m (numpy for these three) and weights ``w`` with a
+    leading batch axis (``beta, lam, mu`` (T,), ``alpha`` (T, C), ``u_f`` (T, 2)).
+
+    At every knot the (sample, obstacle) pairs that ``margin`` (m) of sample motion can bring into play are
+    selected afresh, and only they are evaluated until the next knot; a knot whose samples move farther is
+    repeated with a wider margin, so the result is exact (:mod:`learners.forces`). Returns ``Q, P`` (H+1, T, nq)
+    and the pairs selected at each knot's state (H+1 of them: at a knot itself they hold every clearance that
+    can be the least)."""
+    from .forces import energy_grad, sample_motion, select_pairs
+
+    T, nq = q0.shape
+    dtype = q0.dtype
+    rad = torch.as_tensor(np.asarray(radius, float), dtype=dtype)
+    m_inv = torch.as_tensor(1.0 / robot.mass, dtype=dtype)
+    gamma_s = torch.as_tensor(robot.intrinsic_damping[2:], dtype=dtype)
+    port = PortParams(torch.cat([w.mu[:, None].expand(T, 2), gamma_s[None].expand(T, nq - 2)], 1),
+                      torch.cat([w.u_f, torch.zeros(T, nq - 2, dtype=dtype)], 1))
+    step = integrator(scheme)
+    dt = tau / int(substeps)
+    q, p = q0, p0
+    Q, P, used = [q], [p], []
+    for _ in range(int(H)):
+        m = margin
+        start = q.detach()
+        while True:
+            pairs = select_pairs(robot, radius, start.numpy(), obs, valid, m, dtype)
+
+            def grad(qq, pairs=pairs):
+                return energy_grad(robot, rad, qq, pairs, w.beta, w.lam, w.alpha, goal, goal_saturation)
+
+            qq, pp, moved = q, p, 0.0
+            for _ in range(int(substeps)):
+                out = step(qq, pp, grad, m_inv, dt, port)
+                qq, pp = out[0], out[1]
+                moved = max(moved, float(sample_motion(robot, rad, qq.detach(), start).max()))
+            if moved <= m:
+                break
+            m = max(2.0 * m, 1.5 * moved)          # the premise failed: more pairs, the same answer
+        used.append(pairs)
+        q, p = qq, pp
+        Q.append(q)
+        P.append(p)
+    used.append(select_pairs(robot, radius, q.detach().numpy(), obs, valid, margin, dtype))
+    return torch.stack(Q), torch.stack(P), used

@@ -3,7 +3,7 @@
 Adam with gradient clipping, a train/validation split by scene, seeded. Every random draw of step ``n`` (its batch,
 its multi-starts) comes from ``numpy.random.default_rng([seed, n])``, and a checkpoint holds the network, the
 optimiser and the metrics so far, so a run resumed from a checkpoint continues the uninterrupted run's loss curve
-exactly. ``OUT`` holds ``checkpoint.pt`` (written atomically), ``metrics.csv`` (one row per step, validation columns
+exactly. ``OUT`` holds ``checkpoint.pt`` (written atomically; a copy of each in ``snapshots/step_NNNNNN.pt``), ``metrics.csv`` (one row per step, validation columns
 on validation steps), ``curves.png`` and ``config.json``.
 """
 
@@ -23,35 +23,35 @@ from ocp_snam.errors import InputError
 from ocp_snam.io import atomic_path
 
 from .data import read_windows, split_by_scene
-from .loss import TERMS, weighted, window_terms
-from .navigator import Navigator, batch_tokens, obstacle_alpha
+from .loss import TERMS, batch_terms, weighted
+from .navigator import Navigator, batch_tokens, obstacle_alpha, prior_of
 from .rollout import TorchWeights
 
 CHECKPOINT = "checkpoint.pt"
+SNAPSHOTS = "snapshots"       # a copy of every checkpoint, by step
 COLUMNS = ("step", "loss", *TERMS, "grad_norm", "val_loss", *(f"val_{t}" for t in TERMS))
 VAL_SEED = 2**31 - 1          # the validation multi-starts' stream, the same at every validation
 
 
-def policy_weights(out: dict, b: int, win, floor: float) -> TorchWeights:
-    """Window ``b``'s weights from a navigator batch output, in float64 for the rollout (the graph is kept); the
-    window's inactive obstacles get the barrier weight ``floor``."""
-    alpha = obstacle_alpha(out["alpha"][b].double(), win.active, len(win.obstacles), floor)
-    return TorchWeights(out["beta"][b].double(), out["lam"][b].double(), alpha, out["mu"][b].double(),
-                        out["u_f"][b].double())
+def batch_weights(out: dict, windows: list, rest: float, dtype) -> TorchWeights:
+    """The windows' weights from a navigator batch output, in ``dtype`` for the rollout (the graph is kept):
+    ``alpha`` (B, C) over each window's obstacle rows, padded to the batch's largest count with 0; a window's
+    inactive obstacles get the barrier weight ``rest``."""
+    C = max(len(w.obstacles) for w in windows)
+    alpha = torch.stack([torch.nn.functional.pad(obstacle_alpha(out["alpha"][b].to(dtype), w.active,
+                                                                len(w.obstacles), rest), (0, C - len(w.obstacles)))
+                         for b, w in enumerate(windows)])
+    return TorchWeights(out["beta"].to(dtype), out["lam"].to(dtype), alpha, out["mu"].to(dtype),
+                        out["u_f"].to(dtype))
 
 
 def batch_loss(net: Navigator, windows: list, settings, rng: np.random.Generator) -> tuple[torch.Tensor, dict]:
-    """Mean weighted loss of ``windows`` under ``net`` and the mean of each term (floats)."""
+    """Mean weighted loss of ``windows`` under ``net`` and the mean of each term (floats); the rollouts in
+    ``settings.learner.precision``."""
     X, pad = batch_tokens([w.tokens for w in windows], settings.learner.clr_cap)
-    out = net(X, pad)
-    total, sums = 0.0, dict.fromkeys(TERMS, 0.0)
-    for b, win in enumerate(windows):
-        terms = window_terms(policy_weights(out, b, win, settings.learner.alpha_floor), win, settings, rng)
-        total = total + weighted(terms, settings)
-        for k in TERMS:
-            sums[k] += float(terms[k].detach())
-    n = len(windows)
-    return total / n, {k: v / n for k, v in sums.items()}
+    dtype = getattr(torch, settings.learner.precision)
+    terms = batch_terms(batch_weights(net(X, pad), windows, net.rest_alpha, dtype), windows, settings, rng)
+    return weighted(terms, settings).mean(), {k: float(v.detach().mean()) for k, v in terms.items()}
 
 
 def train(refs, out, settings, seed: int = 0, progress: bool = True, stop_after: int | None = None) -> Path:
@@ -62,14 +62,17 @@ def train(refs, out, settings, seed: int = 0, progress: bool = True, stop_after:
 
     ls = settings.learner
     out = Path(out)
-    config = dict(refs=str(Path(refs).resolve()), seed=int(seed), learner=asdict(ls),
+    config = dict(refs=str(Path(refs).resolve()), seed=int(seed), learner=asdict(ls), prior=prior_of(settings.weights),
                   barrier=asdict(settings.barrier), goal_saturation=settings.weights.goal_saturation)
     windows = read_windows(refs, ls.H, settings, ls.stride)
     train_w, val_w = split_by_scene(windows, ls.val_fraction, seed)
+    if len(val_w) > ls.val_max:
+        keep = np.sort(np.random.default_rng([seed, VAL_SEED]).choice(len(val_w), ls.val_max, replace=False))
+        val_w = [val_w[i] for i in keep]
     if not train_w:
         raise InputError("--refs", f"{refs} has no training window of {ls.H} steps")
     torch.manual_seed(seed)
-    net = Navigator(ls)
+    net = Navigator(ls, prior_of(settings.weights))
     opt = torch.optim.Adam(net.parameters(), lr=ls.lr)
     rows: list[dict] = []
     start = 0
@@ -112,6 +115,9 @@ def save(out: Path, net, opt, step: int, rows: list[dict], config: dict) -> None
     buf = io.BytesIO()
     torch.save(dict(model=net.state_dict(), optimizer=opt.state_dict(), step=step, rows=rows, config=config), buf)
     with atomic_path(out / CHECKPOINT) as tmp:
+        tmp.write_bytes(buf.getvalue())
+    (out / SNAPSHOTS).mkdir(exist_ok=True)          # every checkpoint kept: the learning curve evaluates them
+    with atomic_path(out / SNAPSHOTS / f"step_{step:06d}.pt") as tmp:
         tmp.write_bytes(buf.getvalue())
     with atomic_path(out / "metrics.csv") as tmp:
         with open(tmp, "w", newline="") as fh:

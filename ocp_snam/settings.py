@@ -405,13 +405,14 @@ class LearnerSettings:
     heads: int = setting(4, "attention heads of the set encoder", lo=1)
     head_width: int = setting(16, "width per head: the token embedding is heads x this wide", lo=1)
     layers: int = setting(2, "Transformer encoder layers", lo=1)
-    alpha_floor: float = setting(0.1, "the least barrier weight the heads give an obstacle (softplus + this): a "
+    alpha_floor: float = setting(0.1, "the least barrier weight the heads give an obstacle (they start at the fixed "
+                                 "weights and stay above this): a "
                                  "barrier weight that vanishes lets the ring through obstacles (issue 20's probe)",
                                  symbol="alpha_i", lo=0.0)
-    beta_floor: float = setting(0.0, "the least goal weight (softplus + this)", symbol="beta", lo=0.0)
-    lam_floor: float = setting(0.1, "the least shape weight (softplus + this): the adaptation scales lambda "
+    beta_floor: float = setting(0.0, "the least goal weight the heads give", symbol="beta", lo=0.0)
+    lam_floor: float = setting(0.1, "the least shape weight the heads give: the adaptation scales lambda "
                                "relatively", symbol="lambda", lo=0.0)
-    mu_floor: float = setting(0.0, "the least frame damping (softplus + this)", unit="kg/s", symbol="mu", lo=0.0)
+    mu_floor: float = setting(0.0, "the least frame damping the heads give", unit="kg/s", symbol="mu", lo=0.0)
     u_max: float = setting(5.0, "bound of each port force component (u_max tanh)", unit="N", symbol="u_f", lo=0.0)
     clr_cap: float = setting(1.0, "token clearances are capped here (the shape clearance is +inf without "
                              "obstacles)", unit="m", lo=0.0, lo_open=True)
@@ -426,11 +427,18 @@ class LearnerSettings:
                                 "towards them)", symbol="M", lo=0)
     multi_speed: tuple = setting((0.2, 0.6), "speed of a multi-start towards its obstacle, uniform", unit="m/s",
                                  lo=0.0, increasing=True)
+    pair_margin: float = setting(0.15, "sample motion per knot that the training rollout's (sample, obstacle) "
+                                 "pairs allow; a knot that moves farther is repeated with a wider margin (exact "
+                                 "either way)",
+                                 unit="m", lo=0.0, lo_open=True)
+    precision: str = setting("float32", "floating-point type of the training rollouts", choices=("float32", "float64"))
     lr: float = setting(2e-4, "Adam learning rate (paper: 1e-4--3e-4)", symbol="eta", lo=0.0, lo_open=True)
     clip: float = setting(5.0, "gradient clipping norm", lo=0.0, lo_open=True)
     batch: int = setting(16, "windows per gradient step", lo=1)
     steps: int = setting(200, "gradient steps of `train`", lo=1)
     val_fraction: float = setting(0.2, "share of the scenes held out for validation", lo=0.0, hi=1.0, hi_open=True)
+    val_max: int = setting(512, "validation windows at most (a seeded subset of the validation scenes' windows)",
+                           lo=1)
     val_every: int = setting(20, "steps between validation losses (and the last step)", lo=1)
     checkpoint_every: int = setting(20, "steps between checkpoints (and the last step)", lo=1)
 

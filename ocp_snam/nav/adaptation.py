@@ -86,19 +86,24 @@ class AdaptStep:
 class SecantAdapter:
     """State of the online correction: J (3 x (3+k)), P (3 x 2), and the previous y, zeta and u."""
 
-    def __init__(self, s: OnlineSettings, zeta0: np.ndarray):
+    def __init__(self, s: OnlineSettings, zeta0: np.ndarray, fallback: np.ndarray | None = None):
+        """``zeta0`` (3+k,) the first proposal: the relative scale of J and the box. An entry that is 0 (a policy
+        may propose an exact zero) takes its scale from ``fallback`` (the fixed weights; 1 where that is 0 too),
+        and its box is ``[0, zeta_ratio * scale]``."""
         self.s = s
         k = s.k_alpha
         self.sign = sign_pattern(k)
-        self.scale = np.asarray(zeta0, float)        # J is taken per relative change of each parameter
+        zeta0 = np.asarray(zeta0, float)
+        fb = np.ones(len(zeta0)) if fallback is None else np.where(np.asarray(fallback, float) > 0, fallback, 1.0)
+        self.scale = np.where(zeta0 > 0, zeta0, fb)  # J is taken per relative change of each parameter
         self.J = s.J0 * self.sign
         # J stays inside its pattern: J0 <= |J| <= J_max with the physical sign, zero where held at zero
         self._lo = np.where(self.sign > 0, s.J0, np.where(self.sign < 0, -s.J_max, 0.0))
         self._hi = np.where(self.sign < 0, -s.J0, np.where(self.sign > 0, s.J_max, 0.0))
         self.P: np.ndarray | None = None
         self.kappa = np.array([s.kappa_beta, s.kappa_lam] + [s.kappa_alpha] * k + [s.kappa_mu])
-        self.zeta_min = np.asarray(zeta0, float) / s.zeta_ratio
-        self.zeta_max = s.zeta_ratio * np.asarray(zeta0, float)
+        self.zeta_min = zeta0 / s.zeta_ratio
+        self.zeta_max = s.zeta_ratio * self.scale
         self.y_prev: np.ndarray | None = None
         self.u_prev: np.ndarray | None = None
 

@@ -260,8 +260,10 @@ class OnlineNavigator:
         zeta = self._zeta(w, ids)
         if s.adapt:
             if self.adapter is None:
-                z0 = np.concatenate([[prop.beta, prop.lam], np.full(s.k_alpha, self.settings.weights.alpha), [prop.mu]])
-                self.adapter = SecantAdapter(s, z0)
+                ws = self.settings.weights
+                z0 = np.concatenate([[prop.beta, prop.lam], np.full(s.k_alpha, ws.alpha), [prop.mu]])
+                fixed = np.concatenate([[ws.beta, ws.lam], np.full(s.k_alpha, ws.alpha), [ws.mu]])
+                self.adapter = SecantAdapter(s, z0, fixed)
             zeta_prev = None
             if prev is not None:
                 zeta_prev = zeta.copy()   # obstacles sensed since n-1 count as unchanged

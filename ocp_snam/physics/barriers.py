@@ -18,7 +18,10 @@ from functools import lru_cache
 
 import numpy as np
 
+from ocp_snam.physics.xp import NumpyOps
 from ocp_snam.settings import BarrierSettings
+
+_NP = NumpyOps()
 
 
 def knee(bs: BarrierSettings) -> tuple[float, float]:
@@ -63,13 +66,15 @@ def ipc_barrier(xp, d, bs: BarrierSettings):
     return xp.where(d >= bs.dhat, 0.0 * d, xp.where(d >= d_c, inner, tangent))
 
 
-def ipc_barrier_slope(d: np.ndarray, bs: BarrierSettings) -> np.ndarray:
-    """Hand-written derivative of :func:`ipc_barrier` with respect to ``d`` (numpy)."""
+def ipc_barrier_slope(d, bs: BarrierSettings, xp=None):
+    """Hand-written derivative of :func:`ipc_barrier` with respect to ``d``, on backend ``xp`` (default numpy;
+    the torch backend gives the batched training rollout's forces, differentiable in ``d``)."""
+    xp = _NP if xp is None else xp
     d_c, b_c = knee(bs)
-    x = np.clip(d, d_c, bs.dhat)
-    inner = -2.0 * (x - bs.dhat) * np.log(x / bs.dhat) - (x - bs.dhat) ** 2 / x
-    tangent = np.where(b_c - bs.g_max * (d - d_c) < bs.v_penalty, -bs.g_max, 0.0)
-    return np.where(d >= bs.dhat, 0.0, np.where(d >= d_c, inner, tangent))
+    x = xp.clip(d, d_c, bs.dhat)
+    inner = -2.0 * (x - bs.dhat) * xp.log(x / bs.dhat) - (x - bs.dhat) ** 2 / x
+    tangent = xp.where(b_c - bs.g_max * (d - d_c) < bs.v_penalty, -bs.g_max, 0.0)
+    return xp.where(d >= bs.dhat, 0.0 * d, xp.where(d >= d_c, inner, tangent))
 
 
 def ipc_value_slope(d: np.ndarray, bs: BarrierSettings, d_min: float | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -79,7 +79,7 @@ def trained(refs, tmp_path_factory):
     return out
 
 
-def test_the_learned_policy_proposes_the_networks_weights_and_floors_the_inactive_obstacles(trained):
+def test_the_learned_policy_proposes_the_networks_weights_and_the_prior_for_inactive_obstacles(trained):
     from learners.data import start_tokens
     from learners.navigator import batch_tokens
     from learners.policy import load_navigator
@@ -99,7 +99,8 @@ def test_the_learned_policy_proposes_the_networks_weights_and_floors_the_inactiv
         out = load_navigator(trained)(X, pad)
     assert w.beta == pytest.approx(float(out["beta"][0])) and w.mu == pytest.approx(float(out["mu"][0]))
     np.testing.assert_allclose(w.alpha[:2], out["alpha"][0, :2].numpy(), rtol=1e-6)
-    assert w.alpha[2] == s.learner.alpha_floor
+    assert w.alpha[2] == s.weights.alpha == load_navigator(trained).rest_alpha   # unseen: the prior's alpha
+    assert w.alpha[0] != s.weights.alpha                           # and training moved the seen ones
 
 
 def test_navigate_and_evaluate_run_grl_snam_from_a_checkpoint(trained, tmp_path):

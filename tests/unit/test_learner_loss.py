@@ -85,3 +85,38 @@ def test_multi_starts_lie_near_an_obstacle_moving_towards_it_and_the_term_is_the
     t = window_terms(weights(), win, S, np.random.default_rng(5))
     assert np.mean(pens) > 0                                   # the starts come within dhat: the term is not 0
     assert float(t["multi"].detach()) == pytest.approx(np.mean(pens), rel=1e-9)
+
+
+def test_batched_terms_equal_the_per_window_terms_with_their_gradients():
+    """batch_terms (training's path) on three windows of different radii, obstacle counts and references equals
+    window_terms window by window, multi-starts included (the same draws from the same stream), and so do the
+    gradients of the weighted loss with respect to every weight."""
+    from learners.loss import batch_terms, weighted
+
+    wins = []
+    for r, obs in ((0.4, OBS), (0.33, OBS[:1]), (0.45, np.vstack([OBS, [[2.4, 1.6, 0.2, 1.0]]]))):
+        win = surrogate_window(make_robot("ring", r, S))
+        tokens, active = start_tokens(win.robot, win.q_ref[0], win.p0 / win.robot.mass, win.goal, obs, S.barrier.dhat)
+        wins.append(Window(win.q_ref, win.v_ref, win.p0, obs, win.goal, h, win.robot, win.eta, tokens, active, "s", "p"))
+    rng = np.random.default_rng(3)
+    beta, lam, mu = (torch.tensor(rng.uniform(0.5, 3, 3), requires_grad=True) for _ in range(3))
+    alpha = torch.tensor(rng.uniform(0.5, 3, (3, 3)), requires_grad=True)
+    u_f = torch.tensor(rng.normal(size=(3, 2)), requires_grad=True)
+    mask = torch.tensor([[1, 1, 0], [1, 0, 0], [1, 1, 1]], dtype=torch.float64)
+    bt = batch_terms(TorchWeights(beta, lam, alpha * mask, mu, u_f), wins, S, np.random.default_rng(7))
+    weighted(bt, S).sum().backward()
+    one = np.random.default_rng(7)
+    multi = 0.0
+    for b, win in enumerate(wins):
+        n = len(win.obstacles)
+        leaves = [beta.detach()[b].clone().requires_grad_(True), lam.detach()[b].clone().requires_grad_(True),
+                  alpha.detach()[b, :n].clone().requires_grad_(True), mu.detach()[b].clone().requires_grad_(True),
+                  u_f.detach()[b].clone().requires_grad_(True)]
+        wt = window_terms(TorchWeights(*leaves), win, S, one)
+        for k, v in wt.items():
+            assert float(bt[k][b].detach()) == pytest.approx(float(v.detach()), rel=1e-10, abs=1e-13), k
+        multi += float(wt["multi"])
+        weighted(wt, S).backward()
+        for full, leaf in zip((beta.grad[b], lam.grad[b], alpha.grad[b, :n], mu.grad[b], u_f.grad[b]), leaves):
+            np.testing.assert_allclose(full.numpy(), leaf.grad.numpy(), rtol=1e-8, atol=1e-10)
+    assert multi > 0                    # the multi-start term is exercised

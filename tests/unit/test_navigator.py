@@ -25,6 +25,16 @@ def context(rng, c: int) -> np.ndarray:
     return t
 
 
+def generic(seed: int) -> Navigator:
+    """A navigator away from its prior (random heads), as training leaves it."""
+    torch.manual_seed(seed)
+    net = Navigator(S)
+    for head in net.heads():
+        torch.nn.init.normal_(head.weight, std=0.5)
+        torch.nn.init.normal_(head.bias, std=0.5)
+    return net
+
+
 def run(net, tokens):
     X, pad = batch_tokens(tokens, S.clr_cap)
     with torch.no_grad():
@@ -32,8 +42,7 @@ def run(net, tokens):
 
 
 def test_heads_are_nonnegative_with_their_floors_and_padding_gets_no_barrier():
-    torch.manual_seed(0)
-    net = Navigator(S).eval()
+    net = generic(0).eval()
     rng = np.random.default_rng(0)
     out, pad = run(net, [context(rng, 5), context(rng, 2), context(rng, 0)])
     assert out["alpha"].shape == (3, 5) and out["beta"].shape == (3,) and out["u_f"].shape == (3, 2)
@@ -44,8 +53,7 @@ def test_heads_are_nonnegative_with_their_floors_and_padding_gets_no_barrier():
 
 
 def test_permuting_obstacles_permutes_alpha_and_padding_changes_nothing():
-    torch.manual_seed(1)
-    net = Navigator(S).eval()
+    net = generic(1).eval()
     rng = np.random.default_rng(1)
     t = context(rng, 6)
     perm = rng.permutation(6)
@@ -66,8 +74,7 @@ def test_permuting_obstacles_permutes_alpha_and_padding_changes_nothing():
 
 
 def test_non_finite_shape_clearance_is_capped_and_every_parameter_gets_a_gradient():
-    torch.manual_seed(2)
-    net = Navigator(S)
+    net = generic(2)
     rng = np.random.default_rng(2)
     t = context(rng, 3)
     t[0, 5] = np.inf
@@ -79,3 +86,22 @@ def test_non_finite_shape_clearance_is_capped_and_every_parameter_gets_a_gradien
     assert all(p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0
                for p in net.parameters())
     assert {id(p) for h in net.heads() for p in h.parameters()} < {id(p) for p in net.parameters()}
+
+
+def test_an_untrained_navigator_gives_the_fixed_weights_on_any_context():
+    """The heads start at zero, so g_xi starts at its prior: the fixed weights (and u_f = 0), whatever the
+    tokens; a prior at or below a floor gives the floor plus 1e-3."""
+    from learners.navigator import prior_of
+    from ocp_snam.settings import WeightSettings
+
+    rng = np.random.default_rng(4)
+    for prior in (WeightSettings(), WeightSettings(beta=2.5, lam=0.05, alpha=3.0, mu=0.0)):
+        torch.manual_seed(4)
+        net = Navigator(S, prior_of(prior)).eval()
+        out, pad = run(net, [context(rng, 4), context(rng, 1), context(rng, 0)])
+        assert torch.allclose(out["beta"], torch.tensor(prior.beta))
+        for k in ("lam", "mu"):
+            v, floor = getattr(prior, k), getattr(S, f"{k}_floor")
+            assert torch.allclose(out[k], torch.tensor(v if v > floor else floor + 1e-3))
+        assert torch.allclose(out["alpha"][~pad[:, 1:]], torch.tensor(prior.alpha))
+        assert (out["u_f"] == 0).all()

@@ -197,3 +197,35 @@ def test_reaches_the_goal(make):
     assert np.hypot(*(ep.q[-1, :2] - scene.goal)) < SET.sim.eps_goal
     assert ep.clearance.min() > 0.0
     assert len(ep.extras["sensed"]) == len(scene.obstacles)      # every obstacle here lies by the way
+
+
+@pytest.mark.parametrize("zero", ["beta", "lam", "alpha", "mu", "all"])
+@pytest.mark.parametrize("adapt", [True, False], ids=["adapt", "no-adapt"])
+def test_the_loop_accepts_exact_zero_weights(zero, adapt):
+    """A policy may propose an exact zero (Weights allows it): the loop runs to a terminal status without a
+    floating-point warning (the adaptation's relative scale of a zero weight falls back to the fixed weight), every
+    weight stays finite and nonnegative, and without adaptation the zero is used as proposed."""
+    import warnings
+
+    from ocp_snam.settings import replace
+    from ocp_snam.sim.policy import Weights
+
+    w = SET.weights
+    vals = dict(beta=w.beta, lam=w.lam, alpha=w.alpha, mu=w.mu)
+    for k in (vals if zero == "all" else [zero]):
+        vals[k] = 0.0
+
+    def policy(ctx):
+        return Weights(vals["beta"], vals["lam"], np.full(len(ctx.obstacles), vals["alpha"]), vals["mu"], np.zeros(2))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        ep = navigate(squeeze_scene(), policy, replace(SET, {"sim.n_max": 150}), adapt=adapt)
+    assert ep.status in ("goal", "timeout", "stuck", "collision", "out_of_bounds")
+    alpha = np.concatenate(ep.alpha)
+    for h in (ep.beta, ep.lam, ep.mu, alpha, ep.u_f):
+        assert np.isfinite(h).all()
+    assert min(ep.beta.min(), ep.lam.min(), ep.mu.min(), alpha.min()) >= 0
+    if not adapt:
+        for k in ("beta", "lam", "mu"):
+            np.testing.assert_array_equal(getattr(ep, k), vals[k])
