@@ -10,8 +10,8 @@ Checks first (exit 1 with a message before any timing): on a small batch in floa
 loss (rtol 1e-9) and the same gradient of every network parameter (rtol 1e-6 of the largest entry).
 
 Printed: median and quartiles of seconds per step over ``--repeat`` steps of each path, steps per second, and the
-ratio of the medians. The autograd path at the full batch takes seconds per step, so it runs ``--baseline-repeat``
-steps.
+ratio of the medians. The autograd path at the full batch takes minutes per step, so it runs ``--baseline-repeat``
+steps and no warm-up.
 
     python bench/train_step.py [--refs REFS.h5] [--batch 256] [--precision float32] [--repeat 10]
 
@@ -130,7 +130,8 @@ def main() -> int:
         torch.manual_seed(0)
         net = Navigator(settings.learner, prior_of(settings.weights))
         opt = torch.optim.Adam(net.parameters(), lr=settings.learner.lr)
-        step(net, opt, fn, batch, settings, 0)          # warm-up
+        if fn is batch_loss:                            # warm-up (the baseline's steps take minutes: none)
+            step(net, opt, fn, batch, settings, 0)
         t = np.array([step(net, opt, fn, batch, settings, k + 1)[0] for k in range(n)])
         res[name] = float(np.median(t))
         q1, q3 = np.percentile(t, [25, 75])

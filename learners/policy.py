@@ -9,6 +9,7 @@ for every other known obstacle.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -24,25 +25,81 @@ from .train import CHECKPOINT
 
 
 class LearnedPolicy:
-    """g_xi for one robot: ``__call__(Context) -> Weights`` (float32 network, no gradients)."""
+    """g_xi for one robot: ``__call__(Context) -> Weights`` (float32 network, no gradients).
 
-    def __init__(self, net: Navigator, robot, dhat: float):
+    With ``head_adapt`` (``settings.online``), the paper's test-time adaptation: ``observe`` keeps the last
+    ``head_buffer`` (context, committed weights) pairs of the episode, and every ``head_every`` observations one
+    Adam step (``head_lr``) on the output heads only (:meth:`Navigator.heads`) lowers
+
+        mean over the buffer of |log(w_heads + eps) - log(w_committed + eps)|^2  +  head_prox |theta - theta_ckpt|^2
+
+    over ``beta, lam, mu`` and the alphas of the context's active obstacles (eps = 1e-3; logs, since the weights
+    span decades), with ``theta`` the heads' parameters and ``theta_ckpt`` their checkpoint values. The secant
+    adaptation's corrections are thus distilled into the heads for the rest of the episode; the encoder is never
+    changed. Each episode starts from the checkpoint (the policy is built per episode)."""
+
+    def __init__(self, net: Navigator, robot, dhat: float, online=None):
         self.net, self.robot, self.dhat = net.eval(), robot, float(dhat)
         self.ls: LearnerSettings = net.settings
+        self.online = online
+        self.buffer: list[tuple] = []
+        self.seen = 0
+        self.updates = 0
+        if online is not None and online.head_adapt:
+            self.params = [p for h in net.heads() for p in h.parameters()]
+            self.anchor = [p.detach().clone() for p in self.params]
+            self.opt = torch.optim.Adam(self.params, lr=online.head_lr)
 
-    def __call__(self, ctx: Context) -> Weights:
+    def _inputs(self, ctx: Context):
         obs = np.asarray(ctx.obstacles, float).reshape(-1, 4)
         if len(ctx.tokens):
-            tokens, active = ctx.tokens, np.asarray(ctx.active, int)
-        else:
-            tokens, active = start_tokens(self.robot, ctx.q, np.asarray(ctx.p) / self.robot.mass, ctx.goal, obs,
-                                          self.dhat)
+            return ctx.tokens, np.asarray(ctx.active, int), obs
+        tokens, active = start_tokens(self.robot, ctx.q, np.asarray(ctx.p) / self.robot.mass, ctx.goal, obs, self.dhat)
+        return tokens, active, obs
+
+    def __call__(self, ctx: Context) -> Weights:
+        tokens, active, obs = self._inputs(ctx)
         X, pad = batch_tokens([tokens], self.ls.clr_cap)
         with torch.no_grad():
             out = self.net(X, pad)
         alpha = obstacle_alpha(out["alpha"][0].double(), active, len(obs), self.net.rest_alpha).numpy()
         return Weights(float(out["beta"][0]), float(out["lam"][0]), alpha, float(out["mu"][0]),
                        out["u_f"][0].double().numpy())
+
+    def observe(self, ctx: Context, committed: Weights) -> None:
+        """Record the committed weights of ``ctx``; every ``head_every`` calls, one head update (class doc)."""
+        on = self.online
+        if on is None or not on.head_adapt:
+            return
+        tokens, active, _ = self._inputs(ctx)
+        self.buffer = (self.buffer + [(tokens, active, committed)])[-on.head_buffer:]
+        self.seen += 1
+        if self.seen % on.head_every == 0:
+            self.update()
+
+    def update(self) -> float:
+        """One Adam step of the heads on the buffer; returns the loss before the step."""
+        on = self.online
+        X, pad = batch_tokens([t for t, _, _ in self.buffer], self.ls.clr_cap)
+        with torch.enable_grad():
+            out = self.net(X, pad)
+            eps = 1e-3
+
+            def err(pred, target):
+                return (torch.log(pred + eps) - math.log(float(target) + eps)) ** 2
+
+            terms = []
+            for b, (_, active, w) in enumerate(self.buffer):
+                terms += [err(out["beta"][b], w.beta), err(out["lam"][b], w.lam), err(out["mu"][b], w.mu)]
+                terms += [err(out["alpha"][b, r], w.alpha[i]) for r, i in enumerate(active)]
+            fit = torch.stack(terms).mean()
+            prox = sum(((p - a) ** 2).sum() for p, a in zip(self.params, self.anchor))
+            loss = fit + on.head_prox * prox
+            self.opt.zero_grad()
+            loss.backward()
+            self.opt.step()
+        self.updates += 1
+        return float(loss.detach())
 
 
 def load_navigator(path) -> Navigator:
@@ -63,5 +120,6 @@ def load_navigator(path) -> Navigator:
 
 
 def from_checkpoint(path, robot, settings) -> LearnedPolicy:
-    """The entry point: the policy of the checkpoint at ``path`` for ``robot``."""
-    return LearnedPolicy(load_navigator(path), robot, settings.barrier.dhat)
+    """The entry point: the policy of the checkpoint at ``path`` for ``robot``, with the test-time head
+    adaptation of ``settings.online``."""
+    return LearnedPolicy(load_navigator(path), robot, settings.barrier.dhat, settings.online)

@@ -180,6 +180,14 @@ class OnlineSettings:
     adapt: bool = setting(True, "online adaptation; False: the proposal is used as is (--no-adapt)")
     checkpoint: str = setting("", "a trained navigator g_xi (an `ocp-snam train` folder or its checkpoint.pt; "
                               "--checkpoint): it proposes the weights in place of the fixed ones ('': fixed)")
+    head_adapt: bool = setting(False, "test-time adaptation of a trained navigator's output heads: every "
+                               "head_every steps one Adam step pulls the heads' proposals towards the weights the "
+                               "online adaptation committed (docs/learner.md)")
+    head_lr: float = setting(1e-3, "Adam learning rate of the test-time head adaptation", lo=0.0, lo_open=True)
+    head_prox: float = setting(1e-3, "proximal weight towards the checkpoint's heads (tab:hyperparams lambda_prox)",
+                               symbol="lambda_prox", lo=0.0)
+    head_every: int = setting(10, "steps between test-time head updates", unit="steps", lo=1)
+    head_buffer: int = setting(50, "most recent (context, committed weights) pairs a head update fits", lo=1)
     k_alpha: int = setting(2, "nearest active obstacles whose alpha is adapted", lo=0)
     kappa_beta: float = setting(0.25, "adaptation rate of beta (tab:hyperparams kappa_beta)", symbol="kappa_beta",
                                 lo=0.0)

@@ -216,6 +216,7 @@ class OnlineNavigator:
                               query.shape_clr, self.model.scale(q))
         ctx = Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, sensed.active, tokens, self.stage,
                       {"y": sensed.delta, "f": self.frame_v, "o": query.shape_clr})
+        self._ctx = ctx
         prop = self._pad_alpha(self.policy(ctx))
         off = self.offset
         if len(off["alpha"]) < len(self.known):
@@ -283,6 +284,9 @@ class OnlineNavigator:
         else:
             self.committed = w
             rec.update(event=self._is_event(dy_des), residual=dy_des)
+        observe = getattr(self.policy, "observe", None)   # a policy that learns online (test-time adaptation)
+        if observe is not None and s.adapt:
+            observe(self._ctx, self.committed)
         self.prev = Previous(w.beta, w.lam, w.mu, w.alpha.copy(), dist, self.exit.copy())
 
     def _is_event(self, dy_des) -> bool:

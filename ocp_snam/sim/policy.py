@@ -96,7 +96,9 @@ def checkpoint_policy(path: str, robot, settings) -> "WeightPolicy":
 
 
 class WeightPolicy(Protocol):
-    """Anything that maps a :class:`Context` to :class:`Weights`."""
+    """Anything that maps a :class:`Context` to :class:`Weights`. A policy that learns online may also have
+    ``observe(ctx, committed)``: the online loop calls it after each adaptation step with the step's context and
+    the weights the adaptation committed (the trained navigator's test-time head adaptation uses it)."""
 
     def __call__(self, ctx: Context) -> Weights: ...
 

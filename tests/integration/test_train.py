@@ -11,6 +11,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from learners.data import read_windows, split_by_scene  # noqa: E402
+from learners.navigator import batch_tokens  # noqa: E402
 from learners.train import CHECKPOINT, read_metrics, train  # noqa: E402
 from ocp_snam.cli import main  # noqa: E402
 from ocp_snam.settings import build  # noqa: E402
@@ -129,3 +130,49 @@ def test_navigate_and_evaluate_run_grl_snam_from_a_checkpoint(trained, tmp_path)
                  "--out", str(tmp_path / "x")]) == 2
     assert main(["navigate", str(scene_file), "--method", "grl-snam", "--checkpoint", str(tmp_path),
                  "--out", str(tmp_path / "y")]) == 2
+
+
+def test_test_time_adaptation_changes_the_output_heads_only(trained):
+    """online.head_adapt: over an episode the heads move (towards the committed weights, against a proximal pull to
+    the checkpoint), every other parameter of the network stays bit for bit; without it nothing moves. The
+    update's loss is its stated formula (recomputed here), and a huge proximal weight pins the heads."""
+    from learners.policy import from_checkpoint, load_navigator
+    from ocp_snam.nav.online import navigate
+    from ocp_snam.robots import robot_for
+    from tests.problems import squeeze_scene
+
+    scene = squeeze_scene()
+    ck = load_navigator(trained)
+    base = {k: v.clone() for k, v in ck.state_dict().items()}
+    heads = {f"{n}.{k}" for n, m in ck.named_children() if m in ck.heads() for k, _ in m.named_parameters()}
+    assert heads == {"alpha_head.weight", "alpha_head.bias", "robot_head.weight", "robot_head.bias"}
+    runs = {}
+    for adapt_heads, prox in ((False, 1e-3), (True, 1e-3), (True, 1e9)):
+        s = build(overrides={"online.head_adapt": adapt_heads, "online.head_prox": prox, "sim.n_max": 120,
+                             "online.head_every": 10})
+        pol = from_checkpoint(trained, robot_for(scene, s), s)
+        ep = navigate(scene, pol, s)
+        now = pol.net.state_dict()
+        changed = {k for k in base if not torch.equal(base[k], now[k])}
+        runs[adapt_heads, prox] = (pol, ep, changed, now)
+    pol, ep, changed, _ = runs[False, 1e-3]
+    assert changed == set() and pol.updates == 0
+    pol, ep, changed, now = runs[True, 1e-3]
+    assert changed == heads                                   # exactly the heads
+    assert pol.updates == pol.seen // 10 >= (ep.steps - 1) // 10 > 0
+    # the update minimises the stated loss: recompute it at the final buffer and heads
+    X, pad = batch_tokens([t for t, _, _ in pol.buffer], pol.ls.clr_cap)
+    with torch.no_grad():
+        out = pol.net(X, pad)
+    e = lambda a, b: (math.log(float(a) + 1e-3) - math.log(float(b) + 1e-3)) ** 2   # noqa: E731
+    terms = []
+    for b, (_, active, w) in enumerate(pol.buffer):
+        terms += [e(out["beta"][b], w.beta), e(out["lam"][b], w.lam), e(out["mu"][b], w.mu)]
+        terms += [e(out["alpha"][b, r], w.alpha[i]) for r, i in enumerate(active)]
+    prox = sum(float(((now[k] - base[k]) ** 2).sum()) for k in heads)
+    assert pol.update() == pytest.approx(np.mean(terms) + 1e-3 * prox, rel=1e-5)
+    # a huge proximal weight keeps the heads at the checkpoint (Adam's step is bounded by its lr; the pull wins)
+    _, _, changed, pinned = runs[True, 1e9]
+    drift = max(float((pinned[k] - base[k]).abs().max()) for k in heads)
+    free = max(float((now[k] - base[k]).abs().max()) for k in heads)
+    assert changed <= heads and drift < free
