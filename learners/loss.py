@@ -3,7 +3,8 @@
     L = w_traj mean_n |q_n - q_ref,n|^2 + w_vel mean_n |v_n - v_ref,n|^2 + w_fric (mu - mu_ref)^2 + w_multi L_multi
 
 over the window's ``H`` knots (n = 1..H), each reached in substeps no longer than the simulator's ``tau``, with
-``v_n = M^-1 p_n`` and ``mu_ref`` the reference's NNLS damping.
+``v_n = M^-1 p_n`` and ``mu_ref`` the reference's NNLS damping (``learner.mu_ref = "nnls"``) or the nominal frame
+damping ``weights.mu`` (``"nominal"``).
 ``L_multi`` is the mean over ``M`` seeded starts near the window's obstacles, each moving towards its obstacle, of
 ``b(min_n clr(q~_n); dhat)``: the barrier of the least clearance of an H-step rollout under the same weights. The
 paper writes ``b(r_min - clr)``, which is positive for every safe rollout (the argument is negative when the
@@ -56,6 +57,11 @@ def multi_starts(win: Window, n: int, speed: tuple, dhat: float, rng: np.random.
     return out
 
 
+def damping_target(win: Window, settings) -> float:
+    """``mu_ref`` (kg/s) of the damping term: the window's NNLS mu, or the nominal ``weights.mu``."""
+    return float(win.eta.get("mu", 0.0)) if settings.learner.mu_ref == "nnls" else settings.weights.mu
+
+
 def min_clearance(robot, Q: torch.Tensor, obs: np.ndarray) -> torch.Tensor:
     """The least sample-obstacle clearance (m) over the rollout states ``Q`` (T, nq), differentiable (a.e.)."""
     xp = TorchOps(Q.dtype)
@@ -73,7 +79,7 @@ def window_terms(w: TorchWeights, win: Window, settings, rng: np.random.Generato
     m_inv = torch.as_tensor(1.0 / robot.mass, dtype=dtype)
     traj = ((Q[1:] - torch.as_tensor(win.q_ref[1:], dtype=dtype)) ** 2).sum(-1).mean()
     vel = ((P[1:] * m_inv - torch.as_tensor(win.v_ref, dtype=dtype)) ** 2).sum(-1).mean()
-    fric = (w.mu - float(win.eta.get("mu", 0.0))) ** 2
+    fric = (w.mu - damping_target(win, settings)) ** 2
     xp = TorchOps(dtype)
     starts = multi_starts(win, ls.multi_starts, ls.multi_speed, settings.barrier.dhat, rng)
     pen = [ipc_barrier(xp, min_clearance(robot, rollout(robot, q0, p0, win.obstacles, win.goal, w, H, win.h, gs,
@@ -138,7 +144,7 @@ def batch_terms(w: TorchWeights, windows: list[Window], settings, rng: np.random
     v_ref = torch.as_tensor(np.array([x.v_ref for x in windows]), dtype=dtype).transpose(0, 1)
     traj = ((Q[1:, :B] - q_ref) ** 2).sum(-1).mean(0)
     vel = ((P[1:, :B] * m_inv - v_ref) ** 2).sum(-1).mean(0)
-    mu_ref = torch.as_tensor([float(x.eta.get("mu", 0.0)) for x in windows], dtype=dtype)
+    mu_ref = torch.as_tensor([damping_target(x, settings) for x in windows], dtype=dtype)
     fric = (w.mu - mu_ref) ** 2
     multi = torch.zeros(B, dtype=dtype)
     if T > B:

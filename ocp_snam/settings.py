@@ -430,6 +430,8 @@ class LearnerSettings:
     w_vel: float = setting(1.0, "loss weight of the velocity term", symbol="w_vel", lo=0.0)
     w_fric: float = setting(0.1, "loss weight of the damping term (mu against the reference's NNLS mu)",
                             symbol="w_fric", lo=0.0)
+    mu_ref: str = setting("nnls", "the damping term's target: the reference's NNLS mu ('nnls'), or the nominal "
+                          "frame damping weights.mu ('nominal')", choices=("nnls", "nominal"))
     w_multi: float = setting(0.5, "loss weight of the multi-start safety term", symbol="w_multi", lo=0.0)
     multi_starts: int = setting(2, "multi-start rollouts per window (seeded starts near obstacles, momentum "
                                 "towards them)", symbol="M", lo=0)

@@ -51,6 +51,9 @@ def test_trajectory_and_velocity_terms_vanish_at_the_generating_weights_only():
     t = window_terms(weights(), win, S, np.random.default_rng(0))
     assert float(t["traj"].detach()) < 1e-24 and float(t["vel"].detach()) < 1e-24
     assert float(t["fric"].detach()) == pytest.approx((2.5 - 2.0) ** 2, rel=1e-14)
+    nominal = replace(S, {"learner.mu_ref": "nominal"})
+    assert float(window_terms(weights(), win, nominal, np.random.default_rng(0))["fric"].detach()) == pytest.approx(
+        (2.5 - S.weights.mu) ** 2, rel=1e-14)
     off = window_terms(weights(beta=2.2), win, S, np.random.default_rng(0))
     assert float(off["traj"].detach()) > 1e-10 and float(off["vel"].detach()) > 1e-8
 
