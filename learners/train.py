@@ -3,8 +3,8 @@
 Adam with gradient clipping, a train/validation split by scene, seeded. Every random draw of step ``n`` (its batch,
 its multi-starts) comes from ``numpy.random.default_rng([seed, n])``, and a checkpoint holds the network, the
 optimiser and the metrics so far, so a run resumed from a checkpoint continues the uninterrupted run's loss curve
-exactly. ``OUT`` holds ``checkpoint.pt`` (written atomically; a copy of each in ``snapshots/step_NNNNNN.pt``), ``metrics.csv`` (one row per step, validation columns
-on validation steps), ``curves.png`` and ``config.json``.
+exactly. ``OUT`` holds ``checkpoint.pt`` (written atomically; a copy of each in ``snapshots/step_NNNNNN.pt``),
+``metrics.csv`` (one row per step, validation columns on validation steps), ``curves.png`` and ``config.json``.
 """
 
 from __future__ import annotations
