@@ -1,7 +1,7 @@
 """Learning curve of the navigator (issue 20): success and SPL on validation scenes against gradient steps.
 
     python paper/learner_curve.py --run RUN [--n 10] [--pairs 2] [--seed 99] [--every 1] [--workers 1]
-                                  [--out paper/results/learner/curve] [--cache runs/curve]
+                                  [--upto STEP] [--out paper/results/learner/curve] [--cache runs/curve]
 
 Each snapshot ``RUN/snapshots/step_NNNNNN.pt`` (``ocp-snam train`` keeps one per checkpoint) drives ``grl-snam``
 on the same validation scenes: ``--n`` environments x ``--pairs`` pairs of the ``train`` split with ``--seed``,
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import sys
 from pathlib import Path
@@ -49,6 +50,10 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=99)
     ap.add_argument("--every", type=int, default=1, help="every k-th snapshot")
+    ap.add_argument("--upto", type=int, default=None, help="the snapshots up to this step only")
+    ap.add_argument("--from-cache", action="store_true",
+                    help="read the finished episodes under --cache instead of evaluating (e.g. after a settings "
+                         "change that the harness's manifest refuses)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path("paper/results/learner/curve"))
     ap.add_argument("--cache", type=Path, default=Path("runs/curve"))
@@ -57,9 +62,15 @@ def main() -> int:
 
     table = []
     for step, ck in snapshots(args.run, args.every):
+        if args.upto is not None and step > args.upto:
+            break
         s = build(overrides={"evaluation.pairs": args.pairs, "online.checkpoint": str(ck.resolve()) if ck else ""})
-        rows = evaluate("train", args.n, ["grl-snam"], args.cache / f"step_{step:06d}", seed=args.seed,
-                        workers=args.workers, settings=s, progress=False, figures=False)
+        folder = args.cache / f"step_{step:06d}"
+        if args.from_cache:
+            rows = [json.loads(p.read_text()) for p in sorted(folder.glob("episodes/grl-snam/*.json"))]
+        else:
+            rows = evaluate("train", args.n, ["grl-snam"], folder, seed=args.seed, workers=args.workers, settings=s,
+                            progress=False, figures=False)
         table.append(dict(step=step, **point(rows)))
         print(f"step {step:6d}: success {table[-1]['success']:.3f}, SPL {table[-1]['spl']:.3f}", flush=True)
     metrics = read_metrics(args.run / "metrics.csv")

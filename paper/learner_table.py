@@ -30,9 +30,15 @@ TARGET = {"test-id": 0.99, "test-ood": 0.97}
 
 
 def read(path: Path) -> list[dict]:
-    """The rows of an ``episodes.csv``."""
-    with open(path) as fh:
-        return list(csv.DictReader(fh))
+    """The rows of an ``episodes.csv``; for an evaluation stopped before it wrote one, the per-episode JSON rows
+    it had finished (``episodes/METHOD/*.json``, the harness's resume state), as strings like the CSV's."""
+    if path.is_file():
+        with open(path) as fh:
+            return list(csv.DictReader(fh))
+    import json
+
+    rows = [json.loads(p.read_text()) for p in sorted(path.parent.glob("episodes/*/*.json"))]
+    return [{k: str(v) for k, v in r.items()} for r in rows]
 
 
 def value(row: dict, k: str) -> float:

@@ -99,7 +99,7 @@ def main() -> int:
     corr = []
     X, pad = batch_tokens([w.tokens for w in val], ls.clr_cap)
     for spec in args.checkpoint:
-        name, run = spec.split("=", 1)
+        name, run = spec.rsplit("=", 1)
         net = load_navigator(run)
         with torch.no_grad():
             out = net(X, pad)
