@@ -118,7 +118,7 @@ def test_batched_terms_equal_the_per_window_terms_with_their_gradients():
         wt = window_terms(TorchWeights(*leaves), win, S, one)
         for k, v in wt.items():
             assert float(bt[k][b].detach()) == pytest.approx(float(v.detach()), rel=1e-10, abs=1e-13), k
-        multi += float(wt["multi"])
+        multi += float(wt["multi"].detach())
         weighted(wt, S).backward()
         for full, leaf in zip((beta.grad[b], lam.grad[b], alpha.grad[b, :n], mu.grad[b], u_f.grad[b]), leaves):
             np.testing.assert_allclose(full.numpy(), leaf.grad.numpy(), rtol=1e-8, atol=1e-10)
