@@ -58,8 +58,7 @@ def main() -> int:
             q = robot.rest_state((-(0.3 + 0.4 + dd), 0.0))
             p = np.array([speed * robot.mass[0], 0.0, 0.0])
             w = pol(Context(q, p, np.array([3.0, 0.0]), obs))
-            _, g, _ = robot.value_grad(q, obs, 0.0, 0.0, w.alpha, np.zeros(2))
-            e, _, _ = robot.value_grad(q, obs, 0.0, 0.0, w.alpha, np.zeros(2))
+            e, g, _ = robot.value_grad(q, obs, 0.0, 0.0, w.alpha, np.zeros(2))     # the barrier term alone
             E.append(e)
             F.append(-g[0])
             A.append(w.alpha[0])
@@ -133,7 +132,8 @@ def main() -> int:
                                              goal_saturation=s.weights.goal_saturation)[1][:2]))
         fb.append(np.hypot(*robot.value_grad(q, known, 0.0, 0.0, a, ex)[1][:2]))
     fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    for k, v in (("beta", ep.beta), ("lambda", ep.lam), ("mu", ep.mu), ("alpha (nearest known obstacle)", np.asarray(near))):
+    for k, v in (("beta", ep.beta), ("lambda", ep.lam), ("mu", ep.mu),
+                 ("alpha (nearest known obstacle)", np.asarray(near))):
         ax[0].plot(t, v, label=k)
     ax[0].set_yscale("log")
     ax[0].legend(fontsize=7)
