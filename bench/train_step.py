@@ -32,6 +32,7 @@ import torch
 from learners.data import read_windows
 from learners.loss import weighted, window_terms
 from learners.navigator import Navigator, batch_tokens, prior_of
+from learners.rollout import TorchWeights
 from learners.train import batch_loss, batch_weights
 from ocp_snam.settings import Settings, replace
 
@@ -44,8 +45,6 @@ def autograd_loss(net, windows, settings, rng):
     total = 0.0
     for b, win in enumerate(windows):
         n = len(win.obstacles)
-        from learners.rollout import TorchWeights
-
         wb = TorchWeights(w.beta[b], w.lam[b], w.alpha[b, :n], w.mu[b], w.u_f[b])
         total = total + weighted(window_terms(wb, win, settings, rng), settings)
     return total / len(windows)

@@ -9,10 +9,11 @@ reaches the weights through every force, second derivatives included.
 
 **Pairs.** The ring's energy sums over K = 240 boundary samples and every obstacle, but over a short window only
 a few (sample, obstacle) pairs can matter. :func:`select_pairs` keeps, per trajectory, the pairs whose clearance at
-the start is at most ``max(dhat + margin, d_min + 2 margin)``. If no sample moves more than ``margin`` during the
-window, the pairs left out stay beyond ``dhat`` (their barrier and its force are exactly 0) and beyond the minimum
-clearance (so the bulk energy's ``d_min`` is among the pairs kept): the force is exact. The rollout checks the
-premise on every step (:func:`sample_motion`) and reselects with a wider margin where it fails. A batch holds
+a state (the rollout selects afresh at every knot) is at most ``max(dhat + margin, d_min + 2 margin)``. If no
+sample moves more than ``margin`` before the next selection, the pairs left out stay beyond ``dhat`` (their barrier
+and its force are exactly 0) and beyond the minimum clearance (so the bulk energy's ``d_min`` is among the pairs
+kept): the force is exact. The rollout checks the premise on every substep (:func:`sample_motion`) and repeats the
+knot with a wider margin where it fails. A batch holds
 robots of one kind and settings (``robot``, any one of them) with a rest radius per trajectory (the ring's samples
 and arc-length weights scale with it, its rest area with its square).
 """

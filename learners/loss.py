@@ -57,6 +57,11 @@ def multi_starts(win: Window, n: int, speed: tuple, dhat: float, rng: np.random.
     return out
 
 
+def knot_substeps(h: float, tau: float) -> int:
+    """Integrator steps between knots ``h`` (s) apart, each no longer than the simulator's ``tau`` (s)."""
+    return max(1, math.ceil(h / tau - 1e-9))
+
+
 def damping_target(win: Window, settings) -> float:
     """``mu_ref`` (kg/s) of the damping term: the window's NNLS mu, or the nominal ``weights.mu``."""
     return float(win.eta.get("mu", 0.0)) if settings.learner.mu_ref == "nnls" else settings.weights.mu
@@ -74,7 +79,7 @@ def window_terms(w: TorchWeights, win: Window, settings, rng: np.random.Generato
     gs = settings.weights.goal_saturation
     robot, H = win.robot, len(win.v_ref)
     dtype = w.beta.dtype
-    sub = max(1, math.ceil(win.h / settings.sim.tau - 1e-9))      # steps no longer than the simulator's
+    sub = knot_substeps(win.h, settings.sim.tau)
     Q, P = rollout(robot, win.q_ref[0], win.p0, win.obstacles, win.goal, w, H, win.h, gs, substeps=sub)
     m_inv = torch.as_tensor(1.0 / robot.mass, dtype=dtype)
     traj = ((Q[1:] - torch.as_tensor(win.q_ref[1:], dtype=dtype)) ** 2).sum(-1).mean()
@@ -122,7 +127,7 @@ def batch_terms(w: TorchWeights, windows: list[Window], settings, rng: np.random
         raise ValueError("a batch of windows must share the knot spacing, the horizon and the robot kind")
     dtype = w.beta.dtype
     B = len(windows)
-    sub = max(1, math.ceil(h / settings.sim.tau - 1e-9))
+    sub = knot_substeps(h, settings.sim.tau)
     owner, q0, p0 = list(range(B)), [x.q_ref[0] for x in windows], [x.p0 for x in windows]
     for b, x in enumerate(windows):
         for q, p in multi_starts(x, ls.multi_starts, ls.multi_speed, settings.barrier.dhat, rng):

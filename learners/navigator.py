@@ -74,17 +74,18 @@ class Navigator(nn.Module):
     @property
     def rest_alpha(self) -> float:
         """The barrier weight of an obstacle the network does not see (no token row): the untrained value."""
-        floor = self.settings.alpha_floor
-        return floor + max(self.prior["alpha"] - floor, SPAN_MIN)
+        return self.settings.alpha_floor + self._span("alpha")
 
     def heads(self) -> list[nn.Module]:
         """The final projection heads (what test-time adaptation may change)."""
         return [self.alpha_head, self.robot_head]
 
+    def _span(self, name: str) -> float:
+        """``w0 - floor`` of head ``name``, at least SPAN_MIN (a prior at the floor: start just above it)."""
+        return max(self.prior[name] - getattr(self.settings, f"{name}_floor"), SPAN_MIN)
+
     def _weight(self, g: torch.Tensor, name: str) -> torch.Tensor:
-        floor = getattr(self.settings, f"{name}_floor")
-        span = max(self.prior[name] - floor, SPAN_MIN)     # a prior at the floor: start just above it
-        return floor + span * nn.functional.softplus(g) / math.log(2.0)
+        return getattr(self.settings, f"{name}_floor") + self._span(name) * nn.functional.softplus(g) / math.log(2.0)
 
     def forward(self, X: torch.Tensor, pad: torch.Tensor) -> dict[str, torch.Tensor]:
         s = self.settings
