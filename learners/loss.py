@@ -1,6 +1,7 @@
 """The training loss of g_xi on one window (eq. meta_loss, Algorithm alg:meta_training; choices in docs/learner.md).
 
     L = w_traj mean_n |q_n - q_ref,n|^2 + w_vel mean_n |v_n - v_ref,n|^2 + w_fric (mu - mu_ref)^2 + w_multi L_multi
+        + w_prior L_prior
 
 over the window's ``H`` knots (n = 1..H), each reached in substeps no longer than the simulator's ``tau``, with
 ``v_n = M^-1 p_n`` and ``mu_ref`` the reference's NNLS damping (``learner.mu_ref = "nnls"``) or the nominal frame
@@ -11,6 +12,12 @@ paper writes ``b(r_min - clr)``, which is positive for every safe rollout (the a
 clearance exceeds r_min, and the barrier of a negative distance is its largest value); the evident intent is to
 penalise small clearance, which ``b(clr)`` does: 0 beyond dhat, growing as the rollout nears the obstacle, and
 continued linearly into penetration.
+``L_prior`` is the mean of :func:`~learners.navigator.log_gap` between the window's weights (beta, lambda, mu and
+the alphas of its active obstacles) and the fixed weights ``settings.weights`` (the heads' prior), with
+``|u_f / u_sigma|^2`` for the port force (fixed at 0): a Gaussian prior in log space, not in the paper. The
+references pull the barrier and shape weights towards 0 (their NNLS alpha is 0),
+which navigation cannot afford (docs/learner.md); the prior keeps what the references do not identify at the
+fixed weights.
 """
 
 from __future__ import annotations
@@ -24,37 +31,46 @@ from ocp_snam.physics.barriers import ipc_barrier
 from ocp_snam.physics.xp import TorchOps
 
 from .data import Window
+from .navigator import log_gap
 from .rollout import TorchWeights, rollout
 
-TERMS = ("traj", "vel", "fric", "multi")
+TERMS = ("traj", "vel", "fric", "multi", "prior")
+
+
+def start_near(robot, obs: np.ndarray, speed: tuple, dhat: float, rng: np.random.Generator, tries: int = 20,
+               heading: str = "toward") -> tuple | None:
+    """One seeded start ``(q0, p0)`` (nq,) near the obstacles ``obs`` (C, 4): an obstacle drawn uniformly, a
+    direction uniformly, the robot at rest shape with its boundary ``U(0, dhat)`` (m) from that obstacle's surface,
+    moving at ``U(speed)`` (m/s) towards its centre (``heading="toward"``) or in a uniformly drawn direction
+    (``"random"``). A draw that overlaps another obstacle is drawn again (up to ``tries`` times, then None): a
+    start inside an obstacle is not a state the robot can be in, and the explicit step from it diverges."""
+    for _ in range(tries):
+        o = obs[rng.integers(len(obs))]
+        th = rng.uniform(0.0, 2.0 * math.pi)
+        u = np.array([math.cos(th), math.sin(th)])
+        q = robot.rest_state(o[:2])
+        c = o[:2] + u * (o[2] + robot.extent(q) + rng.uniform(0.0, dhat))
+        q = robot.rest_state(c)
+        v = rng.uniform(*speed)
+        if heading == "random":
+            th = rng.uniform(0.0, 2.0 * math.pi)
+            u = -np.array([math.cos(th), math.sin(th)])
+        if robot.obstacle_clearances(q, obs).min() > 0.0:
+            p = np.zeros(robot.nq)
+            p[:2] = -u * v * robot.mass[:2]
+            return q, p
+    return None
 
 
 def multi_starts(win: Window, n: int, speed: tuple, dhat: float, rng: np.random.Generator,
                  tries: int = 20) -> list[tuple]:
-    """``n`` seeded starts ``(q0, p0)`` (nq,) near the window's obstacles: for each, an obstacle drawn uniformly,
-    a direction uniformly, the robot at rest shape with its boundary ``U(0, dhat)`` (m) from that obstacle's
-    surface, moving towards its centre at ``U(speed)`` (m/s). A draw that overlaps another obstacle is drawn
-    again (up to ``tries`` times, then that start is left out): a start inside an obstacle is not a state the
-    robot can be in, and the explicit step from it diverges. An empty list without obstacles."""
-    obs, robot = win.obstacles, win.robot
-    out = []
-    if not len(obs):
-        return out
-    for _ in range(n):
-        for _ in range(tries):
-            o = obs[rng.integers(len(obs))]
-            th = rng.uniform(0.0, 2.0 * math.pi)
-            u = np.array([math.cos(th), math.sin(th)])
-            q = robot.rest_state(o[:2])
-            c = o[:2] + u * (o[2] + robot.extent(q) + rng.uniform(0.0, dhat))
-            q = robot.rest_state(c)
-            v = rng.uniform(*speed)
-            if robot.obstacle_clearances(q, obs).min() > 0.0:
-                p = np.zeros(robot.nq)
-                p[:2] = -u * v * robot.mass[:2]
-                out.append((q, p))
-                break
-    return out
+    """``n`` seeded starts ``(q0, p0)`` (nq,) near the window's obstacles, each moving towards its obstacle
+    (:func:`start_near`; a start that finds no free draw in ``tries`` is left out). An empty list without
+    obstacles."""
+    if not len(win.obstacles):
+        return []
+    starts = (start_near(win.robot, win.obstacles, speed, dhat, rng, tries) for _ in range(n))
+    return [s for s in starts if s is not None]
 
 
 def knot_substeps(h: float, tau: float) -> int:
@@ -67,6 +83,16 @@ def damping_target(win: Window, settings) -> float:
     return float(win.eta.get("mu", 0.0)) if settings.learner.mu_ref == "nnls" else settings.weights.mu
 
 
+def prior_term(beta, lam, mu, alpha_active: torch.Tensor, u_f: torch.Tensor, weights, u_sigma: float
+               ) -> torch.Tensor:
+    """``L_prior`` of one window: the mean over ``beta, lam, mu`` (scalars) and ``alpha_active`` (the active
+    obstacles' barrier weights, (A,)) of :func:`log_gap` to the fixed weights ``weights`` (a WeightSettings), and
+    of ``|u_f / u_sigma|^2`` (``u_f`` (2,) N; the fixed port force is 0), counted as one more entry."""
+    gaps = [log_gap(beta, weights.beta), log_gap(lam, weights.lam), log_gap(mu, weights.mu),
+            ((u_f / u_sigma) ** 2).sum()]
+    return torch.cat([torch.stack(gaps), log_gap(alpha_active, weights.alpha)]).mean()
+
+
 def min_clearance(robot, Q: torch.Tensor, obs: np.ndarray) -> torch.Tensor:
     """The least sample-obstacle clearance (m) over the rollout states ``Q`` (T, nq), differentiable (a.e.)."""
     xp = TorchOps(Q.dtype)
@@ -74,7 +100,8 @@ def min_clearance(robot, Q: torch.Tensor, obs: np.ndarray) -> torch.Tensor:
 
 
 def window_terms(w: TorchWeights, win: Window, settings, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-    """The four loss terms (unweighted) of window ``win`` under weights ``w``; ``rng`` draws the multi-starts."""
+    """The loss terms (unweighted, :data:`TERMS`) of window ``win`` under weights ``w``; ``rng`` draws the
+    multi-starts."""
     ls = settings.learner
     gs = settings.weights.goal_saturation
     robot, H = win.robot, len(win.v_ref)
@@ -91,13 +118,17 @@ def window_terms(w: TorchWeights, win: Window, settings, rng: np.random.Generato
                                                         substeps=sub)[0], win.obstacles), settings.barrier)
            for q0, p0 in starts]
     multi = torch.stack(pen).mean() if pen else torch.zeros((), dtype=dtype)
-    return dict(traj=traj, vel=vel, fric=fric, multi=multi)
+    prior = prior_term(w.beta, w.lam, w.mu, w.alpha[torch.as_tensor(win.active, dtype=torch.long)], w.u_f,
+                       settings.weights, ls.u_sigma)
+    return dict(traj=traj, vel=vel, fric=fric, multi=multi, prior=prior)
 
 
 def weighted(terms: dict[str, torch.Tensor], settings) -> torch.Tensor:
-    """``w_traj traj + w_vel vel + w_fric fric + w_multi multi`` with the weights of ``settings.learner``."""
+    """``w_traj traj + w_vel vel + w_fric fric + w_multi multi + w_prior prior`` with the weights of
+    ``settings.learner``."""
     ls = settings.learner
-    return ls.w_traj * terms["traj"] + ls.w_vel * terms["vel"] + ls.w_fric * terms["fric"] + ls.w_multi * terms["multi"]
+    return (ls.w_traj * terms["traj"] + ls.w_vel * terms["vel"] + ls.w_fric * terms["fric"]
+            + ls.w_multi * terms["multi"] + ls.w_prior * terms["prior"])
 
 
 def pad_obstacles(windows: list[Window]) -> tuple[np.ndarray, np.ndarray]:
@@ -113,8 +144,8 @@ def pad_obstacles(windows: list[Window]) -> tuple[np.ndarray, np.ndarray]:
 
 def batch_terms(w: TorchWeights, windows: list[Window], settings, rng: np.random.Generator
                 ) -> dict[str, torch.Tensor]:
-    """The four loss terms (unweighted, (B,) each) of the windows under batched weights ``w`` (``beta, lam, mu``
-    (B,), ``alpha`` (B, C) over each window's obstacle rows padded as :func:`pad_obstacles`, ``u_f`` (B, 2)):
+    """The loss terms (unweighted, (B,) each, :data:`TERMS`) of the windows under batched weights ``w`` (``beta,
+    lam, mu`` (B,), ``alpha`` (B, C) over each window's obstacle rows padded as :func:`pad_obstacles`, ``u_f`` (B, 2)):
     :func:`window_terms` for a whole batch in one batched rollout (the reference rollouts and every multi-start
     together), with the same multi-starts drawn from ``rng`` in the same order. The windows share one knot
     spacing and one robot kind."""
@@ -160,4 +191,8 @@ def batch_terms(w: TorchWeights, windows: list[Window], settings, rng: np.random
         own = idx[B:]
         count = torch.zeros(B, dtype=dtype).index_add(0, own, torch.ones_like(pen))
         multi = torch.zeros(B, dtype=dtype).index_add(0, own, pen) / count.clamp(min=1.0)
-    return dict(traj=traj, vel=vel, fric=fric, multi=multi)
+    prior = torch.stack([prior_term(w.beta[b], w.lam[b], w.mu[b],
+                                    w.alpha[b, torch.as_tensor(x.active, dtype=torch.long)], w.u_f[b],
+                                    settings.weights, ls.u_sigma)
+                         for b, x in enumerate(windows)])
+    return dict(traj=traj, vel=vel, fric=fric, multi=multi, prior=prior)

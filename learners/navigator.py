@@ -45,6 +45,13 @@ def batch_tokens(tokens: list[np.ndarray], clr_cap: float, dtype=torch.float32) 
 
 PRIOR_KEYS = ("beta", "lam", "alpha", "mu")
 SPAN_MIN = 1e-3          # the least (w0 - floor) of a head: a prior at its floor still gives the head a slope
+LOG_EPS = 1e-3           # the offset of log_gap: a weight of exactly 0 has a finite log
+
+
+def log_gap(w: torch.Tensor, target) -> torch.Tensor:
+    """``(log(w + eps) - log(target + eps))^2`` elementwise, eps = LOG_EPS: how far a weight is from another on a
+    relative scale (the weights span 1e-2 to 1e1, so an absolute gap would be dominated by the largest)."""
+    return (torch.log(w + LOG_EPS) - torch.log(torch.as_tensor(target, dtype=w.dtype) + LOG_EPS)) ** 2
 
 
 def prior_of(weights: WeightSettings) -> dict[str, float]:

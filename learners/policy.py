@@ -9,7 +9,6 @@ for every other known obstacle.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from ocp_snam.settings import LearnerSettings
 from ocp_snam.sim.policy import Context, Weights
 
 from .data import start_tokens
-from .navigator import Navigator, batch_tokens, obstacle_alpha
+from .navigator import Navigator, batch_tokens, log_gap, obstacle_alpha
 from .train import CHECKPOINT
 
 
@@ -83,15 +82,10 @@ class LearnedPolicy:
         X, pad = batch_tokens([t for t, _, _ in self.buffer], self.ls.clr_cap)
         with torch.enable_grad():
             out = self.net(X, pad)
-            eps = 1e-3
-
-            def err(pred, target):
-                return (torch.log(pred + eps) - math.log(float(target) + eps)) ** 2
-
             terms = []
             for b, (_, active, w) in enumerate(self.buffer):
-                terms += [err(out["beta"][b], w.beta), err(out["lam"][b], w.lam), err(out["mu"][b], w.mu)]
-                terms += [err(out["alpha"][b, r], w.alpha[i]) for r, i in enumerate(active)]
+                terms += [log_gap(out[k][b], getattr(w, k)) for k in ("beta", "lam", "mu")]
+                terms += [log_gap(out["alpha"][b, r], w.alpha[i]) for r, i in enumerate(active)]
             fit = torch.stack(terms).mean()
             prox = sum(((p - a) ** 2).sum() for p, a in zip(self.params, self.anchor))
             loss = fit + on.head_prox * prox

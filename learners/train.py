@@ -54,6 +54,21 @@ def batch_loss(net: Navigator, windows: list, settings, rng: np.random.Generator
     return weighted(terms, settings).mean(), {k: float(v.detach().mean()) for k, v in terms.items()}
 
 
+def gradient_step(net: Navigator, opt, windows: list, settings, seed: int, n: int) -> dict:
+    """Step ``n`` of a run: a batch of ``learner.batch`` windows and their multi-starts drawn from
+    ``default_rng([seed, n])``, the loss, its gradient clipped to ``learner.clip``, one ``opt`` step. Returns the
+    metrics row (step, loss, terms, grad_norm)."""
+    ls = settings.learner
+    rng = np.random.default_rng([seed, n])
+    idx = rng.choice(len(windows), size=min(ls.batch, len(windows)), replace=False)
+    loss, terms = batch_loss(net, [windows[i] for i in idx], settings, rng)
+    opt.zero_grad()
+    loss.backward()
+    gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), ls.clip))
+    opt.step()
+    return dict(step=n + 1, loss=float(loss.detach()), **terms, grad_norm=gn)
+
+
 def train(refs, out, settings, seed: int = 0, progress: bool = True, stop_after: int | None = None) -> Path:
     """Train for ``settings.learner.steps`` steps on the reference file ``refs`` into the folder ``out``,
     resuming from ``out/checkpoint.pt`` when it exists (its configuration must match). ``stop_after``: return
@@ -90,14 +105,7 @@ def train(refs, out, settings, seed: int = 0, progress: bool = True, stop_after:
     end = ls.steps if stop_after is None else min(ls.steps, stop_after)
     bar = tqdm(range(start, end), desc="train", unit="step", disable=not progress, initial=start, total=ls.steps)
     for n in bar:
-        rng = np.random.default_rng([seed, n])
-        idx = rng.choice(len(train_w), size=min(ls.batch, len(train_w)), replace=False)
-        loss, terms = batch_loss(net, [train_w[i] for i in idx], settings, rng)
-        opt.zero_grad()
-        loss.backward()
-        gn = float(torch.nn.utils.clip_grad_norm_(net.parameters(), ls.clip))
-        opt.step()
-        row = dict(step=n + 1, loss=float(loss.detach()), **terms, grad_norm=gn)
+        row = gradient_step(net, opt, train_w, settings, seed, n)
         last = n + 1 == ls.steps
         if val_w and ((n + 1) % ls.val_every == 0 or last):
             with torch.no_grad():

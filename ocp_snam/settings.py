@@ -430,9 +430,16 @@ class LearnerSettings:
     w_vel: float = setting(1.0, "loss weight of the velocity term", symbol="w_vel", lo=0.0)
     w_fric: float = setting(0.1, "loss weight of the damping term (mu against the reference's NNLS mu)",
                             symbol="w_fric", lo=0.0)
-    mu_ref: str = setting("nnls", "the damping term's target: the reference's NNLS mu ('nnls'), or the nominal "
-                          "frame damping weights.mu ('nominal')", choices=("nnls", "nominal"))
+    mu_ref: str = setting("nominal", "the damping term's target: the nominal frame damping weights.mu ('nominal'), "
+                          "or the reference's NNLS mu ('nnls', the paper's reading; it drives mu to about 0.2 and "
+                          "navigation fails, docs/learner.md)", choices=("nnls", "nominal"))
     w_multi: float = setting(0.5, "loss weight of the multi-start safety term", symbol="w_multi", lo=0.0)
+    w_prior: float = setting(1.0, "loss weight of the prior term towards the fixed weights (log gaps, and the port "
+                             "force against u_sigma; not in the paper): without it the references pull the barrier, "
+                             "shape and port weights where navigation fails (docs/learner.md)", symbol="w_prior",
+                             lo=0.0)
+    u_sigma: float = setting(0.5, "scale of the prior term's port force: |u_f / u_sigma|^2 enters it beside the "
+                             "weights' log gaps", unit="N", lo=0.0, lo_open=True)
     multi_starts: int = setting(2, "multi-start rollouts per window (seeded starts near obstacles, momentum "
                                 "towards them)", symbol="M", lo=0)
     multi_speed: tuple = setting((0.2, 0.6), "speed of a multi-start towards its obstacle, uniform", unit="m/s",

@@ -50,12 +50,29 @@ def test_trajectory_and_velocity_terms_vanish_at_the_generating_weights_only():
     win = surrogate_window(robot)
     t = window_terms(weights(), win, S, np.random.default_rng(0))
     assert float(t["traj"].detach()) < 1e-24 and float(t["vel"].detach()) < 1e-24
-    assert float(t["fric"].detach()) == pytest.approx((2.5 - 2.0) ** 2, rel=1e-14)
-    nominal = replace(S, {"learner.mu_ref": "nominal"})
-    assert float(window_terms(weights(), win, nominal, np.random.default_rng(0))["fric"].detach()) == pytest.approx(
-        (2.5 - S.weights.mu) ** 2, rel=1e-14)
+    assert float(t["fric"].detach()) == pytest.approx((2.5 - S.weights.mu) ** 2, rel=1e-14)    # nominal: default
+    nnls = replace(S, {"learner.mu_ref": "nnls"})
+    assert float(window_terms(weights(), win, nnls, np.random.default_rng(0))["fric"].detach()) == pytest.approx(
+        (2.5 - 2.0) ** 2, rel=1e-14)
     off = window_terms(weights(beta=2.2), win, S, np.random.default_rng(0))
     assert float(off["traj"].detach()) > 1e-10 and float(off["vel"].detach()) > 1e-8
+
+
+def test_the_prior_term_is_the_mean_log_gap_to_the_fixed_weights_and_the_port_force_against_u_sigma():
+    """L_prior by hand: the squared log gaps (eps 1e-3) of beta, lambda, mu and the active alphas to the fixed
+    weights, and |u_f / u_sigma|^2, averaged over those entries (the inactive obstacle's alpha is not one); 0 at
+    the fixed weights with no port force."""
+    robot = make_robot("ring", 0.4, S)
+    win = surrogate_window(robot)
+    assert list(win.active) == [1]                                 # obstacle 1 within dhat at the start
+    fw, us = S.weights, S.learner.u_sigma
+    gaps = [math.log((1.7 + 1e-3) / (fw.beta + 1e-3)) ** 2, math.log((0.8 + 1e-3) / (fw.lam + 1e-3)) ** 2,
+            math.log((2.5 + 1e-3) / (fw.mu + 1e-3)) ** 2, (0.3 ** 2 + 0.2 ** 2) / us ** 2]
+    gaps += [math.log((TRUE["alpha"][1] + 1e-3) / (fw.alpha + 1e-3)) ** 2]
+    t = window_terms(weights(), win, S, np.random.default_rng(0))
+    assert float(t["prior"].detach()) == pytest.approx(np.mean(gaps), rel=1e-12)
+    at_prior = weights(beta=fw.beta, lam=fw.lam, mu=fw.mu, alpha=[fw.alpha, fw.alpha], u_f=[0.0, 0.0])
+    assert float(window_terms(at_prior, win, S, np.random.default_rng(0))["prior"].detach()) == 0.0
 
 
 def test_multi_starts_lie_near_an_obstacle_moving_towards_it_and_the_term_is_the_barrier_of_their_clearance():
