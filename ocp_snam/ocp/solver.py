@@ -261,12 +261,17 @@ class OCPSolver:
                      wall_s=wall, mu=mu)
         return OCPSolution(X, U, lam_dyn, nu, C, float(r["f"]), stats, wv, lam_g, np.asarray(r["lam_x"]).ravel())
 
-    def kkt_residual(self, sol: OCPSolution, p, mu: float = 0.0, alpha=None, dhat: float = DHAT) -> float:
-        """``|grad f + J_g^T lam_g + lam_x|_inf`` at ``sol``: stationarity of the NLP Lagrangian."""
+    def lagrangian_gradient(self, sol: OCPSolution, p, mu: float = 0.0, alpha=None, dhat: float = DHAT
+                            ) -> np.ndarray:
+        """``grad f + J_g^T lam_g + lam_x`` (n_w,) at ``sol``: the gradient of the NLP Lagrangian in the decision
+        vector (states first, (N+1) x nx), with the relaxation's barrier at ``mu`` (0: the cost without it)."""
         _, par = self._par(p, mu, alpha, dhat)
         gf, Jg = self._grad(sol.w, par)
-        r = np.asarray(gf).ravel() + np.asarray(Jg.T @ sol.lam_g).ravel() + sol.lam_x
-        return float(np.abs(r).max())
+        return np.asarray(gf).ravel() + np.asarray(Jg.T @ sol.lam_g).ravel() + sol.lam_x
+
+    def kkt_residual(self, sol: OCPSolution, p, mu: float = 0.0, alpha=None, dhat: float = DHAT) -> float:
+        """``|grad f + J_g^T lam_g + lam_x|_inf`` at ``sol``: stationarity of the NLP Lagrangian."""
+        return float(np.abs(self.lagrangian_gradient(sol, p, mu, alpha, dhat)).max())
 
 
 @dataclass
