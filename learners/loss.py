@@ -73,6 +73,27 @@ def multi_starts(win: Window, n: int, speed: tuple, dhat: float, rng: np.random.
     return [s for s in starts if s is not None]
 
 
+def heading_change(win: Window) -> float:
+    """The range (rad) of the frame velocity's heading over the window: the start velocity ``M^-1 p0`` and the H
+    reference velocities, where faster than 1 mm/s (unwrapped, so a turn past pi is not folded back)."""
+    v = np.r_[[win.p0[:2] / win.robot.mass[:2]], win.v_ref[:, :2]]
+    v = v[np.linalg.norm(v, axis=1) > 1e-3]
+    return float(np.ptp(np.unwrap(np.arctan2(v[:, 1], v[:, 0])))) if len(v) > 1 else 0.0
+
+
+def is_event(win: Window, ls) -> bool:
+    """A bending or squeeze window: its heading changes by more than ``ls.bend_angle`` (rad), or its reference
+    scale drops below ``ls.squeeze_s`` (the ring's squeezes; a point agent's scale is 1)."""
+    return heading_change(win) > ls.bend_angle or float(np.min([win.robot.scale(q) for q in win.q_ref])) < ls.squeeze_s
+
+
+def window_weights(windows: list[Window], ls) -> np.ndarray:
+    """Each window's weight (B,) in the batch mean: ``1 + w_event`` for a bending or squeeze window
+    (:func:`is_event`), 1 otherwise. Few windows bend or squeeze (17% and 1.6% of the references'), and they are
+    where the weights matter."""
+    return np.array([1.0 + ls.w_event * is_event(w, ls) for w in windows])
+
+
 def knot_substeps(h: float, tau: float) -> int:
     """Integrator steps between knots ``h`` (s) apart, each no longer than the simulator's ``tau`` (s)."""
     return max(1, math.ceil(h / tau - 1e-9))

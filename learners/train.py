@@ -23,7 +23,7 @@ from ocp_snam.errors import InputError
 from ocp_snam.io import atomic_path
 
 from .data import read_windows, split_by_scene
-from .loss import TERMS, batch_terms, weighted
+from .loss import TERMS, batch_terms, weighted, window_weights
 from .navigator import Navigator, batch_tokens, obstacle_alpha, prior_of
 from .rollout import TorchWeights
 
@@ -46,12 +46,15 @@ def batch_weights(out: dict, windows: list, rest: float, dtype) -> TorchWeights:
 
 
 def batch_loss(net: Navigator, windows: list, settings, rng: np.random.Generator) -> tuple[torch.Tensor, dict]:
-    """Mean weighted loss of ``windows`` under ``net`` and the mean of each term (floats); the rollouts in
-    ``settings.learner.precision``."""
+    """The loss of ``windows`` under ``net``: the weighted terms' mean over the windows, each window counted with
+    :func:`~learners.loss.window_weights` (bending and squeeze windows ``1 + w_event``); and the plain mean of each
+    term (floats). The rollouts in ``settings.learner.precision``."""
     X, pad = batch_tokens([w.tokens for w in windows], settings.learner.clr_cap)
     dtype = getattr(torch, settings.learner.precision)
     terms = batch_terms(batch_weights(net(X, pad), windows, net.rest_alpha, dtype), windows, settings, rng)
-    return weighted(terms, settings).mean(), {k: float(v.detach().mean()) for k, v in terms.items()}
+    wts = torch.as_tensor(window_weights(windows, settings.learner), dtype=dtype)
+    loss = (wts * weighted(terms, settings)).sum() / wts.sum()
+    return loss, {k: float(v.detach().mean()) for k, v in terms.items()}
 
 
 def gradient_step(net: Navigator, opt, windows: list, settings, seed: int, n: int) -> dict:

@@ -440,6 +440,11 @@ class LearnerSettings:
                              lo=0.0)
     u_sigma: float = setting(0.5, "scale of the prior term's port force: |u_f / u_sigma|^2 enters it beside the "
                              "weights' log gaps", unit="N", lo=0.0, lo_open=True)
+    w_event: float = setting(0.0, "extra weight of a bending or squeeze window in the batch mean (it counts 1 + "
+                             "w_event)", symbol="w_event", lo=0.0)
+    bend_angle: float = setting(0.2, "a window bends when its frame velocity's heading changes by more than this",
+                                unit="rad", lo=0.0)
+    squeeze_s: float = setting(0.8, "a window squeezes when its reference scale drops below this", lo=0.0)
     multi_starts: int = setting(2, "multi-start rollouts per window (seeded starts near obstacles, momentum "
                                 "towards them)", symbol="M", lo=0)
     multi_speed: tuple = setting((0.2, 0.6), "speed of a multi-start towards its obstacle, uniform", unit="m/s",

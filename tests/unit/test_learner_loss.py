@@ -140,3 +140,37 @@ def test_batched_terms_equal_the_per_window_terms_with_their_gradients():
         for full, leaf in zip((beta.grad[b], lam.grad[b], alpha.grad[b, :n], mu.grad[b], u_f.grad[b]), leaves):
             np.testing.assert_allclose(full.numpy(), leaf.grad.numpy(), rtol=1e-8, atol=1e-10)
     assert multi > 0                    # the multi-start term is exercised
+
+
+def test_bending_and_squeeze_windows_count_one_plus_w_event_in_the_batch_mean():
+    """is_event: a heading change above bend_angle or a reference scale below squeeze_s; batch_loss is the mean of
+    the weighted terms with those windows counted 1 + w_event times (checked against batch_terms by hand)."""
+    from dataclasses import replace as dc_replace
+
+    from learners.loss import batch_terms, heading_change, is_event, weighted, window_weights
+    from learners.navigator import Navigator, batch_tokens, prior_of
+    from learners.train import batch_loss, batch_weights
+
+    robot = make_robot("ring", 0.4, S)
+    base = surrogate_window(robot)
+    v = np.tile([0.4, 0.0, 0.0], (H, 1))
+    straight = dc_replace(base, v_ref=v, p0=robot.mass * v[0])
+    th = np.linspace(0.0, 0.3, H)
+    turning = dc_replace(straight, v_ref=np.c_[0.4 * np.cos(th), 0.4 * np.sin(th), np.zeros(H)])
+    q = straight.q_ref.copy()
+    q[3, 2] = 0.7
+    squeezing = dc_replace(straight, q_ref=q)
+    ls = S.learner
+    assert heading_change(straight) == pytest.approx(0.0, abs=1e-12)
+    assert heading_change(turning) == pytest.approx(0.3, rel=1e-12)
+    assert [is_event(w, ls) for w in (straight, turning, squeezing)] == [False, True, True]
+    S2 = replace(S, {"learner.w_event": 2.0})
+    wins = [straight, turning, squeezing]
+    assert list(window_weights(wins, S2.learner)) == [1.0, 3.0, 3.0]
+    torch.manual_seed(0)
+    net = Navigator(S2.learner, prior_of(S2.weights))
+    loss, _ = batch_loss(net, wins, S2, np.random.default_rng(4))
+    X, pad = batch_tokens([w.tokens for w in wins], ls.clr_cap)
+    t = batch_terms(batch_weights(net(X, pad), wins, net.rest_alpha, torch.float32), wins, S2, np.random.default_rng(4))
+    per = weighted(t, S2).detach().numpy()
+    assert float(loss.detach()) == pytest.approx((per[0] + 3 * per[1] + 3 * per[2]) / 7, rel=1e-6)
