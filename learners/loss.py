@@ -38,14 +38,15 @@ TERMS = ("traj", "vel", "fric", "multi", "prior")
 
 
 def start_near(robot, obs: np.ndarray, speed: tuple, dhat: float, rng: np.random.Generator, tries: int = 20,
-               heading: str = "toward") -> tuple | None:
-    """One seeded start ``(q0, p0)`` (nq,) near the obstacles ``obs`` (C, 4): an obstacle drawn uniformly, a
-    direction uniformly, the robot at rest shape with its boundary ``U(0, dhat)`` (m) from that obstacle's surface,
-    moving at ``U(speed)`` (m/s) towards its centre (``heading="toward"``) or in a uniformly drawn direction
-    (``"random"``). A draw that overlaps another obstacle is drawn again (up to ``tries`` times, then None): a
-    start inside an obstacle is not a state the robot can be in, and the explicit step from it diverges."""
+               heading: str = "toward", pick: int | None = None) -> tuple | None:
+    """One seeded start ``(q0, p0)`` (nq,) near the obstacles ``obs`` (C, 4): an obstacle drawn uniformly (among the
+    first ``pick``, default all; the overlap check is against all of them), a direction uniformly, the robot at rest
+    shape with its boundary ``U(0, dhat)`` (m) from that obstacle's surface, moving at ``U(speed)`` (m/s) towards its
+    centre (``heading="toward"``) or in a uniformly drawn direction (``"random"``). A draw that overlaps another
+    obstacle is drawn again (up to ``tries`` times, then None): a start inside an obstacle is not a state the robot can
+    be in, and the explicit step from it diverges."""
     for _ in range(tries):
-        o = obs[rng.integers(len(obs))]
+        o = obs[rng.integers(len(obs) if pick is None else pick)]
         th = rng.uniform(0.0, 2.0 * math.pi)
         u = np.array([math.cos(th), math.sin(th)])
         q = robot.rest_state(o[:2])

@@ -60,7 +60,7 @@ def surrogate_windows(robot, scenes: list[tuple[np.ndarray, np.ndarray]], truth:
         eta = dict(beta=float(w.beta), lam=float(w.lam), mu=float(w.mu),
                    **{f"alpha_{i}": float(a) for i, a in enumerate(w.alpha)})
         for j in range(n):
-            start = start_near(robot, obs[:near], speed, settings.barrier.dhat, rng, heading="random")
+            start = start_near(robot, obs, speed, settings.barrier.dhat, rng, heading="random", pick=near)
             if start is None:
                 continue
             q0, p0 = start
@@ -74,11 +74,14 @@ def surrogate_windows(robot, scenes: list[tuple[np.ndarray, np.ndarray]], truth:
 
 
 def gram_matrix(windows: list[Window], settings) -> tuple[np.ndarray, list[str]]:
-    """The Gram matrix ``G = sum_t A_t^T A_t`` (m, m) of the regression columns (eq. regression_target) at every
-    window's knots ``q_ref[:-1]``, and the column names: the goal, the shape (ring only), one barrier per obstacle
-    row of the first window (all windows must share the obstacles), and the frame damping ``M^-1 p`` (at the
-    reference velocities). A column that is 0 at every visited state (an obstacle never within ``dhat``) makes
-    ``G`` singular: that weight is not identified by these states (Assumption PE fails)."""
+    """The Gram matrix ``G = sum_t A_t^T A_t`` (m, m) of the regression columns
+    (:func:`references.identify.regression_columns`, eq. regression_target) at every window's knots and momenta,
+    and the column names: the goal, the shape (ring only), one barrier per obstacle row of the first window (all
+    windows must share the obstacles), and the frame damping ``M^-1 p``. A column that is 0 at every visited
+    state (an obstacle never within ``dhat``) makes ``G`` singular: that weight is not identified by these states
+    (Assumption PE fails)."""
+    from references.identify import regression_columns
+
     robot, obs = windows[0].robot, windows[0].obstacles
     gs = settings.weights.goal_saturation
     C = len(obs)
@@ -89,13 +92,10 @@ def gram_matrix(windows: list[Window], settings) -> tuple[np.ndarray, list[str]]
     for w in windows:
         if len(w.obstacles) != C or not np.array_equal(w.obstacles, obs):
             raise ValueError("gram_matrix: the windows must share one obstacle set")
-        v0 = np.r_[[w.p0 / robot.mass], w.v_ref[:-1]]
-        for q, v in zip(w.q_ref[:-1], v0):
-            cols = [robot.value_grad(q, obs, b, lam, a, w.goal, goal_saturation=gs)[1] for b, lam, a in units]
-            damp = np.zeros(robot.nq)
-            damp[:2] = v[:2]
-            A = np.stack(cols + [damp], axis=1)
-            G += A.T @ A
+        feats = [lambda q, u=u, g=w.goal: robot.value_grad(q, obs, *u, g, goal_saturation=gs)[1] for u in units]
+        P = np.r_[[w.p0], w.v_ref * robot.mass]
+        A = regression_columns(w.q_ref, P, feats, 1.0 / robot.mass)
+        G += np.einsum("tia,tib->ab", A, A)
     return G, names
 
 
