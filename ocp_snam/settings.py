@@ -428,7 +428,7 @@ class LearnerSettings:
     stride: int = setting(3, "knots between the starts of consecutive windows of a reference", lo=1)
     w_traj: float = setting(1.0, "loss weight of the trajectory term", symbol="w_traj", lo=0.0)
     w_vel: float = setting(1.0, "loss weight of the velocity term", symbol="w_vel", lo=0.0)
-    w_fric: float = setting(0.1, "loss weight of the damping term (mu against the reference's NNLS mu)",
+    w_fric: float = setting(0.1, "loss weight of the damping term (mu against mu_ref)",
                             symbol="w_fric", lo=0.0)
     mu_ref: str = setting("nominal", "the damping term's target: the nominal frame damping weights.mu ('nominal'), "
                           "or the reference's NNLS mu ('nnls', the paper's reading; it drives mu to about 0.2 and "

@@ -14,9 +14,10 @@ compared with the hard NLP's multipliers through the test functions of prop:barr
 
 * ``barrier_convergence.png``: top, the weak-* error |int g d(nu - nu_hard)| (max over constraints) against mu
   for each test function g, learned (lines) and the solver's own barrier multipliers (crosses), with the stage's
-  learned error under noisy targets (relative RMS 1e-3, median of 8 draws; dashed) and Bryson-Denham's hard grid
-  solution against its closed form (dotted: the grid's own error, which the hard reference carries); bottom, the
-  learned measure over time at three levels beside the hard atoms (stems), for the active constraint.
+  error under noisy targets refitted by the closed form (relative RMS 1e-3, median of 8 draws; dashed) and
+  Bryson-Denham's hard grid solution against its closed form (dotted: the grid's own error, which the hard
+  reference carries); bottom, the learned measure over time at three levels beside the hard atoms (stems), for
+  the active constraint.
 * ``barrier_convergence.md``: the measured table (per level: the weak-* errors, learned minus own, the
   identification errors |w / mu - alpha| on the active and the inactive constraints, the live columns, the
   normalised Gram matrix's smallest eigenvalue, the noisy-target error) and the log-log rates.
@@ -127,7 +128,8 @@ def _figure(cases: dict, bd_grid_err: float, path: Path) -> None:
         mx = le.max(axis=1)
         ax.loglog(mus, mx, "-", c="k", lw=2.4, alpha=0.35, label=f"max over g (rate {loglog_slope(mus, mx):.2f})")
         if key[0] == "stage":
-            ax.loglog(mus, c["noisy"], "--", c="k", lw=1.2, label=f"learned, noisy targets ({NOISE:g}), max over g")
+            ax.loglog(mus, c["noisy"], "--", c="k", lw=1.2,
+                      label=f"closed-form fit, noisy targets ({NOISE:g}), max over g")
         else:
             ax.axhline(bd_grid_err, ls=":", c="k", lw=1.2, label="hard grid solution vs closed form")
         ax.plot([], [], "x", c="0.3", label="solver's own multipliers")
@@ -174,8 +176,8 @@ def _table(cases: dict, bd_grid_err: float, path: Path, seed: int) -> None:
              "multipliers; `|learned-own|`: weak-* distance between the two; `id active` / `id inactive`: "
              "max |w/mu - alpha| / alpha over the constraints the hard path touches / over the other live ones; "
              "`live`: columns not identically zero; `gram min`: smallest eigenvalue of the normalised Gram matrix "
-             "(live columns); `noisy`: learned error with targets carrying relative noise %g (median of %d draws; "
-             "stage only); `GD steps`: of the whole batch." % (NOISE, N_DRAWS), "",
+             "(live columns); `noisy`: error of the closed-form (NNLS) fit to targets carrying relative noise %g "
+             "(median of %d draws; stage only); `GD steps`: of the whole batch." % (NOISE, N_DRAWS), "",
              "Reading. The references are noiseless (IPOPT's stationarity residual), so least squares on the "
              "relaxation's own barrier gradients returns w = mu alpha and the learned measure is the solver's own to "
              "that residual: by construction. The learned measure therefore inherits the relaxation's weak-* rates "

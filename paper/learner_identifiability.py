@@ -48,7 +48,9 @@ def main(argv=None) -> None:
                 h["alpha"].append(float(np.median(L["alpha"][:, 2])))
 
         net, rows = fit(train, S, args.steps, seed, callback=probe)
+        last = [i for i, n in enumerate(hist[seed]["step"]) if n >= 2 * args.steps // 3]
         finals[seed] = {k: hist[seed][k][-1] for k in keys}
+        finals[seed].update({f"{k}_avg": float(np.mean([hist[seed][k][i] for i in last])) for k in keys})
         print(seed, finals[seed], flush=True)
     G, names = gram_matrix([w for w in train if w.scene == "0"], S)
     far = names.index("alpha_5")
@@ -64,13 +66,14 @@ def main(argv=None) -> None:
         if target is not None:
             ax.axhline(target, color="k", ls="--", lw=1, label="truth")
         ax.axhline(getattr(S.weights, k), color="grey", ls=":", lw=1, label="prior (fixed weights)")
-        ax.set_title(f"{k} (median, held-out windows)" if k != "lam" else "lambda (no column: not identified)")
+        ax.set_title(k if k != "lam" else "lambda (no column)", fontsize=9)
         ax.set_xlabel("gradient step")
     axes[0].legend(fontsize=7)
+    axes[0].set_ylabel("median over the held-out windows")
     ax = axes[4]
     ax.semilogy(np.maximum(ev_all, 1e-16), "o", label="all columns")
     ax.semilogy(np.maximum(ev_keep, 1e-16), "x", label="without the far disc")
-    ax.set_title("Gram eigenvalues (scene 0; 0 shown at 1e-16)")
+    ax.set_title("Gram eigenvalues, scene 0 (0 at 1e-16)", fontsize=9)
     ax.legend(fontsize=7)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -79,11 +82,15 @@ def main(argv=None) -> None:
              "Setup: learners.surrogate.identifiability_setup (as tests/integration/test_learner_identifiability.py); "
              f"{len(train)} training windows (9 scenes), "
              f"{len(held)} held-out (3 scenes); {args.steps} steps. Median over the held-out windows.", "",
+             f"At the last step, and (in brackets) averaged over the probes from step {2 * args.steps // 3} on: "
+             "Adam at a constant lr leaves the weights jittering about their limit.", "",
              "| seed | beta (truth 2) | mu (truth 1.5) | active alpha (truth 6) | lambda (prior 10, no column) | "
              "max rel. error |", "|---|---|---|---|---|---|"]
     for seed, f in finals.items():
         rel = max(abs(f[k] / TRUTH[k] - 1) for k in TRUTH)
-        lines.append(f"| {seed} | {f['beta']:.3f} | {f['mu']:.3f} | {f['alpha']:.3f} | {f['lam']:.3f} | {rel:.3f} |")
+        rel_avg = max(abs(f[k + "_avg"] / TRUTH[k] - 1) for k in TRUTH)
+        lines.append(f"| {seed} | " + " | ".join(f"{f[k]:.3f} ({f[k + '_avg']:.3f})" for k in keys[:3])
+                     + f" | {f['lam']:.3f} | {rel:.3f} ({rel_avg:.3f}) |")
     lines += ["", f"Gram matrix of scene 0's visited states ({', '.join(names)}): smallest eigenvalue "
               f"{ev_all[0]:.3g} with the far disc's column (exactly 0: singular), {ev_keep[0]:.3g} without it "
               f"(largest {ev_keep[-1]:.3g})."]
