@@ -30,7 +30,10 @@ for r in w1_free_port w0.1_free_port w1_no_port; do
   .venv/bin/ocp-snam evaluate --split train --n 10 --pairs 2 --seed 99 --methods grl-snam \
       --checkpoint "$R/prior/$r" --workers 2 --out "$R/val/prior_$r"
 done
-# bending and squeeze windows counted 3 times; the default with test-time head adaptation
+# bending and squeeze windows counted 3 times; the default for 1200 steps; the default with test-time head adaptation
+.venv/bin/ocp-snam train --refs "$R/refs.h5" --out "$R/prior/w1_1200" --steps 1200 --seed 0 $O
+.venv/bin/ocp-snam evaluate --split train --n 10 --pairs 2 --seed 99 --methods grl-snam \
+    --checkpoint "$R/prior/w1_1200" --workers 2 --out "$R/val/prior_w1_1200"
 .venv/bin/ocp-snam train --refs "$R/refs.h5" --out "$R/prior/w1_event2" --steps 400 --seed 0 $O --set learner.w_event=2
 .venv/bin/ocp-snam evaluate --split train --n 10 --pairs 2 --seed 99 --methods grl-snam \
     --checkpoint "$R/prior/w1_event2" --workers 2 --out "$R/val/prior_w1_event2"
