@@ -46,6 +46,18 @@ for sp in test-id test-ood; do
 done
 .venv/bin/python paper/learner_table.py --learned "$R/eval/prior/test-id" "$R/eval/prior/test-ood" \
     --out paper/results/learner/heldout.md
+# training seeds 1 and 2 of the default, every one reported (no selection among them)
+for sd in 1 2; do
+  .venv/bin/ocp-snam train --refs "$R/refs.h5" --out "$R/prior/w1_seed$sd" --steps 400 --seed $sd $O
+  .venv/bin/ocp-snam evaluate --split train --n 10 --pairs 2 --seed 99 --methods grl-snam \
+      --checkpoint "$R/prior/w1_seed$sd" --workers 2 --out "$R/val/prior_w1_seed$sd"
+  for sp in test-id test-ood; do
+    .venv/bin/ocp-snam evaluate --split $sp --n 20 --pairs 5 --methods grl-snam --checkpoint "$R/prior/w1_seed$sd" \
+        --workers 2 --out "$R/eval/prior_seed$sd/$sp"
+  done
+  .venv/bin/python paper/learner_table.py --learned "$R/eval/prior_seed$sd/test-id" "$R/eval/prior_seed$sd/test-ood" \
+      --out paper/results/learner/heldout_seed$sd.md
+done
 # the ablation under the default loss; the cell (0.1, 0.5) is prior/w1
 for cell in "0 0" "0 0.5" "0.1 0"; do
   set -- $cell
