@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from learners.data import read_windows
-from learners.loss import weighted, window_terms
+from learners.loss import weighted, window_terms, window_weights
 from learners.navigator import Navigator, batch_tokens, prior_of
 from learners.rollout import TorchWeights
 from learners.train import batch_loss, batch_weights
@@ -38,16 +38,18 @@ from ocp_snam.settings import Settings, replace
 
 
 def autograd_loss(net, windows, settings, rng):
-    """The same loss as :func:`learners.train.batch_loss`, one window at a time with autograd forces."""
+    """The same loss as :func:`learners.train.batch_loss` (window weights included), one window at a time with
+    autograd forces."""
     X, pad = batch_tokens([w.tokens for w in windows], settings.learner.clr_cap)
     dtype = getattr(torch, settings.learner.precision)
     w = batch_weights(net(X, pad), windows, net.rest_alpha, dtype)
+    wts = window_weights(windows, settings.learner)
     total = 0.0
     for b, win in enumerate(windows):
         n = len(win.obstacles)
         wb = TorchWeights(w.beta[b], w.lam[b], w.alpha[b, :n], w.mu[b], w.u_f[b])
-        total = total + weighted(window_terms(wb, win, settings, rng), settings)
-    return total / len(windows)
+        total = total + float(wts[b]) * weighted(window_terms(wb, win, settings, rng), settings)
+    return total / float(wts.sum())
 
 
 def step(net, opt, loss_fn, windows, settings, seed):
