@@ -15,9 +15,8 @@ continued linearly into penetration.
 ``L_prior`` is the mean of :func:`~learners.navigator.log_gap` between the window's weights (beta, lambda, mu and
 the alphas of its active obstacles) and the fixed weights ``settings.weights`` (the heads' prior), with
 ``|u_f / u_sigma|^2`` for the port force (fixed at 0): a Gaussian prior in log space, not in the paper. The
-references pull the barrier and shape weights towards 0 (their NNLS alpha is 0),
-which navigation cannot afford (docs/learner.md); the prior keeps what the references do not identify at the
-fixed weights.
+references pull the barrier and shape weights towards 0 (their NNLS alpha is 0), which navigation cannot afford
+(docs/learner.md); the prior keeps what the references do not identify at the fixed weights.
 """
 
 from __future__ import annotations
@@ -92,6 +91,8 @@ def window_weights(windows: list[Window], ls) -> np.ndarray:
     """Each window's weight (B,) in the batch mean: ``1 + w_event`` for a bending or squeeze window
     (:func:`is_event`), 1 otherwise. Few windows bend or squeeze (17% and 1.6% of the references'), and they are
     where the weights matter."""
+    if ls.w_event == 0.0:          # the default: no window is told apart, so none needs classifying
+        return np.ones(len(windows))
     return np.array([1.0 + ls.w_event * is_event(w, ls) for w in windows])
 
 

@@ -17,11 +17,16 @@ from typing import Callable
 import numpy as np
 import torch
 
+from ocp_snam.robots import make_robot
+from ocp_snam.settings import Settings, replace
 from ocp_snam.sim.policy import Weights
+from references.identify import regression_columns
 
 from .data import Window, start_tokens
 from .loss import knot_substeps, start_near
+from .navigator import Navigator, batch_tokens, prior_of
 from .rollout import TorchWeights, rollout
+from .train import gradient_step
 
 
 def disc_scenes(rng: np.random.Generator, n: int, discs: int = 5, size: float = 6.0) -> list[tuple]:
@@ -80,8 +85,6 @@ def gram_matrix(windows: list[Window], settings) -> tuple[np.ndarray, list[str]]
     windows must share the obstacles), and the frame damping ``M^-1 p``. A column that is 0 at every visited
     state (an obstacle never within ``dhat``) makes ``G`` singular: that weight is not identified by these states
     (Assumption PE fails)."""
-    from references.identify import regression_columns
-
     robot, obs = windows[0].robot, windows[0].obstacles
     gs = settings.weights.goal_saturation
     C = len(obs)
@@ -104,9 +107,6 @@ def fit(windows: list[Window], settings, steps: int, seed: int, prior: dict | No
     """g_xi trained on ``windows`` for ``steps`` steps of :func:`learners.train.gradient_step` (Adam at
     ``learner.lr``), from ``torch.manual_seed(seed)`` and the heads' ``prior`` (default the fixed weights);
     ``callback(n, net)`` after step n (n = 0 before the first). Returns the navigator and the metrics rows."""
-    from .navigator import Navigator, prior_of
-    from .train import gradient_step
-
     torch.manual_seed(seed)
     net = Navigator(settings.learner, prior_of(settings.weights) if prior is None else prior)
     opt = torch.optim.Adam(net.parameters(), lr=settings.learner.lr)
@@ -123,8 +123,6 @@ def learned_weights(net, windows: list[Window], settings) -> dict[str, np.ndarra
     """The navigator's weights on ``windows`` (at their start tokens): ``beta, lam, mu`` (B,), ``u_f`` (B, 2) and
     ``alpha`` as rows ``(window, obstacle, learned, true)`` over the active obstacles (A, 4); the truth is each
     window's ``eta``."""
-    from .navigator import batch_tokens
-
     X, pad = batch_tokens([w.tokens for w in windows], settings.learner.clr_cap)
     with torch.no_grad():
         out = {k: v.double().numpy() for k, v in net(X, pad).items()}
@@ -145,9 +143,6 @@ def identifiability_setup(settings=None):
     m/s, starts near the 5 near discs only), under the constant truth :data:`IDENT_TRUTH` (no port force:
     ``learner.u_max = 0``, since a free u_f spans the saturated goal force's column), with the loss's rollout
     terms only (:data:`IDENT_SETTINGS`). Returns ``(settings, robot, train (scenes 0-8), held (scenes 9-11))``."""
-    from ocp_snam.robots import make_robot
-    from ocp_snam.settings import Settings, replace
-
     S = replace(settings or Settings(), IDENT_SETTINGS)
     robot = make_robot("point", 0.2, S)
 
