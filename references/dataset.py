@@ -115,11 +115,58 @@ def diagnostics_table(rows: list[tuple[str, dict]]) -> np.ndarray:
     return out
 
 
+class _Tree:
+    """An in-memory copy of a group that :class:`DatasetWriter` writes, holding each attribute and dataset as h5py
+    reads it back (``attrs``, iteration over child names, ``tree[name]``, ``name``): the hashes of a new file are
+    computed from it instead of from reading the file again, which took 5 s for 400 problems, longer than writing
+    them. :func:`content_hash` and :func:`problem_hash` walk both the same way."""
+
+    def __init__(self, name: str):
+        self.name, self.attrs, self.children = name, {}, {}
+
+    def __iter__(self):
+        return iter(self.children)
+
+    def __getitem__(self, name: str):
+        return self.children[name]
+
+    def group(self, path: str) -> "_Tree":
+        """The subgroup at the relative ``path`` (``a/b``), created with its parents as h5py creates them."""
+        node = self
+        for part in path.split("/"):
+            if part not in node.children:
+                node.children[part] = _Tree(f"{node.name.rstrip('/')}/{part}")
+            node = node.children[part]
+        return node
+
+
+class _Array:
+    """A dataset of a :class:`_Tree`: its value as h5py reads it back (``array[()]``), no attributes."""
+
+    def __init__(self, value):
+        self.value, self.attrs = np.asarray(value), {}
+
+    def __getitem__(self, key):
+        return self.value[key]
+
+
+def _is_dataset(obj) -> bool:
+    import h5py
+
+    return isinstance(obj, (h5py.Dataset, _Array))
+
+
+def _is_group(obj) -> bool:
+    import h5py
+
+    return isinstance(obj, (h5py.Group, _Tree))
+
+
 class DatasetWriter:
     """Writes records into a temporary HDF5 file beside ``out`` as they arrive (overlapping the solves);
-    :meth:`commit` stores the content hashes (:func:`store_hashes`), renames the file onto ``out`` and removes the
-    shards. The shards stay the record of progress: a killed run loses only the temporary file, and a resumed one
-    writes the old shards' records first."""
+    :meth:`commit` stores the content hashes (:func:`store_hashes`, computed from an in-memory copy of what was
+    written), renames the file onto ``out`` and removes the shards. The shards stay the record of progress: a
+    killed run loses only the temporary file, and a resumed one writes the old shards' records first."""
 
     def __init__(self, out, root_attrs: dict):
         import tempfile
@@ -132,25 +179,37 @@ class DatasetWriter:
         os.close(fd)
         self.tmp = Path(tmp)
         self.f = h5py.File(self.tmp, "w")
+        self.tree = _Tree("/")           # what the hashes cover: /timing is left out
         for k, v in root_attrs.items():
-            self.f.attrs[k] = v
+            self._attr(self.f, self.tree, k, v)
         for grp in ("problems", "failed", "timing"):
             self.f.create_group(grp)
+        for grp in ("problems", "failed"):
+            self.tree.group(grp)
         self.n_ok = self.n_failed = 0
         self.rows: list[tuple[str, dict]] = []
 
+    def _attr(self, g, node: _Tree, k: str, v) -> None:
+        g.attrs[k] = v
+        node.attrs[k] = g.attrs[k] if not isinstance(v, str) else v   # a number as h5py stores it
+
     def add(self, records: list[dict]) -> None:
         for r in records:
-            g = self.f["problems" if r["ok"] else "failed"].create_group(r["id"])
+            part = "problems" if r["ok"] else "failed"
+            g = self.f[part].create_group(r["id"])
+            node = self.tree[part].group(r["id"])
             for k, v in r["attrs"].items():
                 if r["ok"] and isinstance(v, (int, float, np.number)) and not isinstance(v, bool):
                     continue                 # numbers go to the /diagnostics table (one write, not dozens)
-                g.attrs[k] = v
+                self._attr(g, node, k, v)
             if r["ok"]:
                 self.rows.append((r["id"], {k: v for k, v in r["attrs"].items()
                                             if isinstance(v, (int, float, np.number)) and not isinstance(v, bool)}))
             for k, v in r["arrays"].items():
-                g.create_dataset(k, data=v)
+                d = g.create_dataset(k, data=v)
+                head, _, name = k.rpartition("/")
+                (node.group(head) if head else node).children[name] = _Array(v if d.dtype == np.asarray(v).dtype
+                                                                            else d[()])
             t = self.f["timing"].create_group(r["id"])
             for k, v in r["timing"].items():
                 t.attrs[k] = v
@@ -158,10 +217,12 @@ class DatasetWriter:
             self.n_failed += not r["ok"]
 
     def commit(self) -> dict:
-        self.f.create_dataset("diagnostics", data=diagnostics_table(self.rows))
-        self.f.attrs["n_problems"] = self.n_ok
-        self.f.attrs["n_failed"] = self.n_failed
-        digest = store_hashes(self.f)
+        table = diagnostics_table(self.rows)
+        self.f.create_dataset("diagnostics", data=table)
+        self.tree.children["diagnostics"] = _Array(table)
+        self._attr(self.f, self.tree, "n_problems", self.n_ok)
+        self._attr(self.f, self.tree, "n_failed", self.n_failed)
+        digest = store_hashes(self.f, self.tree)
         self.f.close()
         os.replace(self.tmp, self.out)
         shutil.rmtree(parts_dir(self.out), ignore_errors=True)
@@ -214,16 +275,16 @@ def content_hash(source) -> str:
                 continue
             obj = g[name]
             h.update(f"{prefix}/{name}".encode())
-            if isinstance(obj, h5py.Dataset):
+            if _is_dataset(obj):
                 a = np.asarray(obj[()])
                 h.update(str(a.dtype).encode() + str(a.shape).encode() + _array_bytes(a))
                 attrs(obj)
-            elif isinstance(obj, h5py.Group):
+            elif _is_group(obj):
                 visit(obj, f"{prefix}/{name}")
             else:
                 h.update(type(obj).__name__.encode())
 
-    if isinstance(source, h5py.Group):
+    if _is_group(source):
         visit(source)
     else:
         with h5py.File(source, "r") as f:
@@ -253,14 +314,14 @@ def _feed_tree(h, obj, path: str) -> None:
     for k in sorted(obj.attrs):
         if k not in DERIVED_ATTRS:
             _feed(h, b"attr", f"{path}@{k}".encode(), _typed(obj.attrs[k]))
-    if not isinstance(obj, h5py.Group):
+    if not _is_group(obj):
         return
     for name in sorted(obj):
         child, sub = obj[name], f"{path}/{name}"
-        if isinstance(child, h5py.Dataset):
+        if _is_dataset(child):
             _feed(h, b"dataset", sub.encode(), _typed(child[()]))
             _feed_tree(h, child, sub)
-        elif isinstance(child, h5py.Group):
+        elif _is_group(child):
             _feed(h, b"group", sub.encode())
             _feed_tree(h, child, sub)
         else:
@@ -295,17 +356,20 @@ def _rows_by_id(tab: np.ndarray) -> dict[str, list]:
     return rows
 
 
-def store_hashes(f) -> str:
+def store_hashes(f, tree=None) -> str:
     """Store the content hashes in the open file ``f`` (after /diagnostics and the counts are written): each
     problem's and each failure's (:func:`problem_hash`), each root attribute's (:data:`ATTR_HASHES`) and the
-    file's (:func:`content_hash`, which none of them changes); returns the file's."""
-    rows = _rows_by_id(f["diagnostics"][()])
+    file's (:func:`content_hash`, which none of them changes); returns the file's. ``tree``: an in-memory copy of
+    ``f``'s content (:class:`_Tree`) to compute them from, instead of reading ``f``."""
+    src = f if tree is None else tree
+    rows = _rows_by_id(src["diagnostics"][()])
     for part in ("problems", "failed"):
-        for pid, g in f[part].items():
-            g.attrs[HASH_ATTR] = problem_hash(g, rows.get(pid, [None])[0] if part == "problems" else None)
-    f.attrs[ATTR_HASHES] = json.dumps({k: attr_hash(k, f.attrs[k]) for k in sorted(f.attrs)
+        for pid in src[part]:
+            f[part][pid].attrs[HASH_ATTR] = problem_hash(src[part][pid], rows.get(pid, [None])[0]
+                                                         if part == "problems" else None)
+    f.attrs[ATTR_HASHES] = json.dumps({k: attr_hash(k, src.attrs[k]) for k in sorted(src.attrs)
                                        if k not in DERIVED_ATTRS}, sort_keys=True)
-    digest = content_hash(f)
+    digest = content_hash(src)
     f.attrs[HASH_ATTR] = digest
     return digest
 
