@@ -62,7 +62,7 @@ def summarize(root: dict, ok: list[dict], bad: list[dict], failures: dict | None
     configuration. ``failures`` (``{id or "file": [what is wrong]}``, references.dataset.Verification) gets the
     configuration's findings (it does not rebuild, or ``config_hash`` is not its hash) and each problem's failed
     certificates; the summary holds it."""
-    from .dataset import FILE
+    from .dataset import FILE, schema_version
 
     failures = {} if failures is None else failures
 
@@ -76,7 +76,7 @@ def summarize(root: dict, ok: list[dict], bad: list[dict], failures: dict | None
         cfg = ReferenceConfig.from_dict(json.loads(root["config"]))
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         fail(FILE, f"config does not give a configuration ({type(e).__name__}: {e}); certificates not re-checked")
-    if cfg is not None and root.get("config_hash") != cfg.hash():
+    if cfg is not None and root.get("config_hash") != cfg.hash(schema_version(root)):
         fail(FILE, "config_hash is not the hash of config")
     recheck = {}
     for r in ok if cfg is not None else []:
@@ -139,6 +139,24 @@ def check_command(args) -> int:
     return 1 if summary["failures"] else 0
 
 
+def show_command(args) -> int:
+    """``references show``: print the card and one problem (references.show); exit 2 for a file that cannot be
+    read or an unknown id."""
+    from pathlib import Path
+
+    from .show import show
+
+    if not Path(args.path).is_file():
+        return _error(f"path: {args.path} is not a file")
+    try:
+        print(show(args.path, args.id))
+    except KeyError as e:
+        return _error(f"id: {e.args[0]}")
+    except OSError as e:
+        return _error(f"path: {args.path} is not a reference dataset ({e})")
+    return 0
+
+
 def _table(rows: list[dict]) -> str:
     def cell(r, key, fmt):
         v = r.get(key)
@@ -156,7 +174,8 @@ def _table(rows: list[dict]) -> str:
 
 
 def register(sub) -> None:
-    """Add ``references generate`` and ``references check`` to the ``ocp-snam`` parser's ``sub``."""
+    """Add ``references generate``, ``references check`` and ``references show`` to the ``ocp-snam`` parser's
+    ``sub``."""
     from ocp_snam.cli import add_parallel_args, add_settings_args
 
     p = sub.add_parser("references", help="PMP-consistent reference data sets")
@@ -179,3 +198,7 @@ def register(sub) -> None:
     r.add_argument("path", help="reference HDF5 file")
     r.add_argument("--json", action="store_true", help="print the report as JSON")
     r.set_defaults(func=check_command)      # the file's own configuration is re-checked: no settings to give
+    r = rsub.add_parser("show", help="print a reference file's problem card and one problem's diagnostics")
+    r.add_argument("path", help="reference HDF5 file")
+    r.add_argument("id", nargs="?", default=None, help="problem id (default: the first certified problem)")
+    r.set_defaults(func=show_command)

@@ -1,10 +1,11 @@
 """The reference dataset's storage: per-scene shards while generating, one HDF5 file at the end.
 
-HDF5 schema (``SCHEMA_VERSION`` 1; h5py):
+HDF5 schema (``SCHEMA_VERSION`` 2; h5py):
 
 * ``/`` attributes: ``schema_version``, ``config_hash`` (sha256 of the ReferenceConfig), ``config`` (JSON),
   ``versions`` (JSON: ocp_snam, casadi, numpy, scipy, h5py, python), ``scenes`` (JSON list of
-  ``[file name, sha256 of its bytes]`` in scene-index order), ``n_problems``, ``n_failed``; and the stored
+  ``[file name, sha256 of its bytes]`` in scene-index order), ``n_problems``, ``n_failed``, ``problem_card``
+  (JSON, references.card: the exact problem every record solves, to rebuild it from the file alone); and the stored
   hashes: ``content_hash`` (the file's, :func:`content_hash`) and ``attr_hashes`` (JSON ``{name: sha256}`` of
   every other root attribute, :func:`attr_hash`).
 * ``/diagnostics``: a table (structured array), one row per certified problem sorted by ``id``: r_robot,
@@ -16,8 +17,9 @@ HDF5 schema (``SCHEMA_VERSION`` 1; h5py):
   its stored ``content_hash`` (:func:`problem_hash`: the group and its /diagnostics row) and datasets
 
   - ``p`` the OCP's data vector (ocp_snam.ocp.stage_ocp.stage_params), ``guess/x`` the initial guess (N+1, nx);
-  - ``hard/{x, u, lam_dyn, nu, c}`` and ``relax/{x, u, lam_dyn, nu, c}``: the two OCPSolutions (signs in
-    docs/ocp.md: ``nu >= 0``, momentum ``p = lam_dyn = M u``, PMP costate ``-lam_dyn``);
+  - ``hard/{x, u, lam_dyn, nu, c, nu_x0, nu_xf}`` and ``relax/{...}``: the two OCPSolutions (signs in the card
+    and docs/ocp.md: ``nu >= 0``, momentum ``p = lam_dyn = M u``, PMP costate ``-lam_dyn``) and the boundary
+    multipliers of ``x_0 = q_start`` and ``c(x_N) = c_target``;
   - ``identify/{eta, residual, u_f}``: surrogate weights (names in the ``identify_names`` attribute), the
     regression residual (N-1, nx) and the port reference (N-1, 2), at the knots 1..N-1;
   - ``pmp/{eta, eta_true}``: the PMP certificate's recovered and true weights.
@@ -27,8 +29,8 @@ HDF5 schema (``SCHEMA_VERSION`` 1; h5py):
   runs of the same configuration.
 
 The stored hashes are derived from the content, so no hash covers them: a file of the format before they were
-stored has the same :func:`content_hash`, and ``SCHEMA_VERSION`` stays 1 (readers of version 1 ignore the new
-attributes; the version is part of the config hash, which a bump would change for every dataset).
+stored has the same :func:`content_hash`. Version 2 added the problem card and the boundary multipliers;
+:func:`verify` reads version 1 files too (without requiring them).
 :func:`verify` checks them, the counts and the one-to-one agreement of groups and rows (``references check``).
 
 Shards (``<out>.parts/scene_<index>.pkl``) hold one scene's records, each written to a temporary name and
@@ -48,7 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: the schema versions :func:`verify` reads: 1 has no problem card and no boundary multipliers
+READABLE_VERSIONS = (1, 2)
 
 
 def versions() -> dict:
@@ -380,10 +384,14 @@ def store_hashes(f, tree=None) -> str:
 FILE = "file"
 #: the root attributes every dataset has
 ROOT_ATTRS = ("schema_version", "config_hash", "config", "versions", "scenes", "n_problems", "n_failed")
+#: the root attributes added in schema version 2: the problem card (references.card)
+ROOT_ATTRS_V2 = ("problem_card",)
 #: the datasets of a ``/problems/<id>`` group
 ARRAYS = ("p", "guess/x", "hard/x", "hard/u", "hard/lam_dyn", "hard/nu", "hard/c", "relax/x", "relax/u",
           "relax/lam_dyn", "relax/nu", "relax/c", "identify/eta", "identify/residual", "identify/u_f", "pmp/eta",
           "pmp/eta_true")
+#: the datasets added in schema version 2: the boundary multipliers (references.card: ``nu_x0``, ``nu_xf``)
+ARRAYS_V2 = ("hard/nu_x0", "hard/nu_xf", "relax/nu_x0", "relax/nu_xf")
 #: the string attributes of a ``/problems/<id>`` group (its numbers are its /diagnostics row)
 STRING_ATTRS = ("scene", "kind", "status_hard", "status_relax", "tunnelling", "identify_names")
 
@@ -510,7 +518,8 @@ def _verify(f, v: Verification) -> None:
 
     for pid in pids:
         try:
-            _problem(problems[pid], pid, rows.get(pid, [None])[0], cols, cfg, scenes, legacy, v)
+            _problem(problems[pid], pid, rows.get(pid, [None])[0], cols, cfg, scenes, legacy, v,
+                     schema_version(f.attrs))
         except READ_ERRORS as e:
             v.fail(pid, f"cannot be read ({type(e).__name__}: {e})")
     for pid in fids:
@@ -542,14 +551,26 @@ def _root_hashes(f, v: Verification) -> None:
             v.fail(FILE, f"attribute {k} was added (no stored hash)")
 
 
+def schema_version(attrs) -> int:
+    """The schema version a file's root attributes state (the current one when absent or unreadable: the
+    finding is :func:`_root_attrs`'s)."""
+    sv = attrs.get("schema_version")
+    return int(sv) if _is_int(sv) and int(sv) in READABLE_VERSIONS else SCHEMA_VERSION
+
+
 def _root_attrs(f, v: Verification) -> None:
     a = f.attrs
-    for k in ROOT_ATTRS:
+    version = schema_version(a)
+    for k in ROOT_ATTRS + (ROOT_ATTRS_V2 if version >= 2 else ()):
         if k not in a:
             v.fail(FILE, f"attribute {k} is missing")
     sv = a.get("schema_version")
-    if sv is not None and not (_is_int(sv) and int(sv) == SCHEMA_VERSION):
-        v.fail(FILE, f"attribute schema_version is {_plain(sv)!r}, this program reads {SCHEMA_VERSION}")
+    if sv is not None and not (_is_int(sv) and int(sv) in READABLE_VERSIONS):
+        v.fail(FILE, f"attribute schema_version is {_plain(sv)!r}, this program reads "
+                     f"{', '.join(map(str, READABLE_VERSIONS))}")
+    card = _json(a.get("problem_card"), dict) if "problem_card" in a else {}
+    if card is None or (card and not _is_int(card.get("card_version"))):
+        v.fail(FILE, "attribute problem_card is not a JSON problem card")
     for k in ("n_problems", "n_failed"):
         if k in a and not (_is_int(a[k]) and int(a[k]) >= 0):
             v.fail(FILE, f"attribute {k} is {_plain(a[k])!r}, not a count")
@@ -575,7 +596,7 @@ def _stored_hash(g, row, label: str, legacy: bool, v: Verification) -> None:
         v.fail(label, "content hash differs from the stored one")
 
 
-def _problem(g, pid: str, row, cols, cfg: dict, scenes, legacy: bool, v: Verification) -> None:
+def _problem(g, pid: str, row, cols, cfg: dict, scenes, legacy: bool, v: Verification, version: int) -> None:
     import h5py
 
     def fail(msg: str) -> None:
@@ -605,7 +626,7 @@ def _problem(g, pid: str, row, cols, cfg: dict, scenes, legacy: bool, v: Verific
 
     # datasets: present, floating point, the shapes of the stored N and C
     shape = {}
-    for k in ARRAYS:
+    for k in ARRAYS + (ARRAYS_V2 if version >= 2 else ()):
         d = g.get(k)
         if d is None:
             fail(f"{k} is missing")
@@ -623,6 +644,7 @@ def _problem(g, pid: str, row, cols, cfg: dict, scenes, legacy: bool, v: Verific
         want = {"guess/x": (N + 1, nx), "hard/x": (N + 1, nx), "relax/x": (N + 1, nx), "p": (nx + 7 + 3 * C,),
                 "identify/residual": (N - 1, nx), "identify/u_f": (N - 1, 2)}
         want.update({f"{s}/{k}": (N, nx) for s in ("hard", "relax") for k in ("u", "lam_dyn")})
+        want.update({k: (nx,) for k in ARRAYS_V2})
         m = shape.get("hard/nu", (None, None))[-1]
         want.update({f"{s}/{k}": (N, m) for s in ("hard", "relax") for k in ("nu", "c")})
     if names is not None:

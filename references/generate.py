@@ -18,6 +18,7 @@ from ocp_snam.scene import Scene
 
 from .dataset import (SCHEMA_VERSION, DatasetWriter, done_scenes, file_sha256, parts_dir, read_shard,
                       remove_partial, remove_stale_tmp, shard_path, versions, write_shard)
+from .card import CARD_ATTR, card_json
 from .problems import sample_scene, scene_files
 from .solve import ReferenceConfig, solve_problem
 
@@ -34,9 +35,9 @@ def scene_task(path: str, scene_index: int, cfg: ReferenceConfig) -> list[dict]:
     return [solve_problem(p, cfg) for p in probs]
 
 
-def _check_scene(path: Path, settings=None) -> None:
-    """InputError naming the file when a scene file or its robot is not valid (``robots.check_scene``: the robot
-    fits at the start and the goal under ``settings``)."""
+def _check_scene(path: Path, settings=None) -> str:
+    """The robot kind of a scene file; InputError naming the file when the file or its robot is not valid
+    (``robots.check_scene``: the robot fits at the start and the goal under ``settings``)."""
     from ocp_snam.errors import InputError
     from ocp_snam.robots import check_scene
 
@@ -45,11 +46,12 @@ def _check_scene(path: Path, settings=None) -> None:
         check_scene(scene, settings)
     except InputError as exc:
         raise InputError(f"{path.name}: {exc.field}", exc.message) from None
+    return scene.robot_kind
 
 
-def _manifest(cfg: ReferenceConfig, files: list[Path]) -> dict:
+def _manifest(cfg: ReferenceConfig, files: list[Path], kinds) -> dict:
     return dict(schema_version=SCHEMA_VERSION, config_hash=cfg.hash(), config=json.dumps(cfg.to_dict(), sort_keys=True),
-                scenes=json.dumps([[f.name, file_sha256(f)] for f in files]))
+                scenes=json.dumps([[f.name, file_sha256(f)] for f in files]), **{CARD_ATTR: card_json(cfg, kinds)})
 
 
 def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int = WORKERS, executor: str = "process",
@@ -62,8 +64,8 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
     cfg = cfg or ReferenceConfig.of()
     check_executor(executor, workers)
     files = scene_files(scenes_dir)
-    for f in files:             # every scene and its robot are valid before anything is written
-        _check_scene(f, cfg.settings)
+    # every scene and its robot are valid before anything is written
+    kinds = sorted({_check_scene(f, cfg.settings) for f in files})
     out = Path(out)
     if out.exists():
         raise FileExistsError(f"{out} exists; remove it or write elsewhere")
@@ -72,7 +74,7 @@ def generate(scenes_dir, out, cfg: ReferenceConfig | None = None, workers: int =
     lock = lock_path(out)
     with exclusive_lock(lock, "--out", what=str(out)):
         try:
-            return _generate(files, out, cfg, workers, executor, resume, progress, on_scene)
+            return _generate(files, kinds, out, cfg, workers, executor, resume, progress, on_scene)
         finally:
             if out.exists():     # finished: every later run is refused by out.exists(), so the lock can go
                 lock.unlink(missing_ok=True)
@@ -84,12 +86,12 @@ def lock_path(out) -> Path:
     return Path(str(out) + ".lock")
 
 
-def _generate(files, out: Path, cfg, workers, executor, resume, progress, on_scene) -> dict:
+def _generate(files, kinds, out: Path, cfg, workers, executor, resume, progress, on_scene) -> dict:
     from tqdm import tqdm
 
     if out.exists():            # again under the lock: a run that just ended may have written it
         raise FileExistsError(f"{out} exists; remove it or write elsewhere")
-    man = _manifest(cfg, files)
+    man = _manifest(cfg, files, kinds)
     mpath = parts_dir(out) / "manifest.json"
     if parts_dir(out).is_dir():
         if not resume:

@@ -105,11 +105,12 @@ class ReferenceConfig:
             d["settings"] = extra
         return d
 
-    def hash(self) -> str:
-        """sha256 of the canonical JSON of the config and the schema version."""
+    def hash(self, schema_version: int = SCHEMA_VERSION) -> str:
+        """sha256 of the canonical JSON of the config and the schema version (a file's own, to check an older
+        file)."""
         import hashlib
 
-        return hashlib.sha256(json.dumps([SCHEMA_VERSION, self.to_dict()], sort_keys=True).encode()).hexdigest()
+        return hashlib.sha256(json.dumps([schema_version, self.to_dict()], sort_keys=True).encode()).hexdigest()
 
     def robot(self, kind: str, radius: float):
         """The robot of a stage problem under this configuration's settings."""
@@ -139,7 +140,13 @@ class _RobotKey:
 
 
 def _solution_arrays(prefix: str, sol) -> dict:
-    return {f"{prefix}/{k}": np.asarray(getattr(sol, k)) for k in ("x", "u", "lam_dyn", "nu", "c")}
+    """The stored arrays of one solution (docs/references.md, the problem card): the primal-dual iterate and the
+    boundary multipliers, ``nu_x0`` (nx,) of ``x_0 = q_start`` and ``nu_xf`` (nx,) of ``c(x_N) = c_target`` on the
+    centre entries (0 on the free shape entries), both with CasADi's ``lam_g`` sign."""
+    nu_xf = np.zeros(sol.x.shape[1])
+    nu_xf[:2] = sol.nu_terminal
+    return {**{f"{prefix}/{k}": np.asarray(getattr(sol, k)) for k in ("x", "u", "lam_dyn", "nu", "c")},
+            f"{prefix}/nu_x0": np.asarray(sol.nu_init), f"{prefix}/nu_xf": nu_xf}
 
 
 def identification(prob: StageProblem, cfg: ReferenceConfig, sol, A: np.ndarray) -> tuple[dict, dict]:
@@ -230,7 +237,7 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     attrs = dict(scene=prob.scene, scene_index=prob.scene_index, index=prob.index, kind=prob.kind, r_robot=prob.r_robot,
                  substeps=S, status_hard=str(hard.stats["status"]), status_relax=str(rel.stats["status"]),
                  iterations_hard=hard.stats["iterations"], iterations_relax=rel.stats["iterations"],
-                 cost_hard=hard.cost, cost_relax=rel.cost, segment_clearance=seg,
+                 cost_hard=hard.cost, cost_relax=rel.cost, barrier_relax=rel.barrier, segment_clearance=seg,
                  tunnelling=json.dumps(hard.stats["tunnelling"]),
                  **{f"hard_{k}": v for k, v in dh.items()}, **{f"relax_{k}": v for k, v in dr.items()})
     ida, idt = identification(prob, cfg, rel, A_rel)

@@ -65,7 +65,9 @@ class OCPSolution:
     (hard; S = ``substeps``, row k S + j - 1 is the point j/S along interval k, so with S = 1 the nodes 1..N) or
     the barrier-induced multipliers (relaxed; ``nu = -(h/S) mu alpha phi'(c) >= 0``), the constraint values
     ``c`` (N S, m), the objective ``cost`` (the barrier term ``barrier`` included: the OCP's own cost is
-    ``cost - barrier``), and solver ``stats`` (status, iterations, seconds, KKT, infeasibility)."""
+    ``cost - barrier``), the boundary rows' multipliers ``nu_init`` and ``nu_terminal`` (CasADi's ``lam_g``
+    of ``x_0 - x_init(p) = 0`` and ``E(x_N, p) = 0``), and solver ``stats`` (status, iterations, seconds, KKT,
+    infeasibility)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -78,6 +80,8 @@ class OCPSolution:
     lam_g: np.ndarray | None = None
     lam_x: np.ndarray | None = None
     barrier: float = 0.0               # the barrier term inside ``cost`` (0 for the hard problem)
+    nu_init: np.ndarray | None = None      # (nx,) multiplier of the row x_0 - x_init(p) = 0 (lam_g sign)
+    nu_terminal: np.ndarray | None = None  # (e,) multipliers of the rows E(x_N, p) = 0 (lam_g sign)
 
     @property
     def success(self) -> bool:
@@ -220,7 +224,8 @@ class OCPSolver:
                      solver_s=st.solver_s, infeasibility=st.infeasibility, dual_infeasibility=st.dual_infeasibility,
                      complementarity=st.complementarity)
         return OCPSolution(sol.x, sol.u, -sol.costate[1:], nu, sol.c[:n * o.n_c].reshape(n, o.n_c),
-                           sol.objective, stats, sol.w, sol.lam_g, sol.lam_x, barrier=sol.barrier)
+                           sol.objective, stats, sol.w, sol.lam_g, sol.lam_x, barrier=sol.barrier,
+                           nu_init=sol.nu_b[:o.nx].copy(), nu_terminal=sol.nu_b[o.nx:].copy())
 
     def lagrangian_gradient(self, sol: OCPSolution, p, mu: float = 0.0, alpha=None, dhat: float = DHAT
                             ) -> np.ndarray:

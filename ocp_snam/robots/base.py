@@ -261,6 +261,14 @@ class Robot(ABC):
         """The stage OCP's running potential with weight ``lam`` (the shape energy; 0 for a rigid robot)."""
         return 0.0 * x[0]
 
+    def ocp_card(self, lam: float) -> dict:
+        """The stage OCP's robot terms as a dataset's problem card states them (references.card): the state names,
+        the mass diagonal, and formulas (plain text, ``r`` the radius from the data vector) with every constant
+        they use, for :meth:`ocp_body_radius` (``rho``), :meth:`ocp_potential` with weight ``lam`` (``V``) and
+        :meth:`ocp_extra_constraints` (each ``>= 0``). Each robot states its own, beside the code they describe."""
+        return dict(state=list(self.state_names), mass=[float(m) for m in self.mass], rho="r", V="0",
+                    extra_constraints=[], constants={})
+
     def ocp_start(self, start, clearance: float, margin: float) -> np.ndarray:
         """The OCP's start state at ``start`` (2,) with ``clearance`` (m, obstacles and walls) there; ValueError
         when the robot cannot start there (default: at rest, needing ``clearance`` above the rest state's OCP disc)."""

@@ -286,6 +286,17 @@ class Ring(Robot):
         A_ref = area_ratio(self.ring.n_ctrl, self.ring.K) * np.pi * r ** 2
         return area_energy(None, x[2], 1.0, A_ref, self.ring.k_bulk, weight=lam)
 
+    def ocp_card(self, lam: float) -> dict:
+        g = self.ring
+        return dict(super().ocp_card(lam), rho="s * r",
+                    V="lam * k_bulk / 2 * (A_ref * (s**2 - 1))**2, A_ref = area_ratio * pi * r**2",
+                    extra_constraints=["s - s_min"],
+                    constants=dict(lam=float(lam), k_bulk=float(g.k_bulk), s_min=float(g.s_min),
+                                   area_ratio=float(area_ratio(g.n_ctrl, g.K))),
+                    notes=f"area_ratio: the shoelace area of the K = {g.K} boundary samples of the rest ring (a "
+                          f"closed B-spline of {g.n_ctrl} control points) scaled so that the largest sample radius "
+                          "is r, over pi r**2; not 1")
+
     def ocp_start(self, start, clearance: float, margin: float) -> np.ndarray:
         """At scale 1, or at the largest scale that keeps ``margin`` (m) of the start ``clearance``; ValueError if
         that scale is at most s_min."""

@@ -14,7 +14,7 @@ import pytest
 
 from ocp_snam.cli import main
 from ocp_snam.settings import build
-from references.dataset import ATTR_HASHES, HASH_ATTR, content_hash
+from references.dataset import ARRAYS_V2, ATTR_HASHES, HASH_ATTR, content_hash, store_hashes
 from references.generate import generate
 from references.solve import ReferenceConfig
 from tests.problems import train_scene_dir
@@ -167,8 +167,10 @@ def _drop_dataset(name):
     (_set_column("index", lambda v: v + 7), "id does not match its row's scene_index"),
     (_set_column("substeps", lambda v: 2), "substeps is 2, not 1"),
     (_drop_dataset("identify/u_f"), "identify/u_f is missing"),
+    (_drop_dataset("hard/nu_x0"), "hard/nu_x0 is missing"),
 ], ids=["certified-str", "kind-number", "status-changed", "scene-changed", "number-shadows-row", "stored-hash",
-        "row-iterations", "row-kkt", "row-radius", "row-index", "row-substeps", "dataset-missing"])
+        "row-iterations", "row-kkt", "row-radius", "row-index", "row-substeps", "dataset-missing",
+        "boundary-multiplier-missing"])
 def test_a_corrupted_problem_attribute_fails(copy, capsys, plant, says):
     path, pid = copy
     with h5py.File(path, "a") as f:
@@ -228,19 +230,41 @@ def _delete_root(name):
     (_root("config_hash", "f" * 64), "config_hash is not the hash of config"),
     (_root("config", _config_n), "attribute config changed"),
     (_root("config", "{not json"), "attribute config is not a JSON dict"),
-    (_root("schema_version", 2), "schema_version is 2"),
+    (_root("schema_version", 3), "schema_version is 3"),
+    (_delete_root("problem_card"), "attribute problem_card is missing"),
+    (_root("problem_card", "[1, 2]"), "attribute problem_card is not a JSON problem card"),
     (_root("scenes", "[]"), "attribute scenes changed"),
     (_delete_root("scenes"), "attribute scenes is missing"),
     (_root(HASH_ATTR, "0" * 64), "content hash differs"),
     (_root("extra", "x"), "attribute extra was added"),
 ], ids=["versions", "n_problems", "n_failed-str", "config_hash", "config-N", "config-not-json", "schema_version",
-        "scenes", "scenes-deleted", "stored-file-hash", "added"])
+        "card-deleted", "card-not-a-card", "scenes", "scenes-deleted", "stored-file-hash", "added"])
 def test_a_changed_root_attribute_fails(copy, capsys, plant, says):
     path, _ = copy
     with h5py.File(path, "a") as f:
         plant(f)
     rc, lines, _, _ = check(path, capsys)
     assert rc == 1 and says in line_of(lines, "file")
+
+
+def test_a_version_1_file_without_card_and_boundary_multipliers_passes(copy, capsys):
+    """Files written before schema version 2 have no problem card and no boundary multipliers: still readable."""
+    path, _ = copy
+    with h5py.File(path, "a") as f:
+        del f.attrs["problem_card"]
+        for g in f["problems"].values():
+            for k in ARRAYS_V2:
+                del g[k]
+        f.attrs["schema_version"] = 1
+        f.attrs["config_hash"] = ReferenceConfig.from_dict(json.loads(f.attrs["config"])).hash(1)
+        store_hashes(f)
+    rc, lines, _, _ = check(path, capsys)
+    assert rc == 0 and lines == []
+    with h5py.File(path, "a") as f:
+        f.attrs["schema_version"] = 2
+        store_hashes(f)
+    rc, lines, _, _ = check(path, capsys)
+    assert rc == 1 and "attribute problem_card is missing" in line_of(lines, "file")
 
 
 def test_json_names_the_failures(copy, capsys):
