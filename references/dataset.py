@@ -29,9 +29,9 @@ HDF5 schema (``SCHEMA_VERSION`` 2; h5py):
   runs of the same configuration.
 
 The stored hashes are derived from the content, so no hash covers them: a file of the format before they were
-stored has the same :func:`content_hash`. Version 2 added the problem card and the boundary multipliers;
-:func:`verify` reads version 1 files too (without requiring them).
-:func:`verify` checks them, the counts and the one-to-one agreement of groups and rows (``references check``).
+stored has the same :func:`content_hash`. :func:`verify` checks them, the counts and the one-to-one agreement of
+groups and rows (``references check``). Version 2 added the problem card, the boundary multipliers and
+``barrier_relax``; :func:`verify` reads version 1 files too, without requiring them.
 
 Shards (``<out>.parts/scene_<index>.pkl``) hold one scene's records, each written to a temporary name and
 renamed, so a killed run leaves whole shards only; ``--resume`` keeps them and solves the rest. The HDF5 file is
@@ -210,10 +210,11 @@ class DatasetWriter:
                 self.rows.append((r["id"], {k: v for k, v in r["attrs"].items()
                                             if isinstance(v, (int, float, np.number)) and not isinstance(v, bool)}))
             for k, v in r["arrays"].items():
+                v = np.asarray(v)
                 d = g.create_dataset(k, data=v)
                 head, _, name = k.rpartition("/")
-                (node.group(head) if head else node).children[name] = _Array(v if d.dtype == np.asarray(v).dtype
-                                                                            else d[()])
+                # h5py stores the array's own dtype; were it to convert one, the copy holds what it reads back
+                (node.group(head) if head else node).children[name] = _Array(v if d.dtype == v.dtype else d[()])
             t = self.f["timing"].create_group(r["id"])
             for k, v in r["timing"].items():
                 t.attrs[k] = v
