@@ -321,7 +321,10 @@ class GeneratorSettings:
                                 lo_open=True)
     start_margin: float = setting(0.10, "start / goal clearance >= r + start_margin (> h sqrt 2)", unit="m", lo=0.0)
     pocket_aim_prob: float = setting(0.7, "chance that a start faces a pocket", lo=0.0, hi=1.0)
-    max_pair_tries: int = setting(40, "start draws per environment before giving up on it", lo=1)
+    max_pair_tries: int = setting(40, "start draws per environment before giving up on it (at least "
+                                  "tries_per_pair per requested pair)", lo=1)
+    tries_per_pair: int = setting(8, "start draws per requested pair, so that 50 pairs per environment (the "
+                                  "paper's protocol) get 400 draws; 5 pairs keep max_pair_tries", lo=1)
     max_env_attempts: int = setting(25, "environments drawn per index before generation fails", lo=1)
 
 

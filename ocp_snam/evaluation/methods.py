@@ -51,10 +51,8 @@ def method_metrics(method: str, episode, scene, settings) -> dict:
 
     robot = robot_for(scene, settings)
     L_ref, L_rigid = reference_lengths(scene, robot)
-    m = episode_metrics(episode, scene, robot, L_ref, L_rigid)
+    m = episode_metrics(episode, scene, robot, L_ref, L_rigid, full_map=method in FULL_MAP)
     m["method"] = method
-    if method in FULL_MAP:
-        m["mapping_ratio"] = 1.0
     if method == "grl-snam":
         m.update(correction_events=int(np.sum(episode.extras["events"])), replans=int(episode.extras["replans"]),
                  sensed_obstacles=int(len(episode.extras["sensed"])))

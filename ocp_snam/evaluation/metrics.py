@@ -118,9 +118,11 @@ def unsafe(clearance, d_safe: float) -> bool:
     return bool(np.any(np.asarray(clearance, float) < d_safe))
 
 
-def episode_metrics(episode, scene: Scene, robot, L_ref: float, L_rigid: float = math.nan) -> dict:
+def episode_metrics(episode, scene: Scene, robot, L_ref: float, L_rigid: float = math.nan,
+                    full_map: bool = False) -> dict:
     """The metrics.json dictionary of one episode of ``robot`` (lengths in m, angles in rad, times in s); the
-    violation threshold is ``sim.d_safe`` and the sensing window ``sim.window_half`` of ``robot.settings``."""
+    violation threshold is ``sim.d_safe`` and the sensing window ``sim.window_half`` of ``robot.settings``.
+    ``full_map``: the method read the whole map, so its mapping ratio is 1 by definition (not computed)."""
     sim = robot.settings.sim
     xy = episode.q[:, :2]
     L = path_length(xy)
@@ -143,7 +145,7 @@ def episode_metrics(episode, scene: Scene, robot, L_ref: float, L_rigid: float =
         "collisions": collisions,
         "barrier_violations": barrier_violations(clr, sim.d_safe),
         "unsafe": unsafe(clr, sim.d_safe),
-        "mapping_ratio": mapping_ratio(xy, sim.window_half, scene.workspace),
+        "mapping_ratio": 1.0 if full_map else mapping_ratio(xy, sim.window_half, scene.workspace),
         "smoothness": smoothness(xy),
         "steps": int(episode.steps),
         "wall_time_s": float(episode.wall_time_s),

@@ -93,49 +93,74 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
     a node is final when first expanded, so closed nodes are never reopened.
     ``trace``: a list that gets ``(flat index, g, h)`` of each node as it is expanded, in order (for tests).
     Raises ValueError if start or goal is out of bounds or not free.
+
+    The moves of :func:`move_graph` are generated on the fly on a copy of the mask padded with one blocked cell
+    all round, and the heuristic is evaluated where a node is reached: nothing is built over the whole grid, so a
+    search costs what it expands (building the graph and listing it took a quarter of a large grid's search).
+    Padded indices keep the order of flat indices, so ties in ``f`` break as before: the same path, length and
+    expansions as a search over :func:`move_graph`. An unreachable goal is answered before any search (nothing
+    expanded, an empty trace): a diagonal move needs both side cells free, so the moves connect exactly the
+    4-connected components of the mask (scipy's labelling, where a failed search would expand a whole component).
     """
+    from scipy.ndimage import label
+
     free = np.asarray(free, bool)
     H, W = free.shape
     s, t = _check_cell(free, start, "start"), _check_cell(free, goal, "goal")
-    G = move_graph(free)
-    indptr, indices, data = G.indptr.tolist(), G.indices.tolist(), G.data.tolist()
-    hs = octile_heuristic((H, W), goal).ravel().tolist()
+    comp = label(free)[0]
+    if comp[start[0], start[1]] != comp[goal[0], goal[1]]:
+        return None
+    Wp = W + 2
+    ok = np.zeros((H + 2, Wp), np.uint8)
+    ok[1:-1, 1:-1] = free
+    ok = ok.tobytes()
+    ps, pt = (s // W + 1) * Wp + s % W + 1, (t // W + 1) * Wp + t % W + 1
+    gr, gc = goal
+    c1 = SQRT2 - 1.0
+    # (offset, cost, side offsets a diagonal needs free) in the order of move_graph's rows (sorted columns)
+    moves = [(-Wp - 1, SQRT2, -Wp, -1), (-Wp, 1.0, 0, 0), (-Wp + 1, SQRT2, -Wp, 1), (-1, 1.0, 0, 0),
+             (1, 1.0, 0, 0), (Wp - 1, SQRT2, Wp, -1), (Wp, 1.0, 0, 0), (Wp + 1, SQRT2, Wp, 1)]
 
     inf = math.inf
-    g = [inf] * (H * W)
-    parent = [-1] * (H * W)
-    closed = bytearray(H * W)
-    g[s] = 0.0
-    heap = [(hs[s], s)]
+    g: dict[int, float] = {ps: 0.0}
+    parent: dict[int, int] = {}
+    closed: set[int] = set()
+
+    def hval(p: int) -> float:
+        dr, dc = abs(p // Wp - 1 - gr), abs(p % Wp - 1 - gc)
+        return (dr if dr > dc else dc) + c1 * (dc if dr > dc else dr)
+
+    heap = [(hval(ps), ps)]
     push, pop = heapq.heappush, heapq.heappop
     expanded = 0
     while heap:
         _, u = pop(heap)
-        if closed[u]:
+        if u in closed:
             continue
-        closed[u] = 1
+        closed.add(u)
         expanded += 1
         if trace is not None:
-            trace.append((u, g[u], hs[u]))
-        if u == t:
+            trace.append(((u // Wp - 1) * W + u % Wp - 1, g[u], hval(u)))
+        if u == pt:
             break
         gu = g[u]
-        for k in range(indptr[u], indptr[u + 1]):
-            v = indices[k]
-            if closed[v]:
+        for d, cost, sa, sb in moves:
+            v = u + d
+            if not ok[v] or v in closed or (sa and not (ok[u + sa] and ok[u + sb])):
                 continue
-            nv = gu + data[k]
-            if nv < g[v]:
+            nv = gu + cost
+            if nv < g.get(v, inf):
                 g[v] = nv
                 parent[v] = u
-                push(heap, (nv + hs[v], v))
-    if not closed[t]:
+                dr, dc = abs(v // Wp - 1 - gr), abs(v % Wp - 1 - gc)     # hval(v), inlined: the hot line
+                push(heap, (nv + ((dr if dr > dc else dc) + c1 * (dc if dr > dc else dr)), v))
+    if pt not in closed:
         return None
-    path = [t]
-    while path[-1] != s:
+    path = [pt]
+    while path[-1] != ps:
         path.append(parent[path[-1]])
-    flat = np.array(path[::-1])
-    return GridPath(np.stack([flat // W, flat % W], axis=1), float(g[t]), expanded)
+    padded = np.array(path[::-1])
+    return GridPath(np.stack([padded // Wp - 1, padded % Wp - 1], axis=1), float(g[pt]), expanded)
 
 
 def grid_distances(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:

@@ -96,14 +96,45 @@ def check_grid_budget(ws, h: float, max_cells: int, field: str) -> None:
                                 f"has {n:.3g} cells, more than limits.max_grid_cells = {max_cells:g}")
 
 
+#: how many clearance fields :func:`clearance_field` keeps per process (0: none, every call computes)
+FIELD_CACHE_SIZE = 8
+_FIELDS: dict = {}
+
+
+def set_field_cache(size: int) -> int:
+    """Keep at most ``size`` clearance fields per process (0 turns the cache off and empties it); returns the
+    previous size. The benchmarks time the uncached path with it."""
+    global FIELD_CACHE_SIZE
+    old, FIELD_CACHE_SIZE = FIELD_CACHE_SIZE, int(size)
+    while len(_FIELDS) > max(FIELD_CACHE_SIZE, 0):
+        _FIELDS.pop(next(iter(_FIELDS)))
+    return old
+
+
 def clearance_field(scene: Scene, h: float) -> tuple[Grid, np.ndarray]:
     """Clearance (m) at every cell centre of :func:`scene_grid`.
 
     Returns ``(grid, clr)`` with ``clr`` of shape (ny, nx): the minimum of the distance to the nearest
     obstacle surface ``|x - c_i| - r_i`` (negative inside an obstacle) and to the nearest workspace wall.
+    The field depends on the workspace, the obstacles and ``h`` only, so the start-goal pairs of one environment
+    share it: the last :data:`FIELD_CACHE_SIZE` fields are kept per process (keyed by those bytes, so equal
+    geometry gives the identical array) and returned read-only.
     """
+    ws = scene.workspace
+    obs = np.ascontiguousarray(np.asarray(scene.obstacles, float).reshape(-1, 4))
+    key = (float(h), ws.xmin, ws.xmax, ws.ymin, ws.ymax, obs.tobytes())
+    hit = _FIELDS.get(key)
+    if hit is not None:
+        _FIELDS[key] = _FIELDS.pop(key)            # most recently used last
+        return hit
     grid = scene_grid(scene, h)
-    return grid, clearance_on(grid, scene.workspace, scene.obstacles)
+    clr = clearance_on(grid, ws, obs)
+    clr.flags.writeable = False
+    if FIELD_CACHE_SIZE > 0:
+        _FIELDS[key] = (grid, clr)
+        while len(_FIELDS) > FIELD_CACHE_SIZE:
+            _FIELDS.pop(next(iter(_FIELDS)))
+    return grid, clr
 
 
 def clearance_on(grid: Grid, workspace, obstacles: np.ndarray, inflate: float = 0.0) -> np.ndarray:

@@ -281,7 +281,8 @@ def _clearance(ws: Workspace, obstacles: np.ndarray, p: np.ndarray) -> float:
 
 
 def sample_pairs(env: Environment, n_pairs: int, rng: np.random.Generator) -> list[Scene]:
-    """Up to ``n_pairs`` certified start-goal scenes in ``env`` (fewer if ``max_pair_tries`` start draws run out).
+    """Up to ``n_pairs`` certified start-goal scenes in ``env`` (fewer if ``max(max_pair_tries, tries_per_pair
+    n_pairs)`` start draws run out).
 
     Start in the start-side band, goal in the opposite band, both with clearance >= ``r + start_margin`` (m).
     The goal is drawn among cells reachable on the conservative grid of radius ``s_min * r`` (one Dijkstra per
@@ -306,7 +307,7 @@ def sample_pairs(env: Environment, n_pairs: int, rng: np.random.Generator) -> li
         return []
 
     scenes: list[Scene] = []
-    for _ in range(s.max_pair_tries):
+    for _ in range(max(s.max_pair_tries, s.tries_per_pair * n_pairs)):
         if len(scenes) >= n_pairs:
             break
         cand = start_cells

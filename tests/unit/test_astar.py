@@ -181,21 +181,20 @@ def test_astar_expansions_are_final_once_and_in_nondecreasing_f():
             p = astar(free, a, b, trace=trace)
             plain = astar(free, a, b)
             assert (p is None) == (plain is None)                  # the trace changes nothing
-            if p is not None:
-                assert p.length == plain.length and p.expanded == plain.expanded == len(trace)
-                np.testing.assert_array_equal(p.cells, plain.cells)
+            ds = grid_distances(free, a).ravel()
+            if p is None:                                           # unreachable: answered before any search
+                assert trace == [] and not np.isfinite(ds[b[0] * free.shape[1] + b[1]])
+                continue
+            assert p.length == plain.length and p.expanded == plain.expanded == len(trace)
+            np.testing.assert_array_equal(p.cells, plain.cells)
             u, g, h = (np.array(col) for col in zip(*trace))
             assert len(set(u.tolist())) == len(u)                  # expanded at most once
             np.testing.assert_array_equal(h, octile_heuristic(free.shape, b).ravel()[u])
-            ds = grid_distances(free, a).ravel()
             np.testing.assert_allclose(g, ds[u], rtol=0, atol=1e-9)
             f = g + h
             assert np.diff(f).min(initial=0.0) >= -1e-9
-            if p is None:
-                assert len(u) == np.isfinite(ds).sum()            # the whole component of the start, then stop
-            else:
-                assert u[-1] == b[0] * free.shape[1] + b[1]
-                assert f.max() <= p.length + 1e-9
+            assert u[-1] == b[0] * free.shape[1] + b[1]
+            assert f.max() <= p.length + 1e-9
 
 
 def _scene(obstacles, start, goal, ws=(0.0, 6.0, 0.0, 4.0), radius=0.3):
@@ -223,6 +222,28 @@ def test_clearance_field_and_grid():
     assert grid.cell_of(grid.center_of((3, 5)) + 0.03) == (3, 5)
     g0, c0 = clearance_field(_scene([], (1, 1), (2, 2)), 0.1)
     assert np.isclose(c0.max(), 2.0 - 0.05) and (c0 > 0).all()
+
+
+def test_clearance_fields_are_shared_by_equal_geometry_and_read_only():
+    """The field depends on the workspace, the obstacles and h only: another start-goal pair of the same
+    environment gets the identical (cached, read-only) array; other obstacles or another h get their own; with the
+    cache off every call computes, with equal values."""
+    from ocp_snam.geometry.gridmap import set_field_cache
+
+    a = _scene([(3.0, 2.0, 0.8)], (0.5, 2.0), (5.5, 2.0))
+    b = _scene([(3.0, 2.0, 0.8)], (0.7, 1.0), (5.0, 3.0))
+    c = _scene([(3.0, 2.0, 0.7)], (0.5, 2.0), (5.5, 2.0))
+    ga, fa = clearance_field(a, 0.07)
+    assert clearance_field(b, 0.07)[1] is fa and not fa.flags.writeable
+    with pytest.raises(ValueError):
+        fa[0, 0] = 1.0
+    assert clearance_field(c, 0.07)[1] is not fa and clearance_field(a, 0.05)[1].shape != fa.shape
+    old = set_field_cache(0)
+    try:
+        f1, f2 = clearance_field(a, 0.07)[1], clearance_field(b, 0.07)[1]
+        assert f1 is not f2 and f1 is not fa and np.array_equal(f1, fa) and np.array_equal(f2, fa)
+    finally:
+        set_field_cache(old)
 
 
 def test_conservative_path_is_collision_free_and_near_optimal():

@@ -184,6 +184,16 @@ def test_pairs_per_env_and_sample_pairs():
         assert s.robot_radius == env.robot_radius and np.array_equal(s.obstacles, env.obstacles)
 
 
+def test_the_papers_fifty_pairs_per_environment_can_be_drawn():
+    """evaluation.pairs is 50 (the paper's protocol): the draws scale with the pairs asked for, where the fixed
+    max_pair_tries (40) could never give 50; the first pairs are those of a smaller request."""
+    got = generate_scenes("test-id", 50, 0, pairs_per_env=50)
+    assert len(got) == 50 and {s.meta["env_index"] for s in got} == {0}
+    assert [s.meta["pair_index"] for s in got] == list(range(50))
+    few = generate_scenes("test-id", 5, 0, pairs_per_env=5)
+    assert all(np.array_equal(a.start, b.start) and np.array_equal(a.goal, b.goal) for a, b in zip(few, got))
+
+
 def test_json_round_trip(scenes, tmp_path):
     for i, scene in enumerate(scenes["test-ood"][:5] + scenes["train"][:5]):
         path = tmp_path / f"scene_{i}.json"
