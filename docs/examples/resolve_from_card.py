@@ -90,8 +90,8 @@ def lagrangian(card, kind, p, X, U, lam, nu, nu_x0, nu_xf, barrier: bool):
 
 
 def solve(card, kind, p, relax: bool, x0, u0):
-    """Opti's solution of the relaxation (``relax``) or the hard problem: ``(J, objective, x, u, lam, nu, nu_x0,
-    nu_xf)`` with the multipliers in the card's signs."""
+    """Opti's solution of the relaxation (``relax``) or the hard problem from ``x0`` (N+1, nx), ``u0`` (N, nx):
+    ``(J, objective, x, u, lam_dyn, nu, nu_x0, nu_xf, IPOPT status)`` with the multipliers in the card's signs."""
     k = card["constants"]
     N, h, C, mu = k["N"], k["h"], k["C"], k["mu"]
     nx = x0.shape[1]
