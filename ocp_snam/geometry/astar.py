@@ -95,8 +95,9 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
     Raises ValueError if start or goal is out of bounds or not free.
 
     The moves of :func:`move_graph` are generated on the fly on a copy of the mask padded with one blocked cell
-    all round, and the heuristic is evaluated where a node is reached: nothing is built over the whole grid, so a
-    search costs what it expands (building the graph and listing it took a quarter of a large grid's search).
+    all round, and the heuristic is evaluated where a node is reached: no graph is built or listed for the whole
+    grid (that took a quarter of a large grid's search); g, the parents and the closed marks are flat lists over
+    the padded grid.
     Padded indices keep the order of flat indices, so ties in ``f`` break as before: the same path, length and
     expansions as a search over :func:`move_graph`. An unreachable goal is answered before any search (nothing
     expanded, an empty trace): a diagonal move needs both side cells free, so the moves connect exactly the
@@ -122,9 +123,11 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
              (1, 1.0, 0, 0), (Wp - 1, SQRT2, Wp, -1), (Wp, 1.0, 0, 0), (Wp + 1, SQRT2, Wp, 1)]
 
     inf = math.inf
-    g: dict[int, float] = {ps: 0.0}
-    parent: dict[int, int] = {}
-    closed: set[int] = set()
+    n = (H + 2) * Wp                 # lists over the padded grid: indexing them is cheaper than dicts
+    g = [inf] * n
+    g[ps] = 0.0
+    parent = [-1] * n
+    closed = bytearray(n)
 
     def hval(p: int) -> float:
         dr, dc = abs(p // Wp - 1 - gr), abs(p % Wp - 1 - gc)
@@ -135,9 +138,9 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
     expanded = 0
     while heap:
         _, u = pop(heap)
-        if u in closed:
+        if closed[u]:
             continue
-        closed.add(u)
+        closed[u] = 1
         expanded += 1
         if trace is not None:
             trace.append(((u // Wp - 1) * W + u % Wp - 1, g[u], hval(u)))
@@ -146,15 +149,15 @@ def astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
         gu = g[u]
         for d, cost, sa, sb in moves:
             v = u + d
-            if not ok[v] or v in closed or (sa and not (ok[u + sa] and ok[u + sb])):
+            if not ok[v] or closed[v] or (sa and not (ok[u + sa] and ok[u + sb])):
                 continue
             nv = gu + cost
-            if nv < g.get(v, inf):
+            if nv < g[v]:
                 g[v] = nv
                 parent[v] = u
                 dr, dc = abs(v // Wp - 1 - gr), abs(v % Wp - 1 - gc)     # hval(v), inlined: the hot line
                 push(heap, (nv + ((dr if dr > dc else dc) + c1 * (dc if dr > dc else dr)), v))
-    if pt not in closed:
+    if not closed[pt]:
         return None
     path = [pt]
     while path[-1] != ps:
