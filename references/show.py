@@ -60,7 +60,7 @@ def _row(f, pid: str) -> dict:
     return {}
 
 
-def problem_lines(f, pid: str, card: dict | None) -> list[str]:
+def problem_lines(f, pid: str) -> list[str]:
     """One problem of the open file ``f``: its data, its two solutions and its diagnostics."""
     if pid in f["failed"]:
         a = dict(f["failed"][pid].attrs)
@@ -121,4 +121,4 @@ def show(path, pid: str | None = None) -> str:
             if pid not in f["problems"] and pid not in f["failed"]:
                 known = ids[:5] + fids[:3]
                 raise KeyError(f"no problem {pid!r} in {path}; ids look like {', '.join(known)}")
-        return "\n".join(head + card_lines(card) + [""] + problem_lines(f, pid, card) + ([note] if note else []))
+        return "\n".join(head + card_lines(card) + [""] + problem_lines(f, pid) + ([note] if note else []))
