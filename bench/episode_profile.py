@@ -43,8 +43,7 @@ def area(filename: str) -> str:
 
 def profile_method(method: str, scenes, settings) -> dict:
     """``{wall_s (per episode, median), steps (median), areas {area: share}, top [(self share, cumulative share,
-    name)]}`` of the
-    episodes of ``scenes`` (the first one a warm-up)."""
+    name)]}`` of the episodes of ``scenes`` (the first one a warm-up)."""
     from ocp_snam.evaluation.harness import episode_task
 
     episode_task(method, scenes[0].to_dict(), settings)           # warm-up: imports, solver builds

@@ -23,6 +23,7 @@ def problem_card(cfg, kinds) -> dict:
     """The card (a JSON-ready dict) of the datasets of ``cfg`` (a :class:`~references.solve.ReferenceConfig`)
     over scenes whose robots are of ``kinds`` (iterable of robot kinds)."""
     from ocp_snam.ocp.solver import ipopt_options
+    from ocp_snam.ocp.stage_ocp import StageLayout
     from ocp_snam.robots import make_robot
 
     from .problems import PAD
@@ -33,9 +34,8 @@ def problem_card(cfg, kinds) -> dict:
     robots = {}
     for kind in sorted(set(kinds)):
         rob = make_robot(kind, 1.0, cfg.settings)
-        nx = rob.nq
-        robots[kind] = dict(rob.ocp_card(cfg.lam), nx=nx, n_p=nx + 7 + 3 * C,
-                            m=C + 4 + len(rob.ocp_extra_names), extra_names=list(rob.ocp_extra_names))
+        L = StageLayout.of(rob, C)
+        robots[kind] = dict(rob.ocp_card(cfg.lam), nx=L.nx, n_p=L.n_p, m=L.n_c, extra_names=list(rob.ocp_extra_names))
     phi = {"ipc": "phi(c) = -(min(c, dhat) - dhat)**2 * log(min(c, dhat) / dhat)  (0 for c >= dhat)",
            "log": "phi(c) = -log(c)"}[cfg.relax]
     return {

@@ -50,6 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .card import CARD_ATTR
+
 SCHEMA_VERSION = 2
 #: the schema versions :func:`verify` reads: 1 has no problem card and no boundary multipliers
 READABLE_VERSIONS = (1, 2)
@@ -386,7 +388,7 @@ FILE = "file"
 #: the root attributes every dataset has
 ROOT_ATTRS = ("schema_version", "config_hash", "config", "versions", "scenes", "n_problems", "n_failed")
 #: the root attributes added in schema version 2: the problem card (references.card)
-ROOT_ATTRS_V2 = ("problem_card",)
+ROOT_ATTRS_V2 = (CARD_ATTR,)
 #: the datasets of a ``/problems/<id>`` group
 ARRAYS = ("p", "guess/x", "hard/x", "hard/u", "hard/lam_dyn", "hard/nu", "hard/c", "relax/x", "relax/u",
           "relax/lam_dyn", "relax/nu", "relax/c", "identify/eta", "identify/residual", "identify/u_f", "pmp/eta",
@@ -517,10 +519,10 @@ def _verify(f, v: Verification) -> None:
     for pid in sorted(set(pids) & set(fids)):
         v.fail(pid, "in both /problems and /failed")
 
+    version = schema_version(f.attrs)
     for pid in pids:
         try:
-            _problem(problems[pid], pid, rows.get(pid, [None])[0], cols, cfg, scenes, legacy, v,
-                     schema_version(f.attrs))
+            _problem(problems[pid], pid, rows.get(pid, [None])[0], cols, cfg, scenes, legacy, v, version)
         except READ_ERRORS as e:
             v.fail(pid, f"cannot be read ({type(e).__name__}: {e})")
     for pid in fids:
@@ -569,9 +571,9 @@ def _root_attrs(f, v: Verification) -> None:
     if sv is not None and not (_is_int(sv) and int(sv) in READABLE_VERSIONS):
         v.fail(FILE, f"attribute schema_version is {_plain(sv)!r}, this program reads "
                      f"{', '.join(map(str, READABLE_VERSIONS))}")
-    card = _json(a.get("problem_card"), dict) if "problem_card" in a else {}
+    card = _json(a.get(CARD_ATTR), dict) if CARD_ATTR in a else {}
     if card is None or (card and not _is_int(card.get("card_version"))):
-        v.fail(FILE, "attribute problem_card is not a JSON problem card")
+        v.fail(FILE, f"attribute {CARD_ATTR} is not a JSON problem card")
     for k in ("n_problems", "n_failed"):
         if k in a and not (_is_int(a[k]) and int(a[k]) >= 0):
             v.fail(FILE, f"attribute {k} is {_plain(a[k])!r}, not a count")

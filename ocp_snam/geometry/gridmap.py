@@ -106,9 +106,13 @@ def set_field_cache(size: int) -> int:
     previous size. The benchmarks time the uncached path with it."""
     global FIELD_CACHE_SIZE
     old, FIELD_CACHE_SIZE = FIELD_CACHE_SIZE, int(size)
-    while len(_FIELDS) > max(FIELD_CACHE_SIZE, 0):
-        _FIELDS.pop(next(iter(_FIELDS)))
+    _trim_fields()
     return old
+
+
+def _trim_fields() -> None:
+    while len(_FIELDS) > max(FIELD_CACHE_SIZE, 0):     # least recently used first
+        _FIELDS.pop(next(iter(_FIELDS)))
 
 
 def clearance_field(scene: Scene, h: float) -> tuple[Grid, np.ndarray]:
@@ -132,8 +136,7 @@ def clearance_field(scene: Scene, h: float) -> tuple[Grid, np.ndarray]:
     clr.flags.writeable = False
     if FIELD_CACHE_SIZE > 0:
         _FIELDS[key] = (grid, clr)
-        while len(_FIELDS) > FIELD_CACHE_SIZE:
-            _FIELDS.pop(next(iter(_FIELDS)))
+        _trim_fields()
     return grid, clr
 
 
