@@ -5,7 +5,12 @@ identification) on 2 workers, against a naive CasADi baseline, side by side in o
   spawn process pool; each worker builds each NLP once (SX, scene data as parameters), solves the relaxation
   from the A* chunk guess and the hard problem from the relaxed primal-dual iterate, and certifies every
   solution (KKT, complementarity, adjoint, PMP, tunnelling). Its rate is end to end: pool start, solver
-  builds, sampling, solving, identification and writing the HDF5 file (an absolute number, no ratio).
+  builds, sampling, solving, identification and writing the HDF5 file (an absolute number).
+* **compiled** (``--compile O1``, the default; ``off`` skips it): the same pipeline with ``ocp.compile`` at that
+  level, the NLP functions compiled to C (ocp_snam.ocp.compiled). The libraries are built (or, with a warm
+  cache, loaded) before the clock, and the time that took is printed apart: a one-time cost per machine. Its
+  dataset must have the same content hash as the SX run's (the script fails otherwise); the end-to-end ratio is
+  printed.
 * **naive**: the same stage problems, written the way one first writes them: ``casadi.Opti`` with MX and no
   expand, one build per problem and per relaxation, IPOPT's default options (its default ``tol`` is the
   pipeline's ``references.tol``, 1e-8), the same identification afterwards. It starts from the **same guess**
@@ -27,7 +32,7 @@ pipeline's per-process NLP builds are timed, amortised over those problems only)
 3. **Ratios** only of like quantities on that same set: median seconds per problem (naive / pipeline),
    attempted problems per second, and solved problems per second (printed only when the naive solves some).
 
-    python bench/references.py [--scenes 100] [--naive 24] [--workers 2] [--seed 0]
+    python bench/references.py [--scenes 100] [--naive 24] [--workers 2] [--seed 0] [--compile O1]
     python bench/references.py --scenes 2 --naive 8       # quick
 """
 
@@ -44,6 +49,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import numpy as np  # noqa: E402
 
+from ocp_snam.settings import Settings, replace  # noqa: E402
 from references.solve import ReferenceConfig  # noqa: E402
 
 CFG = ReferenceConfig.of()       # the defaults: N = 60, C = 10, 4 problems per scene, the IPC relaxation
@@ -194,12 +200,44 @@ def agreement(pipe: list[dict], naive: list[dict]) -> tuple[list[dict], list[str
     return rows, bad
 
 
+def end_to_end(tmp: Path, cfg: ReferenceConfig, workers: int, name: str):
+    """``references generate`` of the scene files in ``tmp`` into ``tmp/refs_<name>.h5``: ``(summary, wall s,
+    steady-state rate text)``; steady state runs from the workers-th scene in (every worker started, its solvers
+    built) to the last."""
+    from references.generate import generate
+
+    stamps = []
+    t0 = time.perf_counter()
+    s = generate(tmp, tmp / f"refs_{name}.h5", cfg, workers=workers, progress=False,
+                 on_scene=lambda i, recs: stamps.append((time.perf_counter(), len(recs))))
+    wall = time.perf_counter() - t0
+    w = workers
+    steady = (f"{sum(n for _, n in stamps[w:]) / (stamps[-1][0] - stamps[w - 1][0]):.1f} problems/s"
+              if len(stamps) >= 2 * w + 1 else "n/a (too few scenes)")
+    return s, wall, steady
+
+
+def warm_compile_cache(prob, cfg: ReferenceConfig) -> str:
+    """Build (compiling on a cache miss) the relaxed and the hard NLP of ``prob``'s shape under ``cfg``, as the
+    workers will: which libraries the cache now holds."""
+    from references import solve as rs
+
+    oc = cfg.settings.ocp
+    key = (rs._RobotKey(type(prob.robot), prob.robot.settings), prob.layout.C, cfg.N, float(cfg.T), float(cfg.lam),
+           oc.compile, oc.compile_dir)
+    rs._solver(*key, cfg.relax, 1, cfg.tol, oc.max_iter)
+    rs._solver(*key, "hard", 1, cfg.tol, oc.max_iter, cfg.settings.references.warm_mu_init)
+    return f"{cfg.relax} and hard (1 constraint point per interval)"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenes", type=int, default=100, help="train scenes of the end-to-end pipeline run")
     ap.add_argument("--naive", type=int, default=24, help="problems of the head-to-head comparison (the first ones)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--compile", default="O1", choices=("off", "O0", "O1", "O2"),
+                    help="also run end to end with the NLP functions compiled at this level (ocp.compile)")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench_refs_") as tmp:
         return run(a, Path(tmp))
@@ -209,7 +247,6 @@ def run(a, tmp: Path) -> int:
     """The benchmark (module docstring) with the parsed options ``a``, its scene files and dataset in ``tmp``."""
     from ocp_snam.scene import Scene
     from ocp_snam.worlds.procedural import generate_scenes
-    from references.generate import generate
     from references.problems import sample_scene
 
     for i, sc in enumerate(generate_scenes("train", a.scenes, seed=a.seed)):
@@ -259,21 +296,30 @@ def run(a, tmp: Path) -> int:
         print("FAIL: pipeline and naive solve no problem in common: nothing to compare", file=sys.stderr)
         return 1
 
-    # the pipeline end to end (absolute throughput; the dataset's own command)
-    stamps = []
-    t0 = time.perf_counter()
-    s = generate(tmp, tmp / "refs.h5", CFG, workers=a.workers, progress=False,
-                 on_scene=lambda i, recs: stamps.append((time.perf_counter(), len(recs))))
-    wall = time.perf_counter() - t0
-    # steady state: from the workers-th scene in (every worker started, its solvers built) to the last
-    w = a.workers
-    steady = (f"{sum(n for _, n in stamps[w:]) / (stamps[-1][0] - stamps[w - 1][0]):.1f} problems/s"
-              if len(stamps) >= 2 * w + 1 else "n/a (too few scenes)")
-    n_total = s["n_problems"] + s["n_failed"]
-    rate = s["n_problems"] / wall
-    print(f"pipeline end to end, {a.scenes} scenes: {s['n_problems']}/{n_total} certified "
-          f"({100 * s['n_problems'] / n_total:.1f} %) in {wall:.2f} s -> {rate:.1f} certified problems/s (pool start, "
-          f"builds, HDF5 included); steady state {steady}")
+    # the pipeline end to end (absolute throughput; the dataset's own command), on CasADi's SX virtual machine and
+    # on compiled NLP functions (ocp.compile), whose datasets must have the same content hash
+    ends = {"sx": end_to_end(tmp, CFG, a.workers, "sx")}
+    if a.compile != "off":
+        cfg_c = ReferenceConfig.of(replace(Settings(), {"ocp.compile": a.compile}))
+        t0 = time.perf_counter()
+        built = warm_compile_cache(probs[0], cfg_c)
+        print(f"compiled NLP cache ({a.compile}): {built} in {time.perf_counter() - t0:.1f} s before the clock "
+              "(a one-time cost per machine; a warm cache only loads)")
+        ends["compiled"] = end_to_end(tmp, cfg_c, a.workers, "compiled")
+        h = {k: v[0]["content_hash"] for k, v in ends.items()}
+        if h["sx"] != h["compiled"]:
+            print(f"FAIL: the compiled pipeline's dataset differs from the SX one (content {h['compiled'][:12]} vs "
+                  f"{h['sx'][:12]}); not reporting its rate", file=sys.stderr)
+            return 1
+        print(f"  the two datasets have the same content hash ({h['sx'][:12]})")
+    for name, (s, wall, steady) in ends.items():
+        n_total = s["n_problems"] + s["n_failed"]
+        print(f"pipeline end to end ({name}), {a.scenes} scenes: {s['n_problems']}/{n_total} certified "
+              f"({100 * s['n_problems'] / n_total:.1f} %) in {wall:.2f} s -> {s['n_problems'] / wall:.1f} certified "
+              f"problems/s (pool start, builds, HDF5 included); steady state {steady}")
+    if "compiled" in ends:
+        print(f"  end-to-end ratio compiled / sx: {ends['sx'][1] / ends['compiled'][1]:.2f}x (target: >= 40 "
+              "certified problems/s)")
 
     per_p = float(np.median([r["seconds"] for r in pipe]))
     per_n = float(np.median([r["seconds"] for r in naive]))

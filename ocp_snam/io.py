@@ -19,11 +19,12 @@ class LockedError(InputError):
 
 
 @contextmanager
-def exclusive_lock(path: str | os.PathLike, field: str = "--out", what: str | None = None) -> Iterator[Path]:
+def exclusive_lock(path: str | os.PathLike, field: str = "--out", what: str | None = None,
+                   wait: bool = False) -> Iterator[Path]:
     """Hold an exclusive, non-blocking ``fcntl.flock`` on the file ``path`` (created with its folder) for the block.
 
     A second holder, in this process or another, gets :class:`LockedError` (``field``: "<what> is in use by
-    another run (lock <path>)") at once instead of waiting. The lock goes with the file descriptor: it is released
+    another run (lock <path>)") at once instead of waiting; with ``wait`` it blocks until the lock is free. The lock goes with the file descriptor: it is released
     when the block ends and, by the OS, when the process dies (SIGKILL included), so a killed run leaves no stale
     lock. The lock file itself stays (empty): removing it while another process may have it open would let two
     runs lock two different files of one name. A caller may remove it only where every later run would be refused
@@ -34,7 +35,7 @@ def exclusive_lock(path: str | os.PathLike, field: str = "--out", what: str | No
     fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
     try:
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
         except (BlockingIOError, PermissionError):
             raise LockedError(field, f"{what or path} is in use by another run (lock {path}); wait for it to "
                                      "finish or write elsewhere") from None

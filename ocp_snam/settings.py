@@ -363,6 +363,11 @@ class OcpSettings:
     segment_samples: int = setting(16, "points per segment of the sampled segment check of a robot with a shape", lo=1)
     tol: float = setting(1e-10, "IPOPT tolerance of ocp solve and of the OCP layer's solvers", lo=0.0, lo_open=True)
     max_iter: int = setting(3000, "IPOPT iteration limit of ocp solve, the OCP layer and reference datasets", lo=1)
+    compile: str = setting("off", "compile the NLP functions (cost, constraints and their derivatives) to C with the "
+                                  "C compiler ($CC, else gcc) at this optimisation level, once per NLP and machine "
+                                  "(ocp_snam.ocp.compiled; docs/performance.md); 'off': CasADi's SX virtual machine",
+                           choices=("off", "O0", "O1", "O2"))
+    compile_dir: str = setting("", "the cache of compiled NLPs; '' is $OCP_SNAM_CACHE/nlp, else ~/.cache/ocp_snam/nlp")
     guess_margins: tuple = setting(((0.05, 0.1), (0.05, 0.05), (0.02, 0.05), (0.01, 0.025), (0.005, 0.025)),
                                    "(radius margin, A* cell) pairs of the detour guesses, tried in turn: a coarse grid "
                                    "is faster where corridors are wide, a squeeze leaves room only for a thin margin",

@@ -118,13 +118,14 @@ class ReferenceConfig:
 
 
 @lru_cache(maxsize=32)
-def _solver(robot_key, C: int, N: int, T: float, lam: float, relax: str, substeps: int, tol: float, max_iter: int,
-            warm_mu_init: float | None = None) -> OCPSolver:
+def _solver(robot_key, C: int, N: int, T: float, lam: float, compile: str, compile_dir: str, relax: str, substeps: int,
+            tol: float, max_iter: int, warm_mu_init: float | None = None) -> OCPSolver:
     """One NLP per robot class and settings, shape and relaxation per process, built on first use (docs/
-    architecture.md); ``warm_mu_init``: for a primal-dual start near the optimum, the warm-start pushes and this
+    architecture.md); ``compile``, ``compile_dir``: ``ocp.compile`` and ``ocp.compile_dir`` (the same solutions,
+    compiled or not); ``warm_mu_init``: for a primal-dual start near the optimum, the warm-start pushes and this
     initial barrier."""
     opts = ipopt_options(max_iter, tol, fast=True, warm=warm_mu_init is not None, mu_init=warm_mu_init)
-    return OCPSolver(stage_ocp(robot_key.robot, C, N, T, lam), relax, opts, substeps)
+    return OCPSolver(stage_ocp(robot_key.robot, C, N, T, lam), relax, opts, substeps, compile, compile_dir)
 
 
 @dataclass(frozen=True)
@@ -201,7 +202,9 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     L = prob.layout
     p = prob.params
     t0 = time.perf_counter()
-    key = (_RobotKey(type(prob.robot), prob.robot.settings), L.C, cfg.N, float(cfg.T), float(cfg.lam))
+    oc = cfg.settings.ocp
+    key = (_RobotKey(type(prob.robot), prob.robot.settings), L.C, cfg.N, float(cfg.T), float(cfg.lam), oc.compile,
+           oc.compile_dir)
     alpha = np.ones(L.n_c)
     it = cfg.settings.ocp.max_iter
     rsolver = _solver(*key, cfg.relax, 1, cfg.tol, it)

@@ -159,7 +159,9 @@ class OCPSolver:
     cost and the constraints at the ``substeps`` chord points of every interval (the discretisation of the module
     doc; ``MultipleShooting(running_cost="left", chord_points=substeps)``)."""
 
-    def __init__(self, ocp: OCP, relax: str = "hard", options: dict | None = None, substeps: int = 1):
+    def __init__(self, ocp: OCP, relax: str = "hard", options: dict | None = None, substeps: int = 1,
+                 compile: str | None = None, compile_dir: str | None = None):
+        """``compile``, ``compile_dir``: the NLP compiled to C (:class:`~ocp_snam.ocp.transcription.Solver`)."""
         import casadi as ca
 
         from .problem import Problem
@@ -186,7 +188,7 @@ class OCPSolver:
             path=(lambda x, u, t, p, d: -ca.vertcat(o.constraints(x, d))) if o.n_c else None, n_g=o.n_c,
             boundary=boundary, n_b=o.nx + n_e)
         self._general = Solver(problem, MultipleShooting(o.N, running_cost="left", chord_points=self.substeps),
-                               relax, options or ipopt_options())
+                               relax, options or ipopt_options(), compile, compile_dir)
         self.ng = self._general.ng
 
     def _alpha(self, alpha) -> np.ndarray:

@@ -248,8 +248,14 @@ class Solver:
     """The NLP of a :class:`Problem` under a transcription and a relaxation, built once; :meth:`solve` re-solves it
     with new data ``d``, guesses and barrier parameters."""
 
-    def __init__(self, problem: Problem, transcription, relax: str = "hard", options: dict | None = None):
+    def __init__(self, problem: Problem, transcription, relax: str = "hard", options: dict | None = None,
+                 compile: str | None = None, compile_dir: str | None = None):
+        """``options``: IPOPT's (default :func:`~ocp_snam.ocp.solver.ipopt_options`); ``compile``, ``compile_dir``:
+        the NLP functions compiled to C at that level, in that cache (:mod:`ocp_snam.ocp.compiled`; None: the
+        settings ``ocp.compile`` and ``ocp.compile_dir``)."""
         import casadi as ca
+
+        from .compiled import nlpsol
 
         if relax not in RELAXATIONS:
             raise ValueError(f"unknown relaxation {relax!r}; expected one of {RELAXATIONS}")
@@ -419,8 +425,8 @@ class Solver:
         par = ca.vertcat(D, mu, alpha, dhat)
         start = np.cumsum([0] + [r.shape[0] for r in g_rows])
         self._defect_rows = np.concatenate([np.arange(start[i], start[i] + nx) for i in defect_idx])
-        self.solver = ca.nlpsol(pr.name, "ipopt", {"x": w, "p": par, "f": J + Bar, "g": g},
-                                options or ipopt_options())
+        self.solver = nlpsol(pr.name, {"x": w, "p": par, "f": J + Bar, "g": g}, options or ipopt_options(), compile,
+                             compile_dir)
         lg, lx = ca.SX.sym("lg", g.shape[0]), ca.SX.sym("lx", w.shape[0])
         lag = J + Bar + ca.dot(lg, g)
         self._parts = ca.Function("parts", [w, par], [J, Bar, Cs, Wt, g])

@@ -1,0 +1,121 @@
+"""Benchmark: the barrier homotopy per stage (ocp_snam.ocp.solver.barrier_homotopy) on the ring's stage OCP
+(N = 60, C = 10), log and IPC relaxations, against the previous code path in the same run.
+
+Stage problems are sampled from seeded train scenes as ``references generate`` samples them. Per relaxation,
+three variants solve every problem's homotopy (each level warm-started from the one before), timed whole (the
+solves and each level's logged row):
+
+* **baseline**: ``OCPSolver(ocp, relax)`` with the default IPOPT options, on CasADi's SX virtual machine, over
+  mu = 1e-1, 1e-2, ..., 1e-5: the path the performance issue measured (34 and 44 ms per stage then);
+* **compiled**: the same five levels with the NLP functions compiled to C (``compile=O1``,
+  ocp_snam.ocp.compiled) and the batch options (``ipopt_options(fast=True)``: MUMPS without its scaling,
+  IPOPT's adaptive barrier rule);
+* **compiled, 3 levels**: the same, over mu = 1e-1, 1e-3, 1e-5 (a factor 100 per level).
+
+The variants are run in turn, ``--repeat`` times, alternated. Checks first (exit status 1 naming the problem):
+every level of every variant succeeds, and every variant's final solution (mu = 1e-5, the same NLP) agrees
+with the baseline's to ``X_ATOL`` = 1e-6 in the states, so the final distance to the hard solution (``dist =
+max |x_mu - x_hard|``, the hard problem solved cold with the default options) is the same. Printed: per
+variant the median milliseconds per stage, the median IPOPT iterations, the median and largest final distance,
+and the ratios of medians against the baseline.
+
+    python bench/homotopy.py [--scenes 8] [--repeat 3] [--compile O1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+# this folder holds a references.py: drop it from the path so "references" is the package
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+MUS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
+MUS3 = (1e-1, 1e-3, 1e-5)
+X_ATOL = 1e-6      # final states of two variants of one NLP solved to IPOPT's tolerance (1e-10 by default)
+
+
+def problems(n_scenes: int, seed: int = 0):
+    """The stage problems of ``n_scenes`` seeded train scenes (the reference configuration's sampling) and their
+    stage OCP: ``(problems, ocp)``."""
+    from ocp_snam.ocp.stage_ocp import stage_ocp
+    from ocp_snam.worlds.procedural import generate_scenes
+    from references.problems import sample_scene
+    from references.solve import ReferenceConfig
+
+    cfg = ReferenceConfig.of()
+    out = []
+    for i, sc in enumerate(generate_scenes("train", n_scenes, seed=seed)):
+        out += sample_scene(sc, f"scene_{i}", i, cfg.per_scene, cfg.seed, cfg.N, cfg.T, cfg.C,
+                            settings=cfg.settings)[0]
+    return out, stage_ocp(out[0].robot, cfg.C, cfg.N, cfg.T, cfg.lam)
+
+
+def main(argv=None) -> int:
+    from ocp_snam.ocp.solver import OCPSolver, barrier_homotopy, ipopt_options
+    from ocp_snam.settings import Settings
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--compile", default="O1", choices=("O0", "O1", "O2"))
+    a = ap.parse_args(argv)
+    probs, ocp = problems(a.scenes)
+    dhat = Settings().barrier.dhat
+    alpha = np.ones(ocp.n_c)
+    hard = OCPSolver(ocp, "hard")
+    refs = [hard.solve(p.params, p.x_guess, p.u_guess) for p in probs]
+    keep = [i for i, r in enumerate(refs) if r.success]
+    print(f"ring stage OCP N={ocp.N}, C={probs[0].layout.C}, {len(keep)} of {len(probs)} problems with a hard "
+          f"solution ({a.scenes} train scenes), dhat = {dhat} m, {a.repeat} alternated repeats")
+    failed = []
+    for relax in ("log", "ipc"):
+        t0 = time.perf_counter()
+        variants = {"baseline": (OCPSolver(ocp, relax), MUS),
+                    "compiled": (OCPSolver(ocp, relax, ipopt_options(fast=True), compile=a.compile), MUS),
+                    "compiled, 3 levels": (OCPSolver(ocp, relax, ipopt_options(fast=True), compile=a.compile), MUS3)}
+        print(f"{relax}: solvers built (compiled on a cache miss) in {time.perf_counter() - t0:.1f} s")
+        ms = {k: [] for k in variants}
+        out = {k: {} for k in variants}
+        for _ in range(a.repeat):
+            for name, (solver, mus) in variants.items():
+                for i in keep:
+                    p = probs[i]
+                    t = time.perf_counter()
+                    steps = barrier_homotopy(solver, p.params, p.x_guess, p.u_guess, mus=mus, alpha=alpha, dhat=dhat,
+                                             reference=refs[i])
+                    ms[name].append(1e3 * (time.perf_counter() - t))
+                    out[name][i] = steps
+        for name, res in out.items():
+            for i, steps in res.items():
+                if not all(s.solution.success for s in steps):
+                    failed.append(f"{relax} {name}: problem {probs[i].id} has a failed level "
+                                  f"{[s.row['status'] for s in steps]}")
+                dx = float(np.abs(steps[-1].solution.x - out["baseline"][i][-1].solution.x).max())
+                if dx > X_ATOL:
+                    failed.append(f"{relax} {name}: problem {probs[i].id} ends {dx:.2e} from the baseline's final "
+                                  f"solution (tolerance {X_ATOL:g})")
+        if failed:
+            break
+        base = float(np.median(ms["baseline"]))
+        print(f"  {'variant':20s} {'ms/stage':>9s} {'iterations':>10s} {'final dist median':>18s} {'max':>9s} "
+              f"{'ratio':>6s}")
+        for name, res in out.items():
+            dist = [steps[-1].row["dist"] for steps in res.values()]
+            its = [sum(s.row["iterations"] for s in steps) for steps in res.values()]
+            med = float(np.median(ms[name]))
+            print(f"  {name:20s} {med:9.1f} {np.median(its):10.1f} {np.median(dist):18.2e} {max(dist):9.2e} "
+                  f"{base / med:5.2f}x")
+    if failed:
+        print("FAIL: not reporting times:\n  " + "\n  ".join(failed), file=sys.stderr)
+        return 1
+    print("target: <= 20 ms per stage at the same final distance to the hard solution")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
