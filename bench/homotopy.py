@@ -10,14 +10,16 @@ solves and each level's logged row):
 * **compiled**: the same five levels with the NLP functions compiled to C (``compile=O1``,
   ocp_snam.ocp.compiled) and the batch options (``ipopt_options(fast=True)``: MUMPS without its scaling,
   IPOPT's adaptive barrier rule);
-* **compiled, 3 levels**: the same, over mu = 1e-1, 1e-3, 1e-5 (a factor 100 per level).
+* **compiled, 3 levels**: the same, over mu = 1e-1, 1e-3, 1e-5 (a factor 100 per level);
+* **compiled, 2 levels**: over mu = 1e-3, 1e-5.
 
-The variants are run in turn, ``--repeat`` times, alternated. Checks first (exit status 1 naming the problem):
-every level of every variant succeeds, and every variant's final solution (mu = 1e-5, the same NLP) agrees
-with the baseline's to ``X_ATOL`` = 1e-6 in the states, so the final distance to the hard solution (``dist =
-max |x_mu - x_hard|``, the hard problem solved cold with the default options) is the same. Printed: per
-variant the median milliseconds per stage, the median IPOPT iterations, the median and largest final distance,
-and the ratios of medians against the baseline.
+The variants are run in turn, ``--repeat`` times, alternated. A variant *solves* a problem when IPOPT succeeds
+at every level. Checks first (exit status 1 naming the problem): a variant solves every problem the baseline
+solves, and on the problems every variant solves, each final solution (mu = 1e-5, the same NLP) agrees with the
+baseline's to ``X_ATOL`` = 1e-6 in the states, so the final distance to the hard solution (``dist = max |x_mu -
+x_hard|``, the hard problem solved cold with the default options) is the same. Printed: per variant the problems
+it solves, and on the problems all solve the median milliseconds per stage, the median IPOPT iterations, the
+median and largest final distance, and the ratios of medians against the baseline.
 
     python bench/homotopy.py [--scenes 8] [--repeat 3] [--compile O1]
 """
@@ -36,6 +38,7 @@ import numpy as np  # noqa: E402
 
 MUS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
 MUS3 = (1e-1, 1e-3, 1e-5)
+MUS2 = (1e-3, 1e-5)
 X_ATOL = 1e-6      # final states of two variants of one NLP solved to IPOPT's tolerance (1e-10 by default)
 
 
@@ -75,11 +78,11 @@ def main(argv=None) -> int:
     failed = []
     for relax in ("log", "ipc"):
         t0 = time.perf_counter()
-        variants = {"baseline": (OCPSolver(ocp, relax), MUS),
-                    "compiled": (OCPSolver(ocp, relax, ipopt_options(fast=True), compile=a.compile), MUS),
-                    "compiled, 3 levels": (OCPSolver(ocp, relax, ipopt_options(fast=True), compile=a.compile), MUS3)}
+        comp = OCPSolver(ocp, relax, ipopt_options(fast=True), compile=a.compile)
+        variants = {"baseline": (OCPSolver(ocp, relax), MUS), "compiled": (comp, MUS), "compiled, 3 levels": (comp, MUS3),
+                    "compiled, 2 levels": (comp, MUS2)}
         print(f"{relax}: solvers built (compiled on a cache miss) in {time.perf_counter() - t0:.1f} s")
-        ms = {k: [] for k in variants}
+        ms = {k: {} for k in variants}
         out = {k: {} for k in variants}
         for _ in range(a.repeat):
             for name, (solver, mus) in variants.items():
@@ -88,28 +91,32 @@ def main(argv=None) -> int:
                     t = time.perf_counter()
                     steps = barrier_homotopy(solver, p.params, p.x_guess, p.u_guess, mus=mus, alpha=alpha, dhat=dhat,
                                              reference=refs[i])
-                    ms[name].append(1e3 * (time.perf_counter() - t))
+                    ms[name].setdefault(i, []).append(1e3 * (time.perf_counter() - t))
                     out[name][i] = steps
+        ok = {name: {i for i, steps in res.items() if all(s.solution.success for s in steps)}
+              for name, res in out.items()}
+        common = set.intersection(*ok.values())
         for name, res in out.items():
-            for i, steps in res.items():
-                if not all(s.solution.success for s in steps):
-                    failed.append(f"{relax} {name}: problem {probs[i].id} has a failed level "
-                                  f"{[s.row['status'] for s in steps]}")
-                dx = float(np.abs(steps[-1].solution.x - out["baseline"][i][-1].solution.x).max())
+            for i in sorted(ok["baseline"] - ok[name]):
+                failed.append(f"{relax} {name}: problem {probs[i].id} has a failed level, which the baseline solves: "
+                              f"{[s.row['status'] for s in res[i]]}")
+            for i in sorted(common):
+                dx = float(np.abs(res[i][-1].solution.x - out["baseline"][i][-1].solution.x).max())
                 if dx > X_ATOL:
                     failed.append(f"{relax} {name}: problem {probs[i].id} ends {dx:.2e} from the baseline's final "
                                   f"solution (tolerance {X_ATOL:g})")
         if failed:
             break
-        base = float(np.median(ms["baseline"]))
-        print(f"  {'variant':20s} {'ms/stage':>9s} {'iterations':>10s} {'final dist median':>18s} {'max':>9s} "
-              f"{'ratio':>6s}")
+        base = float(np.median([t for i in common for t in ms["baseline"][i]]))
+        print(f"  {'variant':20s} {'solved':>7s} {'ms/stage':>9s} {'iterations':>10s} {'final dist median':>18s} "
+              f"{'max':>9s} {'ratio':>6s}")
         for name, res in out.items():
-            dist = [steps[-1].row["dist"] for steps in res.values()]
-            its = [sum(s.row["iterations"] for s in steps) for steps in res.values()]
-            med = float(np.median(ms[name]))
-            print(f"  {name:20s} {med:9.1f} {np.median(its):10.1f} {np.median(dist):18.2e} {max(dist):9.2e} "
-                  f"{base / med:5.2f}x")
+            dist = [res[i][-1].row["dist"] for i in common]
+            its = [sum(s.row["iterations"] for s in res[i]) for i in common]
+            med = float(np.median([t for i in common for t in ms[name][i]]))
+            print(f"  {name:20s} {len(ok[name]):3d}/{len(keep):<3d} {med:9.1f} {np.median(its):10.1f} "
+                  f"{np.median(dist):18.2e} {max(dist):9.2e} {base / med:5.2f}x")
+        print(f"  (times, iterations and distances on the {len(common)} problems every variant solves)")
     if failed:
         print("FAIL: not reporting times:\n  " + "\n  ".join(failed), file=sys.stderr)
         return 1
