@@ -57,6 +57,17 @@ def test_two_process_workers_give_the_same_content(scenes, reference, tmp_path):
     assert content_hash(out) == content_hash(reference[0])
 
 
+@pytest.mark.slow
+def test_compiled_nlps_give_the_same_content(scenes, reference, tmp_path):
+    """ocp.compile: the workers' NLP functions compiled to C (a fresh cache, so they are compiled here)."""
+    out = tmp_path / "compiled.h5"
+    argv = ["--set", "ocp.compile=O0", "--set", f"ocp.compile_dir={tmp_path / 'nlp'}"]
+    assert main(["references", "generate", "--scenes", str(scenes), "--out", str(out), "--workers", "2"] + ARGS
+                + argv) == 0
+    assert list((tmp_path / "nlp").glob("*.so"))
+    assert content_hash(out) == content_hash(reference[0])
+
+
 def test_ray_gives_the_same_content(scenes, reference, tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "ray.h5"
