@@ -51,6 +51,26 @@ class Grid:
         return self.x0 + self.h * np.arange(self.nx), self.y0 + self.h * np.arange(self.ny)
 
 
+def signed_distance(free: np.ndarray, h: float = 1.0) -> np.ndarray:
+    """(H, W) signed Euclidean distance transform of an occupancy grid ``free`` (H, W) bool of cell size ``h``:
+    at a free cell the distance from its centre to the nearest occupied cell's centre, at an occupied cell minus
+    the distance to the nearest free cell's centre (scipy's exact EDT)."""
+    from scipy import ndimage
+
+    free = np.asarray(free, bool)
+    return h * (ndimage.distance_transform_edt(free) - ndimage.distance_transform_edt(~free))
+
+
+def sample_field(field: np.ndarray, grid: Grid, points) -> np.ndarray:
+    """(n,) bilinear interpolation of a cell-centred ``field`` (ny, nx) on ``grid`` at ``points`` (n, 2) (x, y);
+    points beyond the outer cell centres take the border's values."""
+    from scipy import ndimage
+
+    pts = np.asarray(points, float).reshape(-1, 2)
+    rows, cols = (pts[:, 1] - grid.y0) / grid.h, (pts[:, 0] - grid.x0) / grid.h
+    return ndimage.map_coordinates(np.asarray(field, float), [rows, cols], order=1, mode="nearest")
+
+
 def scene_grid(scene: Scene, h: float) -> Grid:
     """Grid of cell size ``h`` (m) centred on the workspace, with every centre inside it.
 

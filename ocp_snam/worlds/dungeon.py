@@ -1,0 +1,119 @@
+"""The dungeon maps of Liang et al. (CoRL 2023), the point-agent task's worlds (issue 16; docs/dungeon.md).
+
+A map is a 640 x 480 8-bit RGB PNG (``../shared/data/dungeon_maps``; its README gives the format). It is read
+as the original code reads it: ``gray = floor(0.2125 R + 0.7154 G + 0.0721 B)``, free where ``gray > 150`` or
+``60 <= gray <= 80``. The start marker is the yellow block (gray 209), the target the red one (gray 68 inside,
+antialiased edges around it); both count as free, and each is placed at the centroid of its marker's pixels.
+
+Coordinates are pixels with the image's orientation: ``x`` is the column and ``y`` the row (down), pixel
+``(row i, column j)`` is the unit square ``[j, j + 1] x [i, i + 1]``, its centre ``(j + 0.5, i + 0.5)``. So
+``floor(x), floor(y)`` index the arrays, and a plot puts ``y = 0`` at the top (``imshow`` with ``origin="upper"``).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ocp_snam.errors import InputError
+
+#: greyscale values of the markers and the free / obstacle thresholds of the original code
+START_GRAY = 209
+TARGET_GRAY = (60, 80)      # inclusive: the red block's inside (68) and most of its antialiased rim
+FREE_ABOVE = 150
+SHAPE = (480, 640)          # rows, columns of every map of the data set
+
+
+@dataclass(frozen=True)
+class DungeonMap:
+    """One dungeon layout: ``free`` (H, W) bool occupancy (True where free), the ``start`` and ``target`` (2,)
+    in px (x, y), ``sdf`` (H, W) the signed distance (px) of each pixel centre to the walls, positive in free
+    space (:func:`ocp_snam.geometry.gridmap.signed_distance`), and the file it came from."""
+
+    free: np.ndarray
+    start: np.ndarray
+    target: np.ndarray
+    sdf: np.ndarray
+    path: str = ""
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.free.shape
+
+    @property
+    def grid(self):
+        """The pixel grid as a :class:`~ocp_snam.geometry.gridmap.Grid`: cell (row i, column j) centred at
+        ``(j + 0.5, i + 0.5)``, cell size 1 px."""
+        from ocp_snam.geometry.gridmap import Grid
+
+        return Grid(0.5, 0.5, 1.0, *self.free.shape)
+
+    @property
+    def size(self) -> tuple[float, float]:
+        """``(width, height)`` in px."""
+        return float(self.free.shape[1]), float(self.free.shape[0])
+
+    def distance(self, points) -> np.ndarray:
+        """(n,) signed distance (px) at ``points`` (n, 2) in px, bilinear between pixel centres (outside the map:
+        the border's value)."""
+        from ocp_snam.geometry.gridmap import sample_field
+
+        return sample_field(self.sdf, self.grid, points)
+
+
+def gray_levels(rgb: np.ndarray) -> np.ndarray:
+    """(H, W) int greyscale of an (H, W, 3) uint8 image: ``floor(0.2125 R + 0.7154 G + 0.0721 B)``, skimage's
+    ``rgb2gray`` times 255 as the original code computes it."""
+    rgb = np.asarray(rgb, float)
+    return np.floor(0.2125 * rgb[..., 0] + 0.7154 * rgb[..., 1] + 0.0721 * rgb[..., 2]).astype(int)
+
+
+def _marker(mask: np.ndarray, what: str, path: str) -> np.ndarray:
+    ys, xs = np.nonzero(mask)
+    if not len(xs):
+        raise InputError(path, f"no {what} marker (see ../shared/data/README.md for the map format)")
+    return np.array([xs.mean() + 0.5, ys.mean() + 0.5])
+
+
+def dungeon_from_rgb(rgb: np.ndarray, path: str = "") -> DungeonMap:
+    """A :class:`DungeonMap` from an (H, W, 3) uint8 image (``path`` names it in errors)."""
+    from ocp_snam.geometry.gridmap import signed_distance
+
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] < 3 or rgb.dtype != np.uint8:
+        raise InputError(path or "map", f"expected an 8-bit RGB image, got shape {rgb.shape} and dtype {rgb.dtype}")
+    gray = gray_levels(rgb[..., :3])
+    target = (gray >= TARGET_GRAY[0]) & (gray <= TARGET_GRAY[1])
+    free = (gray > FREE_ABOVE) | target
+    start = _marker(gray == START_GRAY, "start (yellow, gray 209)", path or "map")
+    goal = _marker(target, "target (red, gray 60-80)", path or "map")
+    if free.all() or not free.any():
+        raise InputError(path or "map", "the map has no walls or no free space")
+    return DungeonMap(free, start, goal, signed_distance(free), str(path))
+
+
+def load_dungeon(path: str | os.PathLike) -> DungeonMap:
+    """Read a dungeon PNG; InputError naming the file when it is missing, not an image, or lacks a marker."""
+    from PIL import Image, UnidentifiedImageError
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(str(path), "no such file")
+    try:
+        with Image.open(p) as im:
+            rgb = np.asarray(im.convert("RGB"))
+    except (UnidentifiedImageError, OSError) as e:
+        raise InputError(str(path), f"not a readable image ({e})") from None
+    return dungeon_from_rgb(rgb, str(path))
+
+
+def dungeon_files(folder: str | os.PathLike) -> list[Path]:
+    """The ``*.png`` maps of ``folder``, numbered ones in numeric order (``2.png`` before ``10.png``), then the
+    others by name; InputError if none."""
+    files = sorted(Path(folder).glob("*.png"), key=lambda f: (0, int(f.stem), "") if f.stem.isdigit() else (1, 0, f.stem))
+    if not files:
+        raise InputError(str(folder), "no .png dungeon maps in this folder")
+    return files

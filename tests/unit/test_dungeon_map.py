@@ -1,0 +1,104 @@
+"""Dungeon maps (ocp_snam.worlds.dungeon): the greyscale rule of the data README, the markers, the signed distance
+field against brute force, and clear errors on bad files."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from scipy import ndimage
+
+from ocp_snam.errors import InputError
+from ocp_snam.geometry.gridmap import sample_field, signed_distance
+from ocp_snam.worlds.dungeon import dungeon_files, dungeon_from_rgb, gray_levels, load_dungeon
+
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dungeon_maps"
+WALL, FREE, YELLOW, RED = (127, 127, 127), (195, 195, 195), (255, 217, 0), (238, 22, 31)
+
+
+def maps(split: str, n: int) -> list[Path]:
+    folder = DATA / split
+    if not folder.is_dir():
+        pytest.fail(f"dungeon maps missing: expected {folder} (the data lives in ../shared/data/dungeon_maps)")
+    return dungeon_files(folder)[:n]
+
+
+def synthetic() -> np.ndarray:
+    """A 48 x 64 map: walls on the border and one inner block, a start block at rows 8-15 / columns 8-15 and a
+    target block at rows 32-39 / columns 48-55 with a one-pixel antialiased rim."""
+    img = np.empty((48, 64, 3), np.uint8)
+    img[:] = WALL
+    img[4:44, 4:60] = FREE
+    img[16:32, 24:40] = WALL
+    img[8:16, 8:16] = YELLOW
+    img[31:41, 47:57] = (200, 120, 120)      # the rim: gray 137, an obstacle by the rule
+    img[32:40, 48:56] = RED
+    return img
+
+
+def test_the_greyscale_rule_and_the_markers_on_a_synthetic_map():
+    img = synthetic()
+    g = gray_levels(img)
+    assert {int(v) for v in np.unique(g)} == {127, 195, 209, 68, 137}
+    m = dungeon_from_rgb(img)
+    expect = (g > 150) | ((g >= 60) & (g <= 80))
+    np.testing.assert_array_equal(m.free, expect)
+    assert m.free[8:16, 8:16].all() and m.free[32:40, 48:56].all() and not m.free[31, 47]
+    np.testing.assert_allclose(m.start, [12.0, 12.0])      # the block's pixel centres average to its centre
+    np.testing.assert_allclose(m.target, [52.0, 36.0])
+
+
+def test_the_signed_distance_is_the_brute_force_distance_between_pixel_centres():
+    m = dungeon_from_rgb(synthetic())
+    rows, cols = np.indices(m.free.shape)
+    centres = np.c_[cols.ravel() + 0.5, rows.ravel() + 0.5]
+    wall, free = centres[~m.free.ravel()], centres[m.free.ravel()]
+    d_wall = np.sqrt(((centres[:, None, :] - wall[None]) ** 2).sum(-1)).min(1)
+    d_free = np.sqrt(((centres[:, None, :] - free[None]) ** 2).sum(-1)).min(1)
+    brute = np.where(m.free.ravel(), d_wall, -d_free).reshape(m.free.shape)
+    np.testing.assert_allclose(m.sdf, brute, atol=1e-12)
+    np.testing.assert_allclose(signed_distance(m.free, 0.25), 0.25 * brute, atol=1e-12)
+    # bilinear between centres: exact at centres, the mean of the four at a shared corner
+    np.testing.assert_allclose(m.distance(centres[:50]), brute.ravel()[:50], atol=1e-12)
+    assert m.distance([[10.0, 10.0]])[0] == pytest.approx(m.sdf[9:11, 9:11].mean())
+    assert sample_field(m.sdf, m.grid, [[-5.0, -5.0]])[0] == m.sdf[0, 0]
+
+
+def test_real_maps_follow_the_data_readme():
+    """On train maps: the border is occupied, the layout is constant on 16 x 16 blocks away from the markers, the
+    free space is one 8-connected region holding both markers, and the start and target lie in free space."""
+    for f in maps("train", 5):
+        m = load_dungeon(f)
+        assert m.shape == (480, 640)
+        assert not (m.free[0].any() or m.free[-1].any() or m.free[:, 0].any() or m.free[:, -1].any())
+        rgb = np.asarray(Image.open(f).convert("RGB"))
+        g = gray_levels(rgb)
+        layout = np.where(g == 127, 0, 1)            # walls against everything else (free and markers)
+        blocks = layout.reshape(30, 16, 40, 16)
+        assert (blocks == blocks[:, :1, :, :1]).all(), f
+        lab, n = ndimage.label(m.free, structure=np.ones((3, 3)))
+        big = np.bincount(lab.ravel())[1:].argmax() + 1
+        for p in (m.start, m.target):
+            c, r = int(p[0]), int(p[1])
+            assert m.free[r, c] and lab[r, c] == big and m.sdf[r, c] > 1.0, f
+        assert m.distance([m.start])[0] > 4.0        # the marker blocks are 16 px: their centres are clear
+
+
+def test_bad_files_are_input_errors_naming_the_file(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        load_dungeon(tmp_path / "none.png")
+    junk = tmp_path / "junk.png"
+    junk.write_text("not an image")
+    with pytest.raises(InputError, match="junk.png: not a readable image"):
+        load_dungeon(junk)
+    img = synthetic()
+    img[8:16, 8:16] = FREE
+    Image.fromarray(img).save(tmp_path / "nostart.png")
+    with pytest.raises(InputError, match="nostart.png: no start"):
+        load_dungeon(tmp_path / "nostart.png")
+    with pytest.raises(InputError, match="no .png dungeon maps"):
+        dungeon_files(tmp_path / "empty")
+    files = [tmp_path / f"{k}.png" for k in (10, 2, 1)]
+    for f in files:
+        Image.fromarray(synthetic()).save(f)
+    assert [f.name for f in dungeon_files(tmp_path)][:3] == ["1.png", "2.png", "10.png"]
