@@ -329,6 +329,19 @@ class GeneratorSettings:
 
 
 @dataclass(frozen=True)
+class DungeonSettings:
+    """The point-agent task on the dungeon maps (issue 16; docs/dungeon.md). Pixels and seconds."""
+
+    radius: float = setting(2.0, "the point agent's radius: its clearance to the walls is measured from a disc of "
+                                 "this radius", unit="px", lo=0.0)
+    window_half: float = setting(30.0, "half side of the square sensing window (60 px, the stage cell)", unit="px",
+                                 lo=0.0, lo_open=True)
+    circle_slack: float = setting(2.0, "radius slack of the circles fitted to the window's wall pixels: fewer "
+                                       "circles, each reaching at most slack + sqrt(2)/2 into free space",
+                                  unit="px", lo=0.0)
+
+
+@dataclass(frozen=True)
 class WorldSettings:
     """The splits of the procedural generator: ``train`` and ``test-id`` share statistics; ``test-ood`` narrows the
     gaps (most need a squeeze) and densifies the clutter."""
@@ -507,6 +520,7 @@ class Settings:
     planners: PlannerSettings = branch(PlannerSettings)
     local: LocalControlSettings = branch(LocalControlSettings)
     worlds: WorldSettings = branch(WorldSettings)
+    dungeon: DungeonSettings = branch(DungeonSettings)
     ocp: OcpSettings = branch(OcpSettings)
     references: ReferenceSettings = branch(ReferenceSettings)
     evaluation: EvaluationSettings = branch(EvaluationSettings)

@@ -24,6 +24,7 @@ from ocp_snam.errors import InputError
 START_GRAY = 209
 TARGET_GRAY = (60, 80)      # inclusive: the red block's inside (68) and most of its antialiased rim
 FREE_ABOVE = 150
+HALF_DIAG = float(np.sqrt(2.0) / 2.0)
 SHAPE = (480, 640)          # rows, columns of every map of the data set
 
 
@@ -55,6 +56,15 @@ class DungeonMap:
     def size(self) -> tuple[float, float]:
         """``(width, height)`` in px."""
         return float(self.free.shape[1]), float(self.free.shape[0])
+
+    def clear(self, radius: float) -> np.ndarray:
+        """(H, W) bool: the pixels whose centre a disc of ``radius`` (px) may occupy without touching a wall
+        pixel's square. Conservative: the nearest wall square is at least ``sdf - sqrt(2)/2`` from a centre."""
+        return self.sdf - HALF_DIAG >= radius
+
+    def cell_of(self, point) -> tuple[int, int]:
+        """(row, column) of the pixel holding ``point`` (x, y) px."""
+        return int(np.floor(point[1])), int(np.floor(point[0]))
 
     def distance(self, points) -> np.ndarray:
         """(n,) signed distance (px) at ``points`` (n, 2) in px, bilinear between pixel centres (outside the map:
@@ -117,3 +127,21 @@ def dungeon_files(folder: str | os.PathLike) -> list[Path]:
     if not files:
         raise InputError(str(folder), "no .png dungeon maps in this folder")
     return files
+
+
+def reference_path(m: DungeonMap, radius: float):
+    """The grid A* path (:func:`ocp_snam.geometry.astar.astar`: 8-connected, no corner cutting, octile costs) from
+    the start's pixel to the target's over the pixels :meth:`DungeonMap.clear` gives for ``radius``; its
+    ``length`` (px) is the task's L_ref. InputError naming the map when a marker's pixel is not clear or the target
+    cannot be reached."""
+    from ocp_snam.geometry.astar import astar
+
+    mask = m.clear(radius)
+    s, t = m.cell_of(m.start), m.cell_of(m.target)
+    for name, rc in (("start", s), ("target", t)):
+        if not mask[rc]:
+            raise InputError(m.path or "map", f"the {name} pixel {rc} is within {radius} px of a wall")
+    path = astar(mask, s, t)
+    if path is None:
+        raise InputError(m.path or "map", f"the target is not reachable by a disc of radius {radius} px")
+    return path

@@ -25,13 +25,13 @@ def maps(split: str, n: int) -> list[Path]:
 
 def synthetic() -> np.ndarray:
     """A 48 x 64 map: walls on the border and one inner block, a start block at rows 8-15 / columns 8-15 and a
-    target block at rows 32-39 / columns 48-55 with a one-pixel antialiased rim."""
+    target block at rows 32-39 / columns 48-55 with a one-pixel antialiased rim above it."""
     img = np.empty((48, 64, 3), np.uint8)
     img[:] = WALL
     img[4:44, 4:60] = FREE
     img[16:32, 24:40] = WALL
     img[8:16, 8:16] = YELLOW
-    img[31:41, 47:57] = (200, 120, 120)      # the rim: gray 137, an obstacle by the rule
+    img[31, 47:57] = (200, 120, 120)         # an antialiased rim on one side: gray 137, an obstacle by the rule
     img[32:40, 48:56] = RED
     return img
 
@@ -102,3 +102,61 @@ def test_bad_files_are_input_errors_naming_the_file(tmp_path):
     for f in files:
         Image.fromarray(synthetic()).save(f)
     assert [f.name for f in dungeon_files(tmp_path)][:3] == ["1.png", "2.png", "10.png"]
+
+
+def _dijkstra_length(m, radius: float) -> float:
+    """The shortest octile length (px) from the start's pixel to the target's by scipy's Dijkstra on the move graph
+    (ocp_snam.geometry.astar.move_graph, built from the mask without A*'s on-the-fly moves)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    from ocp_snam.geometry.astar import move_graph
+
+    mask = m.clear(radius)
+    W = mask.shape[1]
+    (sr, sc), (tr, tc) = m.cell_of(m.start), m.cell_of(m.target)
+    return float(dijkstra(move_graph(mask), indices=sr * W + sc)[tr * W + tc])
+
+
+def _check_reference_path(f, radius: float) -> None:
+    from ocp_snam.worlds.dungeon import reference_path
+
+    m = load_dungeon(f)
+    p = reference_path(m, radius)
+    ref = _dijkstra_length(m, radius)
+    assert p.length == pytest.approx(ref, rel=1e-12), f
+    mask = m.clear(radius)
+    assert mask[tuple(p.cells.T)].all()                       # the path keeps the radius off every wall square
+    steps = np.abs(np.diff(p.cells, axis=0))
+    assert (steps.max(axis=1) == 1).all()                     # 8-connected moves
+    assert p.length == pytest.approx(np.hypot(*steps.T).sum(), rel=1e-12)
+
+
+def test_grid_astar_agrees_with_dijkstra_on_real_maps():
+    from ocp_snam.settings import Settings
+
+    radius = Settings().dungeon.radius
+    for f in maps("train", 3):
+        _check_reference_path(f, radius)
+
+
+def test_a_blocked_marker_or_target_is_an_input_error():
+    from ocp_snam.worlds.dungeon import reference_path
+
+    m = dungeon_from_rgb(synthetic(), "syn.png")
+    assert reference_path(m, 1.0).length > 0
+    with pytest.raises(InputError, match="syn.png: the start pixel .* within 9.0 px of a wall"):
+        reference_path(m, 9.0)
+    img = synthetic()
+    img[4:44, 44] = WALL                                     # a wall from top to bottom cuts the target off
+    with pytest.raises(InputError, match="not reachable"):
+        reference_path(dungeon_from_rgb(img, "cut.png"), 1.0)
+
+
+@pytest.mark.slow
+def test_grid_astar_agrees_with_dijkstra_on_all_200_test_maps():
+    from ocp_snam.settings import Settings
+
+    files = maps("test", 200)
+    assert len(files) == 200
+    for f in files:
+        _check_reference_path(f, Settings().dungeon.radius)
