@@ -339,6 +339,14 @@ class DungeonSettings:
     circle_slack: float = setting(2.0, "radius slack of the circles fitted to the window's wall pixels: fewer "
                                        "circles, each reaching at most slack + sqrt(2)/2 into free space",
                                   unit="px", lo=0.0)
+    tau: float = setting(0.3, "control period: one action is held for tau (explicit Euler)", unit="s",
+                         symbol="tau", lo=0.0, lo_open=True)
+    substeps: int = setting(4, "collision sub-steps per control period: the motion stops at the last sub-step that "
+                               "keeps the agent off the walls", lo=1)
+    action_max: float = setting(3.0, "action box [-a, a]^2 of the velocity command", unit="px/s", lo=0.0,
+                                lo_open=True)
+    v_max: float = setting(3.0, "speed limit |v| <= v_max applied after the box (the paper's 2.5-3.0)", unit="px/s",
+                           symbol="v_max", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-HALF_DIAG = math.sqrt(2.0) / 2.0
+from ocp_snam.geometry.gridmap import HALF_DIAG
 
 
 @dataclass(frozen=True)

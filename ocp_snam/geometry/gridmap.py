@@ -71,6 +71,29 @@ def sample_field(field: np.ndarray, grid: Grid, points) -> np.ndarray:
     return ndimage.map_coordinates(np.asarray(field, float), [rows, cols], order=1, mode="nearest")
 
 
+def square_distance(occupied: np.ndarray, points, reach: float) -> np.ndarray:
+    """(n,) exact distance from ``points`` (n, 2) (x, y) to the union of the closed unit squares of the occupied
+    cells of ``occupied`` (H, W) bool, cell (row i, column j) being ``[j, j + 1] x [i, i + 1]`` (pixel
+    coordinates). Only the cells within ``reach`` + 1 of each point's cell are searched: +inf where none is
+    occupied (the distance is then more than ``reach``). Points off the grid are at distance 0."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    H, W = occupied.shape
+    k = int(math.ceil(reach)) + 1
+    off = np.arange(-k, k + 1)
+    oi, oj = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
+    i = np.floor(pts[:, 1]).astype(int)[:, None] + oi
+    j = np.floor(pts[:, 0]).astype(int)[:, None] + oj
+    inside = (i >= 0) & (i < H) & (j >= 0) & (j < W)
+    occ = np.zeros(i.shape, bool)
+    occ[inside] = np.asarray(occupied, bool)[i[inside], j[inside]]
+    x, y = pts[:, :1], pts[:, 1:]
+    dx = np.maximum(np.maximum(j - x, x - (j + 1)), 0.0)
+    dy = np.maximum(np.maximum(i - y, y - (i + 1)), 0.0)
+    out = np.where(occ, np.hypot(dx, dy), np.inf).min(axis=1)
+    out[(pts[:, 0] < 0) | (pts[:, 0] > W) | (pts[:, 1] < 0) | (pts[:, 1] > H)] = 0.0
+    return out
+
+
 def scene_grid(scene: Scene, h: float) -> Grid:
     """Grid of cell size ``h`` (m) centred on the workspace, with every centre inside it.
 

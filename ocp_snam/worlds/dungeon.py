@@ -24,7 +24,6 @@ from ocp_snam.errors import InputError
 START_GRAY = 209
 TARGET_GRAY = (60, 80)      # inclusive: the red block's inside (68) and most of its antialiased rim
 FREE_ABOVE = 150
-HALF_DIAG = float(np.sqrt(2.0) / 2.0)
 SHAPE = (480, 640)          # rows, columns of every map of the data set
 
 
@@ -60,11 +59,20 @@ class DungeonMap:
     def clear(self, radius: float) -> np.ndarray:
         """(H, W) bool: the pixels whose centre a disc of ``radius`` (px) may occupy without touching a wall
         pixel's square. Conservative: the nearest wall square is at least ``sdf - sqrt(2)/2`` from a centre."""
+        from ocp_snam.geometry.gridmap import HALF_DIAG
+
         return self.sdf - HALF_DIAG >= radius
 
     def cell_of(self, point) -> tuple[int, int]:
         """(row, column) of the pixel holding ``point`` (x, y) px."""
         return int(np.floor(point[1])), int(np.floor(point[0]))
+
+    def wall_distance(self, points, reach: float) -> np.ndarray:
+        """(n,) exact distance (px) from ``points`` (n, 2) to the walls' squares, +inf beyond ``reach`` + 1 px
+        (:func:`ocp_snam.geometry.gridmap.square_distance`)."""
+        from ocp_snam.geometry.gridmap import square_distance
+
+        return square_distance(~self.free, points, reach)
 
     def distance(self, points) -> np.ndarray:
         """(n,) signed distance (px) at ``points`` (n, 2) in px, bilinear between pixel centres (outside the map:
@@ -145,3 +153,34 @@ def reference_path(m: DungeonMap, radius: float):
     if path is None:
         raise InputError(m.path or "map", f"the target is not reachable by a disc of radius {radius} px")
     return path
+
+
+def clearance(m: DungeonMap, points, radius: float) -> np.ndarray:
+    """(n,) clearance (px) of a disc of ``radius`` at ``points`` (n, 2): the exact distance of its centre to the
+    walls' squares minus the radius, negative on contact; +inf beyond ``radius + 1`` px of every wall (only a
+    sign and a small clearance matter to the step)."""
+    return m.wall_distance(points, radius + 1.0) - radius
+
+
+def command(action, s) -> np.ndarray:
+    """The velocity (2,) px/s an ``action`` (2,) commands under ``s`` (:class:`~ocp_snam.settings.DungeonSettings`):
+    clipped to the box ``[-action_max, action_max]^2``, then scaled down to ``|v| <= v_max``."""
+    v = np.clip(np.asarray(action, float).reshape(2), -s.action_max, s.action_max)
+    speed = float(np.hypot(*v))
+    return v * (s.v_max / speed) if speed > s.v_max else v
+
+
+def advance(m: DungeonMap, x, action, s) -> tuple[np.ndarray, bool]:
+    """One control period of the point agent (``dungeon.*`` settings ``s``): explicit Euler ``x + tau v`` in
+    ``substeps`` equal sub-steps with ``v = command(action)``. A sub-step that would bring the disc of radius
+    ``s.radius`` onto a wall is not taken, and the agent stays where the last one left it for the rest of the
+    period. Returns ``(x_next (2,), contact)``, ``contact`` True when a sub-step was refused."""
+    v = command(action, s)
+    x = np.asarray(x, float).reshape(2).copy()
+    dt = s.tau / s.substeps
+    for _ in range(s.substeps):
+        y = x + dt * v
+        if clearance(m, y[None], s.radius)[0] < 0.0:
+            return x, True
+        x = y
+    return x, False

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from ocp_snam.geometry.circles import fit_circles, free_reach, window_cells
+from ocp_snam.geometry.gridmap import square_distance
 from ocp_snam.worlds.dungeon import load_dungeon
 from tests.unit.test_dungeon_map import maps
 
@@ -16,21 +17,27 @@ LATTICE = np.linspace(0.0, 1.0, 5)   # points per pixel side, corners included
 
 
 def wall_square_distance(points: np.ndarray, free: np.ndarray, reach: float) -> np.ndarray:
-    """(n,) exact distance of ``points`` (n, 2) to the union of the wall pixels' closed squares, over the wall
-    pixels within ``reach`` + 1 px of each point's pixel (inf where none is: the point is farther than ``reach``)."""
-    H, W = free.shape
-    k = int(np.ceil(reach)) + 1
-    off = np.arange(-k, k + 1)
-    oi, oj = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
-    i = np.floor(points[:, 1]).astype(int)[:, None] + oi
-    j = np.floor(points[:, 0]).astype(int)[:, None] + oj
-    ok = (i >= 0) & (i < H) & (j >= 0) & (j < W)
-    wall = np.zeros(i.shape, bool)
-    wall[ok] = ~free[i[ok], j[ok]]
-    x, y = points[:, :1], points[:, 1:]
-    dx = np.maximum(np.maximum(j - x, x - (j + 1)), 0.0)
-    dy = np.maximum(np.maximum(i - y, y - (i + 1)), 0.0)
-    return np.where(wall, np.hypot(dx, dy), np.inf).min(axis=1)
+    """The exact distance to the wall squares (gridmap.square_distance, itself checked against a search over every
+    wall pixel in test_square_distance_is_the_brute_force_distance)."""
+    return square_distance(~free, points, reach)
+
+
+def test_square_distance_is_the_brute_force_distance():
+    rng = np.random.default_rng(5)
+    free = rng.random((15, 18)) > 0.4
+    ii, jj = np.nonzero(~free)
+    P = rng.uniform(-1.0, 19.0, (400, 2))
+    dx = np.maximum(np.maximum(jj[None] - P[:, :1], P[:, :1] - (jj[None] + 1)), 0.0)
+    dy = np.maximum(np.maximum(ii[None] - P[:, 1:], P[:, 1:] - (ii[None] + 1)), 0.0)
+    brute = np.hypot(dx, dy).min(axis=1)
+    off = (P[:, 0] < 0) | (P[:, 0] > 18) | (P[:, 1] < 0) | (P[:, 1] > 15)
+    brute[off] = 0.0
+    for reach in (0.5, 2.0, 30.0):
+        got = square_distance(~free, P, reach)
+        near = brute <= reach
+        np.testing.assert_allclose(got[near], brute[near], atol=1e-12)
+        assert np.all((got[~near] == np.inf) | np.isclose(got[~near], brute[~near]))
+        assert np.all(got[~near] > reach)
 
 
 def check_window(free: np.ndarray, window, slack: float = SLACK) -> tuple[int, float]:

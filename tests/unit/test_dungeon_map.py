@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image
 from scipy import ndimage
 
@@ -160,3 +162,56 @@ def test_grid_astar_agrees_with_dijkstra_on_all_200_test_maps():
     assert len(files) == 200
     for f in files:
         _check_reference_path(f, Settings().dungeon.radius)
+
+
+def test_the_agent_moves_by_explicit_euler_in_the_open_and_clips_its_command():
+    from ocp_snam.settings import Settings
+    from ocp_snam.worlds.dungeon import advance, command
+
+    s = Settings().dungeon
+    m = dungeon_from_rgb(synthetic())
+    x0 = np.array([12.0, 24.0])
+    x1, contact = advance(m, x0, [1.0, -2.0], s)
+    assert not contact
+    np.testing.assert_allclose(x1, x0 + s.tau * np.array([1.0, -2.0]), atol=1e-12)
+    np.testing.assert_allclose(command([10.0, 0.0], s), [s.action_max, 0.0])           # the box
+    v = command([2.0, -10.0], s)                           # the box gives (2, -3), then the speed limit scales it
+    assert np.hypot(*v) == pytest.approx(s.v_max) and v[0] / v[1] == pytest.approx(2.0 / -s.action_max)
+
+
+def test_the_agent_stops_at_the_last_sub_step_off_the_wall():
+    """Driven straight at the inner wall block (columns 24-39), the agent stops short of it: never in contact,
+    within one sub-step of contact, and it reports the refused sub-step."""
+    from ocp_snam.settings import Settings
+    from ocp_snam.worlds.dungeon import advance, clearance
+
+    s = Settings().dungeon
+    m = dungeon_from_rgb(synthetic())
+    x = np.array([14.0, 24.0])
+    hits = 0
+    for _ in range(40):
+        x, contact = advance(m, x, [3.0, 0.0], s)
+        hits += contact
+        assert clearance(m, x[None], s.radius)[0] >= 0.0
+    assert hits > 0
+    assert 24.0 - s.radius - s.v_max * s.tau / s.substeps <= x[0] <= 24.0 - s.radius
+
+
+@given(x=st.floats(5.0, 58.0), y=st.floats(5.0, 42.0), ax=st.floats(-5.0, 5.0), ay=st.floats(-5.0, 5.0),
+       n=st.integers(1, 30))
+@settings(max_examples=60, deadline=None)
+def test_the_agent_never_ends_on_a_wall(x, y, ax, ay, n):
+    from ocp_snam.settings import Settings
+    from ocp_snam.worlds.dungeon import advance, clearance
+
+    s = Settings().dungeon
+    m = _SYNTHETIC
+    p = np.array([x, y])
+    if clearance(m, p[None], s.radius)[0] < 0.0:
+        return                                           # starts on a wall: not a state the agent can be in
+    for _ in range(n):
+        p, _ = advance(m, p, [ax, ay], s)
+        assert clearance(m, p[None], s.radius)[0] >= 0.0
+
+
+_SYNTHETIC = dungeon_from_rgb(synthetic())
