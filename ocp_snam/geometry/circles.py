@@ -67,10 +67,11 @@ def window_cells(shape: tuple[int, int], window) -> tuple[slice, slice]:
     return slice(r0, max(r0, r1)), slice(c0, max(c0, c1))
 
 
-def fit_circles(free: np.ndarray, window, slack: float) -> Circles:
+def fit_circles(free: np.ndarray, window, slack: float, covered: np.ndarray | None = None) -> Circles:
     """Circles covering the wall pixels of ``free`` (H, W) bool (True free) whose centres lie in ``window`` =
     ``(x_lo, y_lo, x_hi, y_hi)`` px (module docstring); ``slack`` (px, >= 0) trades the number of circles
-    against how far they reach into free space (:func:`free_reach`)."""
+    against how far they reach into free space (:func:`free_reach`). ``covered`` (H, W) bool marks wall pixels
+    that earlier circles hold already: they are not covered again (they still count as wall for the depth)."""
     from scipy import ndimage
 
     if slack < 0:
@@ -82,7 +83,8 @@ def fit_circles(free: np.ndarray, window, slack: float) -> Circles:
     # unseen pixels count as free: pad the window with a free ring, so depth is measured inside it only
     padded = np.pad(~known, 1, constant_values=False)
     depth = ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
-    ii, jj = np.nonzero(~known)
+    todo = ~known if covered is None else ~known & ~np.asarray(covered, bool)[rs, cs]
+    ii, jj = np.nonzero(todo)
     rho = depth[ii, jj]
     order = np.argsort(-rho, kind="stable")
     ii, jj, rho = ii[order], jj[order], rho[order]

@@ -45,6 +45,33 @@ class WindowSensor:
         return self._obs[new].copy()
 
 
+class PixelSensor:
+    """The dungeon task's sensor (docs/dungeon.md): it holds the true occupancy grid and answers ``sense(c)`` with
+    circles fitted to the wall pixels of ``W(c)`` that no circle it returned before holds
+    (:func:`ocp_snam.geometry.circles.fit_circles`), as rows (k, 4) ``(x, y, r, 1)`` px: the interface of
+    :class:`WindowSensor`, so the sensed map, the energies and the stage manager see discs."""
+
+    def __init__(self, free: np.ndarray, half: float, slack: float):
+        if not half > 0:
+            raise ValueError(f"window half side must be positive, got {half}")
+        self._free = np.asarray(free, bool).copy()
+        self._covered = np.zeros(self._free.shape, bool)
+        self.half, self.slack = float(half), float(slack)
+
+    def sense(self, centre) -> np.ndarray:
+        """Delta E: circles (k, 4) over the wall pixels of ``W(centre)`` not held by an earlier answer."""
+        from ocp_snam.geometry.circles import fit_circles, window_cells
+
+        cx, cy = float(centre[0]), float(centre[1])
+        window = (cx - self.half, cy - self.half, cx + self.half, cy + self.half)
+        C = fit_circles(self._free, window, self.slack, self._covered)
+        if len(C):
+            rs, cs = window_cells(self._free.shape, window)
+            ii, jj = np.nonzero(~self._free[rs, cs] & ~self._covered[rs, cs])
+            self._covered[ii + rs.start, jj + cs.start] = True      # fit_circles holds each of them whole
+        return C.rows()
+
+
 def wall_discs(ws, bulge: float) -> np.ndarray:
     """Rows (n, 4) of large discs just outside ``ws`` whose union's boundary follows the walls within ``bulge`` (m).
 

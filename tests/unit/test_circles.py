@@ -141,3 +141,40 @@ def test_all_200_test_maps_at_sampled_windows():
         m = load_dungeon(f)
         for w in windows_of(m, 3, seed=int(f.stem)):
             check_window(m.free, w)
+
+
+def test_the_pixel_sensor_reveals_each_wall_pixel_once_and_covers_every_window():
+    """Along a walk through a real map: the union of all answers holds every wall pixel of every window sensed,
+    a window sensed again yields nothing, every answer keeps the reach bound, and each circle is centred on a
+    wall pixel of its own window."""
+    from ocp_snam.nav.sensing import PixelSensor
+
+    m = load_dungeon(maps("train", 1)[0])
+    sensor = PixelSensor(m.free, HALF, SLACK)
+    rng = np.random.default_rng(3)
+    fr = np.argwhere(m.free)
+    path = [fr[k][::-1] + 0.5 for k in rng.integers(len(fr), size=6)]
+    rows, windows = [], []
+    for c in path:
+        got = sensor.sense(c)
+        w = (c[0] - HALF, c[1] - HALF, c[0] + HALF, c[1] + HALF)
+        for x, y, r, wt in got:
+            assert wt == 1.0 and w[0] <= x <= w[2] and w[1] <= y <= w[3] and not m.free[int(y), int(x)]
+        rows += [tuple(g) for g in got]
+        windows.append(w)
+        assert len(sensor.sense(c)) == 0                    # nothing new in a window sensed before
+    R = np.array(rows)
+    gx, gy = np.meshgrid(LATTICE, LATTICE)
+    for w in windows:
+        rs, cs = window_cells(m.free.shape, w)
+        ii, jj = np.nonzero(~m.free[rs, cs])
+        pts = np.c_[(jj[:, None] + cs.start + gx.ravel()).ravel(), (ii[:, None] + rs.start + gy.ravel()).ravel()]
+        d = np.hypot(pts[:, None, 0] - R[None, :, 0], pts[:, None, 1] - R[None, :, 1]) - R[None, :, 2]
+        assert (d.min(axis=1) <= 1e-9).all()
+    # reach: a free pixel centre inside any circle is near a wall
+    fi, fj = np.nonzero(m.free)
+    P = np.c_[fj + 0.5, fi + 0.5]
+    for x, y, r, _ in R:
+        inside = P[np.hypot(P[:, 0] - x, P[:, 1] - y) <= r]
+        if len(inside):
+            assert wall_square_distance(inside, m.free, free_reach(SLACK)).max() <= free_reach(SLACK) + 1e-9
