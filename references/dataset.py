@@ -231,7 +231,8 @@ class DatasetWriter:
     def _numeric(self, g, path: str, v: np.ndarray) -> None:
         """A nonempty numeric array at ``path`` (``a/b`` creates the group ``a``) of group ``g``, written through
         h5py's low-level API: the file h5py's ``create_dataset`` writes (contiguous, no filters, the array's
-        dtype), in 2.4x less time (about 40 % of the main process's time in ``references generate``)."""
+        dtype) in 2.4x less time per array. The arrays were half of the main process's time in ``references
+        generate``, on the cores the workers use (docs/performance.md)."""
         import h5py
 
         if self._lcpl is None:

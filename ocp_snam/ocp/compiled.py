@@ -9,10 +9,10 @@ them bit for bit).
 
 Compiling is slow (gcc -O1 takes about 50 s on that relaxation's 5 MB of C), so each library is built once
 per machine and kept in a cache folder under a key: the sha256 of the CasADi version, the compiler, the level,
-the kind of Hessian the options ask for and the serialised NLP (cost and constraints as functions of the decision vector and the
-parameters). A cache hit skips even CasADi's symbolic derivatives. Processes that need the same library at the
-same time wait on one lock file while the first compiles it, and a library appears only when complete (an
-atomic rename).
+the kind of Hessian the options ask for and the serialised NLP (cost and constraints as functions of the
+decision vector and the parameters). A cache hit skips even CasADi's symbolic derivatives. Processes that need
+the same library at the same time wait on one lock file while the first compiles it, and a library appears only
+when complete (an atomic rename).
 """
 
 from __future__ import annotations
