@@ -100,7 +100,7 @@ def cmd_navigate(args) -> int:
     from ocp_snam.evaluation.methods import available
 
     if str(args.scene).lower().endswith(".png"):
-        raise InputError("scene", "dungeon maps are not supported yet; give a scene JSON file")
+        return _navigate_dungeon(args)
     settings = settings_of(args)
     scene = load_scene(args.scene, settings)
     if args.method not in available():
@@ -113,6 +113,41 @@ def cmd_navigate(args) -> int:
     out = prepare_out_dir(args.out)   # before the simulation: an unusable --out is found now, not after it
     m = run_episode(scene, args.method, settings, out, adapt=False if args.no_adapt else None)
     print(table([m], ["status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
+    return 0
+
+
+#: the methods that run on a dungeon map so far (docs/dungeon.md)
+DUNGEON_METHODS = ("astar-grid",)
+
+
+def _navigate_dungeon(args) -> int:
+    """``navigate MAP.png``: one episode of the point agent on a dungeon map (docs/dungeon.md); writes
+    metrics.json, trajectory.npz and rollout.png under --out."""
+    from ocp_snam.baselines.dungeon import follow_path
+    from ocp_snam.evaluation.metrics import dungeon_metrics
+    from ocp_snam.io import atomic_path, write_json
+    from ocp_snam.plotting.dungeon import plot_dungeon_paths
+    from ocp_snam.worlds.dungeon import load_dungeon
+
+    if args.method not in DUNGEON_METHODS:
+        raise InputError("--method", f"{args.method!r} does not run on a dungeon map yet; the dungeon task has "
+                                     f"{', '.join(DUNGEON_METHODS)} so far (docs/dungeon.md)")
+    for flag in ("no_adapt", "checkpoint"):
+        if getattr(args, flag, None):
+            raise InputError(f"--{flag.replace('_', '-')}", "applies to --method grl-snam only")
+    settings = settings_of(args)
+    m = load_dungeon(args.scene)
+    out = prepare_out_dir(args.out)
+    episode, info = follow_path(m, settings)
+    metrics = dict(dungeon_metrics(episode, m, settings, full_map=True), method=args.method)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "metrics.json", metrics)
+    with atomic_path(out / "trajectory.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **episode.arrays(), path=info["path"])
+    plot_dungeon_paths(m, {args.method: episode.q}, out / "rollout.png", settings.dungeon.window_half,
+                       title=f"{Path(args.scene).name}, {args.method}: {episode.status}, SPL {metrics['spl']:.2f}")
+    print(table([metrics], ["status", "spl", "path_length", "L_ref", "min_clearance", "collisions", "steps"]))
     return 0
 
 
@@ -250,7 +285,7 @@ def register(sub) -> None:
     g.set_defaults(func=cmd_scenes_generate)
 
     p = sub.add_parser("navigate", help="run one episode on a scene")
-    p.add_argument("scene", help="scene JSON file")
+    p.add_argument("scene", help="scene JSON file, or a dungeon map PNG (--method astar-grid so far)")
     p.add_argument("--method", default="fixed", help="fixed, grl-snam or a baseline (astar-rigid, pf, cbf, ...)")
     p.add_argument("--no-adapt", action="store_true", help="grl-snam: keep the initial weights (no online adaptation)")
     p.add_argument("--checkpoint", default=None, help="grl-snam: a trained navigator (train folder or checkpoint.pt)")

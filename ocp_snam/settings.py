@@ -347,6 +347,17 @@ class DungeonSettings:
                                 lo_open=True)
     v_max: float = setting(3.0, "speed limit |v| <= v_max applied after the box (the paper's 2.5-3.0)", unit="px/s",
                            symbol="v_max", lo=0.0, lo_open=True)
+    eps_goal: float = setting(8.0, "the target is reached within this of its centre (the marker block's half side)",
+                              unit="px", lo=0.0, lo_open=True)
+    n_max: int = setting(2000, "step budget of an episode (the full-episode budget of the RL baselines)",
+                         unit="steps", lo=1)
+    stuck_window: int = setting(100, "window of the stuck test", unit="steps", lo=1)
+    eps_stuck: float = setting(1.0, "moving less than this over the stuck window counts as stuck", unit="px", lo=0.0)
+    d_safe: float = setting(1.0, "a step with clearance below it is a barrier violation", unit="px", lo=0.0)
+    d_wp: float = setting(3.0, "waypoint clearance: paths to follow are planned for a disc of radius + d_wp (the "
+                               "paper's 1.5-4)", unit="px", symbol="d_wp", lo=0.0)
+    lookahead: float = setting(6.0, "grid A*'s path follower aims this far along the path ahead of the agent",
+                               unit="px", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

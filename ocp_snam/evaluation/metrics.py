@@ -151,3 +151,17 @@ def episode_metrics(episode, scene: Scene, robot, L_ref: float, L_rigid: float =
         "wall_time_s": float(episode.wall_time_s),
         "min_scale": min(robot.scale(q) for q in episode.q) if robot.has_shape else math.nan,
     }
+
+
+def dungeon_metrics(episode, m, settings, full_map: bool) -> dict:
+    """:func:`episode_metrics` of a dungeon episode on map ``m`` (a :class:`~ocp_snam.worlds.dungeon.DungeonMap`),
+    in px and s: ``L_ref`` from :func:`~ocp_snam.worlds.dungeon.reference_length` for the agent's radius, the
+    violation threshold, window and step of ``settings.dungeon`` (docs/dungeon.md)."""
+    from ocp_snam.robots.point import Point
+    from ocp_snam.worlds.dungeon import dungeon_scene, dungeon_settings, reference_length
+
+    sd = dungeon_settings(settings)
+    r = sd.dungeon.radius
+    out = episode_metrics(episode, dungeon_scene(m, sd), Point(r, sd), reference_length(m, r), full_map=full_map)
+    out["map"] = m.path
+    return out

@@ -62,7 +62,7 @@ def plot_dungeon_paths(m, paths: dict, path: str | os.PathLike, half: float, cir
         if len(xy) > 1:
             sc = ax.scatter(xy[:, 0], xy[:, 1], c=np.arange(len(xy)), cmap="viridis", s=2, zorder=4)
             fig.colorbar(sc, ax=ax, fraction=0.035, pad=0.02, label="step")
-        ax.set_title(f"{name}: {100 * seen.mean():.0f} % of the map sensed", fontsize=9)
+        ax.set_title(f"{name}: its windows cover {100 * seen.mean():.0f} % of the map", fontsize=9)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -162,6 +162,15 @@ def clearance(m: DungeonMap, points, radius: float) -> np.ndarray:
     return m.wall_distance(points, radius + 1.0) - radius
 
 
+def exact_clearance(m: DungeonMap, x, radius: float) -> float:
+    """The clearance (px) of a disc of ``radius`` at one point ``x`` (2,): its centre's exact distance to the
+    walls' squares minus the radius, wherever it is (the search reaches past the nearest wall pixel centre that
+    the distance field gives for the point's pixel)."""
+    H, W = m.shape
+    i, j = min(max(int(np.floor(x[1])), 0), H - 1), min(max(int(np.floor(x[0])), 0), W - 1)
+    return float(m.wall_distance(np.asarray(x, float)[None], max(radius + 1.0, abs(m.sdf[i, j]) + 2.0))[0]) - radius
+
+
 def command(action, s) -> np.ndarray:
     """The velocity (2,) px/s an ``action`` (2,) commands under ``s`` (:class:`~ocp_snam.settings.DungeonSettings`):
     clipped to the box ``[-action_max, action_max]^2``, then scaled down to ``|v| <= v_max``."""
@@ -184,3 +193,60 @@ def advance(m: DungeonMap, x, action, s) -> tuple[np.ndarray, bool]:
             return x, True
         x = y
     return x, False
+
+
+def segment_clear(m: DungeonMap, a, b, radius: float, step: float = 0.25) -> bool:
+    """Whether a disc of ``radius`` (px) sweeping the segment ``a -> b`` (px) keeps off every wall square: the
+    exact clearance at points every ``step`` px along it is at least ``step / 2`` (the clearance is 1-Lipschitz,
+    so no point between two samples touches a wall)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(1, int(np.ceil(np.hypot(*(b - a)) / step)))
+    t = np.linspace(0.0, 1.0, n + 1)[:, None]
+    return bool(np.all(clearance(m, a + t * (b - a), radius) >= 0.5 * step))
+
+
+def pulled_path(m: DungeonMap, cells: np.ndarray, radius: float) -> np.ndarray:
+    """String pulling of a grid path ``cells`` (n, 2) (row, col) from the start to the target: from each kept
+    point, the last of the following path points that it sees in one :func:`segment_clear` sweep, scanning
+    forward until a sweep fails. Returns the kept points (k, 2) px, from ``m.start`` to ``m.target``."""
+    pts = np.vstack([m.start, cells[1:-1, ::-1] + 0.5, m.target])
+    keep, i, n = [0], 0, len(pts)
+    while i < n - 1:
+        j = i + 1                     # consecutive path points are neighbouring clear pixels: always kept
+        while j + 1 < n and segment_clear(m, pts[i], pts[j + 1], radius):
+            j += 1
+        keep.append(j)
+        i = j
+    return pts[keep]
+
+
+def reference_length(m: DungeonMap, radius: float) -> float:
+    """L_ref (px): the length of the grid A* path for a disc of ``radius`` (:func:`reference_path`) after string
+    pulling (:func:`pulled_path`), as the ring task's L_ref is the string-pulled grid A* length."""
+    from ocp_snam.geometry.astar import polyline_length
+
+    return polyline_length(pulled_path(m, reference_path(m, radius).cells, radius))
+
+
+def dungeon_settings(settings):
+    """``settings`` with the shared simulation leaves a dungeon episode reads set from ``settings.dungeon``, since
+    the dungeon task is in pixels and its own step: ``sim.tau``, ``sim.window_half``, ``sim.eps_goal``,
+    ``sim.n_max``, ``sim.stuck_window``, ``sim.eps_stuck`` and ``sim.d_safe`` (so the termination rules and the
+    metrics of the ring task apply unchanged)."""
+    from ocp_snam.settings import replace
+
+    d = settings.dungeon
+    return replace(settings, {"sim.tau": d.tau, "sim.window_half": d.window_half, "sim.eps_goal": d.eps_goal,
+                              "sim.n_max": d.n_max, "sim.stuck_window": d.stuck_window, "sim.eps_stuck": d.eps_stuck,
+                              "sim.d_safe": d.d_safe})
+
+
+def dungeon_scene(m: DungeonMap, settings):
+    """The bookkeeping :class:`~ocp_snam.scene.Scene` of a dungeon episode: the map's box as the workspace (px),
+    no disc obstacles (the walls are the map's), the start and the target, a point robot of ``dungeon.radius``;
+    ``meta["map"]`` names the file."""
+    from ocp_snam.scene import Scene, Workspace
+
+    W, H = m.size
+    return Scene(Workspace(0.0, W, 0.0, H), np.zeros((0, 4)), m.start.copy(), m.target.copy(), "point",
+                 float(settings.dungeon.radius), "dungeon", 0, {"map": m.path})

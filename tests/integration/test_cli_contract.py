@@ -483,3 +483,24 @@ def test_a_trailing_dot_in_a_set_key_is_refused(cmd, key):
     make, out, _ = COMMAND_ARGV[cmd]
     files = {SCENE: _dumps(base_scene_dict()), f"scenes/{SCENE}": _dumps(base_scene_dict())}
     run_case(f"{cmd} (--set, trailing dot)", make(["--set", f"{key}=1"]), out, files, expect_exit=2)
+
+
+def test_navigate_runs_grid_astar_on_a_dungeon_map(tmp_path, capsys):
+    import json
+    from pathlib import Path
+
+    from ocp_snam.cli import main
+
+    png = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dungeon_maps" / "train" / "2.png"
+    assert png.is_file(), f"dungeon maps missing: {png}"
+    out = tmp_path / "run"
+    assert main(["navigate", str(png), "--method", "astar-grid", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == {"metrics.json", "trajectory.npz", "rollout.png"}
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "goal" and m["method"] == "astar-grid" and m["L_ref"] > 0 and m["mapping_ratio"] == 1.0
+    capsys.readouterr()
+    bad = tmp_path / "bad"
+    assert main(["navigate", str(png), "--method", "pf", "--out", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --method: 'pf' does not run on a dungeon map yet")
+    assert not bad.exists()

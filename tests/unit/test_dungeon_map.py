@@ -215,3 +215,41 @@ def test_the_agent_never_ends_on_a_wall(x, y, ax, ay, n):
 
 
 _SYNTHETIC = dungeon_from_rgb(synthetic())
+
+
+def test_string_pulling_keeps_the_disc_clear_and_shortens_the_grid_path():
+    from ocp_snam.settings import Settings
+    from ocp_snam.worlds.dungeon import pulled_path, reference_length, reference_path, segment_clear
+
+    r = Settings().dungeon.radius
+    for f in maps("train", 3):
+        m = load_dungeon(f)
+        grid = reference_path(m, r)
+        pts = pulled_path(m, grid.cells, r)
+        np.testing.assert_array_equal(pts[0], m.start)
+        np.testing.assert_array_equal(pts[-1], m.target)
+        assert all(segment_clear(m, a, b, r) for a, b in zip(pts[:-1], pts[1:]))
+        L = reference_length(m, r)
+        assert np.hypot(*(m.target - m.start)) <= L < grid.length
+    m = dungeon_from_rgb(synthetic())
+    assert segment_clear(m, [10.0, 24.0], [20.0, 24.0], 1.0)          # in the open
+    assert not segment_clear(m, [10.0, 24.0], [50.0, 24.0], 1.0)      # through the inner wall block
+    assert segment_clear(m, [10.0, 24.0], [22.5, 24.0], 1.0)          # the disc ends 0.5 px short of it
+    assert not segment_clear(m, [10.0, 24.0], [23.2, 24.0], 1.0)      # the disc ends 0.2 px inside it
+
+
+def test_grid_astar_follows_its_path_to_the_target_without_contact():
+    from ocp_snam.baselines.dungeon import follow_path
+    from ocp_snam.evaluation.metrics import dungeon_metrics
+    from ocp_snam.settings import Settings
+
+    st = Settings()
+    for f in maps("train", 3):
+        m = load_dungeon(f)
+        ep, info = follow_path(m, st)
+        met = dungeon_metrics(ep, m, st, full_map=True)
+        assert ep.status == "goal" and met["collisions"] == 0 and met["min_clearance"] > 0, f
+        assert 0.9 < met["spl"] <= 1.0 and met["mapping_ratio"] == 1.0
+        assert np.hypot(*(ep.q[-1] - m.target)) < st.dungeon.eps_goal
+        steps = np.hypot(*np.diff(ep.q, axis=0).T)
+        assert steps.max() <= st.dungeon.v_max * st.dungeon.tau + 1e-9     # the speed limit holds
