@@ -117,13 +117,13 @@ def cmd_navigate(args) -> int:
 
 
 #: the methods that run on a dungeon map so far (docs/dungeon.md)
-DUNGEON_METHODS = ("astar-grid",)
+DUNGEON_METHODS = ("astar-grid", "pf", "cbf", "dwa")
 
 
 def _navigate_dungeon(args) -> int:
     """``navigate MAP.png``: one episode of the point agent on a dungeon map (docs/dungeon.md); writes
     metrics.json, trajectory.npz and rollout.png under --out."""
-    from ocp_snam.baselines.dungeon import follow_path
+    from ocp_snam.baselines.dungeon import follow_path, run_local
     from ocp_snam.evaluation.metrics import dungeon_metrics
     from ocp_snam.io import atomic_path, write_json
     from ocp_snam.plotting.dungeon import plot_dungeon_paths
@@ -138,15 +138,19 @@ def _navigate_dungeon(args) -> int:
     settings = settings_of(args)
     m = load_dungeon(args.scene)
     out = prepare_out_dir(args.out)
-    episode, info = follow_path(m, settings)
-    metrics = dict(dungeon_metrics(episode, m, settings, full_map=True), method=args.method)
+    full = args.method == "astar-grid"
+    episode, info = follow_path(m, settings) if full else run_local(m, settings, args.method)
+    metrics = dict(dungeon_metrics(episode, m, settings, full_map=full), method=args.method)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "metrics.json", metrics)
     with atomic_path(out / "trajectory.npz") as tmp:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **episode.arrays(), path=info["path"])
-    plot_dungeon_paths(m, {args.method: episode.q}, out / "rollout.png", settings.dungeon.window_half,
-                       title=f"{Path(args.scene).name}, {args.method}: {episode.status}, SPL {metrics['spl']:.2f}")
+            np.savez_compressed(fh, **episode.arrays(), **info)
+    name = args.method
+    plot_dungeon_paths(m, {name: episode.q}, out / "rollout.png", settings.dungeon.window_half,
+                       circles={name: info.get("circles", np.zeros((0, 4)))},
+                       sensed_at={name: info.get("sensed_at", episode.q)},
+                       title=f"{Path(args.scene).name}, {name}: {episode.status}, SPL {metrics['spl']:.2f}")
     print(table([metrics], ["status", "spl", "path_length", "L_ref", "min_clearance", "collisions", "steps"]))
     return 0
 
@@ -285,7 +289,7 @@ def register(sub) -> None:
     g.set_defaults(func=cmd_scenes_generate)
 
     p = sub.add_parser("navigate", help="run one episode on a scene")
-    p.add_argument("scene", help="scene JSON file, or a dungeon map PNG (--method astar-grid so far)")
+    p.add_argument("scene", help="scene JSON file, or a dungeon map PNG (--method astar-grid, pf, cbf or dwa so far)")
     p.add_argument("--method", default="fixed", help="fixed, grl-snam or a baseline (astar-rigid, pf, cbf, ...)")
     p.add_argument("--no-adapt", action="store_true", help="grl-snam: keep the initial weights (no online adaptation)")
     p.add_argument("--checkpoint", default=None, help="grl-snam: a trained navigator (train folder or checkpoint.pt)")

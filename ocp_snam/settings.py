@@ -358,6 +358,11 @@ class DungeonSettings:
                                "paper's 1.5-4)", unit="px", symbol="d_wp", lo=0.0)
     lookahead: float = setting(6.0, "grid A*'s path follower aims this far along the path ahead of the agent",
                                unit="px", lo=0.0, lo_open=True)
+    s_stage: float = setting(60.0, "side of the square stage cells (the stage manager's tiles)", unit="px",
+                             symbol="s_stage", lo=0.0, lo_open=True)
+    px_per_m: float = setting(16.0, "the scale at which the ring task's metric stage-manager and local-controller "
+                                    "settings (stages.*, local.*) apply on a dungeon map: a 16 px block is one "
+                                    "metre", unit="px/m", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,13 @@
 """The dungeon task's per-map results for the methods built so far (issue 16; docs/dungeon.md): every map of a
 folder, one episode per method, the metrics of ``navigate`` in one CSV row each.
 
-Each finished map's rows are written to ``OUT/rows/<map>.json`` (atomically) as it completes, so a killed run
-resumes where it stopped; ``OUT/rows.csv`` and ``OUT/summary.json`` (per method: episodes, success, SPL, path
+Each finished episode's row is written to ``OUT/rows/<method>/<map>.json`` (atomically) as it completes, so a
+killed run resumes where it stopped; ``OUT/rows.csv`` and ``OUT/summary.json`` (per method: episodes, success, SPL, path
 length, collisions, minimum clearance, mapping ratio, as means with standard errors) are rebuilt from all of them
 at the end.
 
-    python paper/dungeon_results.py --maps ../shared/data/dungeon_maps/test --out paper/results/dungeon [--workers 2]
+    python paper/dungeon_results.py --maps ../shared/data/dungeon_maps/test --out paper/results/dungeon \
+        [--methods astar-grid,pf,cbf,dwa] [--workers 2]
 """
 
 from __future__ import annotations
@@ -19,24 +20,25 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("astar-grid",)
+METHODS = ("astar-grid", "pf", "cbf", "dwa")
 COLUMNS = ("map", "method", "status", "success", "spl", "path_length", "L_ref", "collisions", "min_clearance",
            "mean_clearance", "mapping_ratio", "steps", "wall_time_s")
 SUMMARY = ("success", "spl", "path_length", "collisions", "min_clearance", "mapping_ratio")
 
 
-def run_map(path: str) -> list[dict]:
-    """The rows of one map: one episode per method of :data:`METHODS` under the default settings."""
-    from ocp_snam.baselines.dungeon import follow_path
+def run_map(path: str, method: str) -> dict:
+    """The row of one episode of ``method`` on the map at ``path`` under the default settings."""
+    from ocp_snam.baselines.dungeon import follow_path, run_local
     from ocp_snam.evaluation.metrics import dungeon_metrics
     from ocp_snam.settings import Settings
     from ocp_snam.worlds.dungeon import load_dungeon
 
     st = Settings()
     m = load_dungeon(path)
-    episode, _ = follow_path(m, st)
-    met = dungeon_metrics(episode, m, st, full_map=True)
-    return [{k: (Path(path).name if k == "map" else "astar-grid" if k == "method" else met[k]) for k in COLUMNS}]
+    full = method == "astar-grid"
+    episode, _ = follow_path(m, st) if full else run_local(m, st, method)
+    met = dict(dungeon_metrics(episode, m, st, full_map=full), map=Path(path).name, method=method)
+    return {k: met[k] for k in COLUMNS}
 
 
 def summary(rows: list[dict]) -> dict:
@@ -64,20 +66,29 @@ def main(argv=None) -> int:
     ap.add_argument("--maps", required=True, help="a folder of dungeon map PNGs")
     ap.add_argument("--out", required=True)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--methods", default=",".join(METHODS))
     a = ap.parse_args(argv)
+    methods = [x for x in a.methods.split(",") if x]
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown:
+        raise SystemExit(f"unknown methods {unknown}; the dungeon task has {', '.join(METHODS)}")
     files = dungeon_files(a.maps)
     out = Path(a.out)
-    (out / "rows").mkdir(parents=True, exist_ok=True)
-    todo = {f.stem: (str(f),) for f in files if not (out / "rows" / f"{f.stem}.json").exists()}
-    bar = tqdm(total=len(files), initial=len(files) - len(todo), unit="map", desc="dungeon")
+    for method in methods:
+        (out / "rows" / method).mkdir(parents=True, exist_ok=True)
+    todo = {(method, f.stem): (str(f), method) for method in methods for f in files
+            if not (out / "rows" / method / f"{f.stem}.json").exists()}
+    total = len(files) * len(methods)
+    bar = tqdm(total=total, initial=total - len(todo), unit="episode", desc="dungeon")
 
-    def done(key, rows):
-        write_json(out / "rows" / f"{key}.json", rows)
+    def done(key, row):
+        method, stem = key
+        write_json(out / "rows" / method / f"{stem}.json", row)
         bar.update(1)
 
     run_tasks(run_map, todo, a.workers, "process", done)
     bar.close()
-    rows = [r for f in files for r in json.loads((out / "rows" / f"{f.stem}.json").read_text())]
+    rows = [json.loads((out / "rows" / method / f"{f.stem}.json").read_text()) for method in methods for f in files]
     with open(out / "rows.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
         w.writeheader()

@@ -228,17 +228,34 @@ def reference_length(m: DungeonMap, radius: float) -> float:
     return polyline_length(pulled_path(m, reference_path(m, radius).cells, radius))
 
 
+#: powers of length of the units of the stage manager's and the local controllers' leaves (time is not scaled)
+LENGTH_POWERS = {"m": 1, "m/s": 1, "m/s^2": 1, "m^3/s": 3, "1/m": -1}
+
+
 def dungeon_settings(settings):
-    """``settings`` with the shared simulation leaves a dungeon episode reads set from ``settings.dungeon``, since
-    the dungeon task is in pixels and its own step: ``sim.tau``, ``sim.window_half``, ``sim.eps_goal``,
-    ``sim.n_max``, ``sim.stuck_window``, ``sim.eps_stuck`` and ``sim.d_safe`` (so the termination rules and the
-    metrics of the ring task apply unchanged)."""
-    from ocp_snam.settings import replace
+    """``settings`` for a dungeon episode (docs/dungeon.md), which is in pixels and runs its own step:
+
+    * the shared simulation leaves from ``settings.dungeon``: ``sim.tau``, ``sim.window_half``, ``sim.eps_goal``,
+      ``sim.n_max``, ``sim.stuck_window``, ``sim.eps_stuck``, ``sim.d_safe``, and ``online.v_max`` (the speed
+      limit); no wall discs (``sim.wall_barrier`` off: the map's border is wall pixels, sensed as circles);
+    * the stage manager's and the local controllers' metric leaves (``stages.*``, ``local.*`` in m, m/s, m/s^2,
+      m^3/s, 1/m) scaled by ``dungeon.px_per_m``, and the stage tiles ``dungeon.s_stage`` square.
+
+    So the termination rules, the metrics, the stage manager and the controllers of the ring task apply
+    unchanged."""
+    from ocp_snam.settings import describe, replace
 
     d = settings.dungeon
-    return replace(settings, {"sim.tau": d.tau, "sim.window_half": d.window_half, "sim.eps_goal": d.eps_goal,
-                              "sim.n_max": d.n_max, "sim.stuck_window": d.stuck_window, "sim.eps_stuck": d.eps_stuck,
-                              "sim.d_safe": d.d_safe})
+    over = {"sim.tau": d.tau, "sim.window_half": d.window_half, "sim.eps_goal": d.eps_goal, "sim.n_max": d.n_max,
+            "sim.stuck_window": d.stuck_window, "sim.eps_stuck": d.eps_stuck, "sim.d_safe": d.d_safe,
+            "sim.wall_barrier": False, "online.v_max": d.v_max}
+    for name in ("stages", "local"):
+        for leaf in describe(getattr(settings, name), name + "."):
+            k = LENGTH_POWERS.get(leaf["unit"])
+            if k is not None and isinstance(leaf["default"], float):
+                over[leaf["key"]] = leaf["default"] * d.px_per_m ** k
+    over.update({"stages.width": d.s_stage, "stages.height": d.s_stage})
+    return replace(settings, over)
 
 
 def dungeon_scene(m: DungeonMap, settings):

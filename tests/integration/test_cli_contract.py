@@ -500,7 +500,7 @@ def test_navigate_runs_grid_astar_on_a_dungeon_map(tmp_path, capsys):
     assert m["status"] == "goal" and m["method"] == "astar-grid" and m["L_ref"] > 0 and m["mapping_ratio"] == 1.0
     capsys.readouterr()
     bad = tmp_path / "bad"
-    assert main(["navigate", str(png), "--method", "pf", "--out", str(bad)]) == 2
+    assert main(["navigate", str(png), "--method", "grl-snam", "--out", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: --method: 'pf' does not run on a dungeon map yet")
+    assert len(err) == 1 and err[0].startswith("error: --method: 'grl-snam' does not run on a dungeon map yet")
     assert not bad.exists()

@@ -253,3 +253,21 @@ def test_grid_astar_follows_its_path_to_the_target_without_contact():
         assert np.hypot(*(ep.q[-1] - m.target)) < st.dungeon.eps_goal
         steps = np.hypot(*np.diff(ep.q, axis=0).T)
         assert steps.max() <= st.dungeon.v_max * st.dungeon.tau + 1e-9     # the speed limit holds
+
+
+@pytest.mark.parametrize("name", ["pf", "cbf", "dwa"])
+def test_the_local_controllers_reach_the_target_through_the_window(name):
+    """PF, CBF and DWA on train map 1 through the dungeon's window sensor and stage manager: the target, no
+    contact, a mapping ratio below 1 (the map is sensed, not read), and only circles the sensor returned."""
+    from ocp_snam.baselines.dungeon import run_local
+    from ocp_snam.evaluation.metrics import dungeon_metrics
+    from ocp_snam.settings import Settings
+
+    st = Settings()
+    m = load_dungeon(maps("train", 1)[0])
+    ep, info = run_local(m, st, name)
+    met = dungeon_metrics(ep, m, st, full_map=False)
+    assert ep.status == "goal" and met["collisions"] == 0 and met["min_clearance"] > 0
+    assert 0.0 < met["mapping_ratio"] < 0.2 and met["spl"] > 0.9
+    assert len(info["circles"]) > 0 and len(info["sensed_at"]) > 0
+    assert np.hypot(*np.diff(ep.q, axis=0).T).max() <= st.dungeon.v_max * st.dungeon.tau + 1e-9
