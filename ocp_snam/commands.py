@@ -116,30 +116,24 @@ def cmd_navigate(args) -> int:
     return 0
 
 
-#: the methods that run on a dungeon map so far (docs/dungeon.md)
-DUNGEON_METHODS = ("astar-grid", "pf", "cbf", "dwa")
-
-
 def _navigate_dungeon(args) -> int:
     """``navigate MAP.png``: one episode of the point agent on a dungeon map (docs/dungeon.md); writes
     metrics.json, trajectory.npz and rollout.png under --out."""
-    from ocp_snam.baselines.dungeon import follow_path, run_local
+    from ocp_snam.baselines.dungeon import METHODS, run_method
     from ocp_snam.evaluation.metrics import dungeon_metrics
     from ocp_snam.io import atomic_path, write_json
     from ocp_snam.plotting.dungeon import plot_dungeon_paths
     from ocp_snam.worlds.dungeon import load_dungeon
 
-    if args.method not in DUNGEON_METHODS:
-        raise InputError("--method", f"{args.method!r} does not run on a dungeon map yet; the dungeon task has "
-                                     f"{', '.join(DUNGEON_METHODS)} so far (docs/dungeon.md)")
+    if args.method not in METHODS:          # refused before the map is read or anything written
+        run_method(None, None, args.method)
     for flag in ("no_adapt", "checkpoint"):
         if getattr(args, flag, None):
             raise InputError(f"--{flag.replace('_', '-')}", "applies to --method grl-snam only")
     settings = settings_of(args)
     m = load_dungeon(args.scene)
     out = prepare_out_dir(args.out)
-    full = args.method == "astar-grid"
-    episode, info = follow_path(m, settings) if full else run_local(m, settings, args.method)
+    episode, info, full = run_method(m, settings, args.method)
     metrics = dict(dungeon_metrics(episode, m, settings, full_map=full), method=args.method)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "metrics.json", metrics)

@@ -20,23 +20,24 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("astar-grid", "pf", "cbf", "dwa")
+from ocp_snam.baselines.dungeon import METHODS
+
 COLUMNS = ("map", "method", "status", "success", "spl", "path_length", "L_ref", "collisions", "min_clearance",
            "mean_clearance", "mapping_ratio", "steps", "wall_time_s")
 SUMMARY = ("success", "spl", "path_length", "collisions", "min_clearance", "mapping_ratio")
 
 
 def run_map(path: str, method: str) -> dict:
-    """The row of one episode of ``method`` on the map at ``path`` under the default settings."""
-    from ocp_snam.baselines.dungeon import follow_path, run_local
+    """The row of one episode of ``method`` (one of ``ocp_snam.baselines.dungeon.METHODS``) on the map at ``path``
+    under the default settings."""
+    from ocp_snam.baselines.dungeon import run_method
     from ocp_snam.evaluation.metrics import dungeon_metrics
     from ocp_snam.settings import Settings
     from ocp_snam.worlds.dungeon import load_dungeon
 
     st = Settings()
     m = load_dungeon(path)
-    full = method == "astar-grid"
-    episode, _ = follow_path(m, st) if full else run_local(m, st, method)
+    episode, _, full = run_method(m, st, method)
     met = dict(dungeon_metrics(episode, m, st, full_map=full), map=Path(path).name, method=method)
     return {k: met[k] for k in COLUMNS}
 

@@ -22,32 +22,21 @@ from ocp_snam.sim.policy import Weights
 from ocp_snam.sim.simulate import terminal_status
 
 
-def follow_path(m, settings, model=None) -> tuple[Episode, dict]:
-    """One episode of grid A* on map ``m`` (a :class:`~ocp_snam.worlds.dungeon.DungeonMap`) under ``settings``:
-    ``(episode, info)``, the episode's ``q`` (N+1, 2) px and ``p`` the executed velocity (px/s, a unit mass), its
-    clearance the agent's (px; at a contact, the clearance of the refused position, negative); ``info`` holds the
-    planning radius and the path (n, 2) px."""
-    from ocp_snam.errors import InputError
+def dungeon_episode(m, settings, act) -> Episode:
+    """The point agent on map ``m`` under ``settings`` (already :func:`~ocp_snam.worlds.dungeon.dungeon_settings`),
+    each period commanded by ``act(n, x, v) -> v_cmd`` (px/s; ``x`` the position, ``v`` the last executed velocity)
+    and moved by :func:`~ocp_snam.worlds.dungeon.advance`, until the ring task's termination rules end it
+    (:func:`ocp_snam.sim.simulate.terminal_status`). The episode's ``q`` (N+1, 2) px, ``p`` the executed velocity
+    (px/s, a unit mass), its clearance the agent's exact one (px); after a contact, the clearance of the refused
+    position (negative), so the contact is a collision."""
     from ocp_snam.robots.point import Point
-    from ocp_snam.worlds.dungeon import (advance, clearance, dungeon_scene, dungeon_settings, exact_clearance,
-                                         reference_path)
+    from ocp_snam.worlds.dungeon import advance, clearance, dungeon_scene, exact_clearance
 
-    settings = dungeon_settings(settings)
     s, sim = settings.dungeon, settings.sim
-    scene = dungeon_scene(m, settings)
-    model = model or Point(s.radius, settings)
-    try:
-        radius = s.radius + s.d_wp
-        cells = reference_path(m, radius).cells
-    except InputError:
-        radius = s.radius
-        cells = reference_path(m, radius).cells
-    xy = np.vstack([m.start, cells[1:-1, ::-1] + 0.5, m.target])
-    seg = np.hypot(*np.diff(xy, axis=0).T)
-    arc = np.r_[0.0, np.cumsum(seg)]
+    scene, model = dungeon_scene(m, settings), Point(s.radius, settings)
     rec = EpisodeRecorder(sim.tau)
     idle = Weights(0.0, 0.0, np.zeros(0), 0.0, np.zeros(2))
-    x, v, k = m.start.astype(float).copy(), np.zeros(2), 0
+    x, v, v_cmd = m.start.astype(float).copy(), np.zeros(2), np.zeros(2)
     status, contact, t0 = "timeout", False, time.perf_counter()
     for n in range(sim.n_max + 1):
         clr = exact_clearance(m, x, s.radius)
@@ -58,21 +47,45 @@ def follow_path(m, settings, model=None) -> tuple[Episode, dict]:
         if end is not None:
             status = end
             break
-        # the nearest path point from the last one on (within the next lookahead of arc), then the aim past it
-        ahead = np.flatnonzero((arc >= arc[k]) & (arc <= arc[k] + 4.0 * s.lookahead))
-        k = int(ahead[np.argmin(np.hypot(*(xy[ahead] - x).T))])
-        j = min(int(np.searchsorted(arc, arc[k] + s.lookahead)), len(xy) - 1)
-        d = xy[j] - x
-        dist = float(np.hypot(*d))
-        to_goal = float(np.hypot(*(m.target - x)))
-        speed = min(s.v_max, to_goal / sim.tau)       # do not overshoot the target
-        v_cmd = d / dist * speed if dist > 1e-12 else np.zeros(2)
-        x_new, contact = advance(m, x, v_cmd, s)
+        v_cmd = np.asarray(act(n, x, v), float)
+        x_new, contact = advance(m, x, v_cmd, s)          # the box and the speed limit apply there
         v = (x_new - x) / sim.tau
         x = x_new
         rec.step(idle, float("nan"))
-    episode = rec.finish(status, time.perf_counter() - t0, m.target, initial=idle)
-    return episode, {"plan_radius": radius, "path": xy}
+    return rec.finish(status, time.perf_counter() - t0, m.target, initial=idle)
+
+
+def follow_path(m, settings) -> tuple[Episode, dict]:
+    """One episode of grid A* on map ``m`` (a :class:`~ocp_snam.worlds.dungeon.DungeonMap`) under ``settings``
+    (module docstring; the episode as :func:`dungeon_episode`): ``(episode, info)``, ``info`` with the planning
+    radius and the path (n, 2) px."""
+    from ocp_snam.errors import InputError
+    from ocp_snam.worlds.dungeon import dungeon_settings, reference_path
+
+    settings = dungeon_settings(settings)
+    s, tau = settings.dungeon, settings.sim.tau
+    try:
+        radius = s.radius + s.d_wp
+        cells = reference_path(m, radius).cells
+    except InputError:
+        radius = s.radius
+        cells = reference_path(m, radius).cells
+    xy = np.vstack([m.start, cells[1:-1, ::-1] + 0.5, m.target])
+    arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+    last = [0]                                        # the path point the follower has reached
+
+    def act(n, x, v):
+        # the nearest path point from the last one on (within four lookaheads of arc), then the aim past it
+        k = last[0]
+        ahead = np.flatnonzero((arc >= arc[k]) & (arc <= arc[k] + 4.0 * s.lookahead))
+        k = last[0] = int(ahead[np.argmin(np.hypot(*(xy[ahead] - x).T))])
+        j = min(int(np.searchsorted(arc, arc[k] + s.lookahead)), len(xy) - 1)
+        d = xy[j] - x
+        dist = float(np.hypot(*d))
+        speed = min(s.v_max, float(np.hypot(*(m.target - x))) / tau)    # do not overshoot the target
+        return d / dist * speed if dist > 1e-12 else np.zeros(2)
+
+    return dungeon_episode(m, settings, act), {"plan_radius": radius, "path": xy}
 
 
 def _controllers() -> dict:
@@ -81,50 +94,47 @@ def _controllers() -> dict:
     return {"pf": PotentialField, "cbf": CbfFilter, "dwa": DynamicWindow}
 
 
-#: the local controllers that run on a dungeon map
-LOCAL = ("pf", "cbf", "dwa")
+#: the methods that run on a dungeon map so far (docs/dungeon.md)
+METHODS = ("astar-grid", "pf", "cbf", "dwa")
+
+
+def run_method(m, settings, method: str) -> tuple[Episode, dict, bool]:
+    """One episode of ``method`` (one of :data:`METHODS`) on map ``m``: ``(episode, info, full_map)``, ``full_map``
+    True for the method that reads the whole map (its mapping ratio is 1 by definition)."""
+    if method not in METHODS:
+        from ocp_snam.errors import InputError
+
+        raise InputError("--method", f"{method!r} does not run on a dungeon map yet; the dungeon task has "
+                                     f"{', '.join(METHODS)} so far (docs/dungeon.md)")
+    if method == "astar-grid":
+        return (*follow_path(m, settings), True)
+    return (*run_local(m, settings, method), False)
 
 
 def run_local(m, settings, name: str) -> tuple[Episode, dict]:
     """One episode of the local controller ``name`` (``pf``, ``cbf`` or ``dwa``) on map ``m``: the controller of
     :mod:`ocp_snam.baselines.local_control` under :func:`~ocp_snam.worlds.dungeon.dungeon_settings`, sensing the
     map through :class:`~ocp_snam.nav.sensing.PixelSensor` and planning exits with the same stage manager; its
-    desired velocity is the agent's action (:func:`~ocp_snam.worlds.dungeon.advance`). Returns ``(episode,
-    info)`` as :func:`follow_path`, ``info`` with the sensed circles, the sensing positions and the re-plans."""
+    desired velocity is the agent's action (the episode as :func:`dungeon_episode`). Returns ``(episode, info)``,
+    ``info`` with the sensed circles, the sensing positions and the re-plans."""
     from ocp_snam.nav.sensing import PixelSensor
     from ocp_snam.robots.point import Point
     from ocp_snam.sim.policy import Context
-    from ocp_snam.worlds.dungeon import (advance, clearance, dungeon_scene, dungeon_settings, exact_clearance)
+    from ocp_snam.worlds.dungeon import dungeon_scene, dungeon_settings
 
     st = dungeon_settings(settings)
-    s, sim = st.dungeon, st.sim
-    scene = dungeon_scene(m, st)
-    model = Point(s.radius, st)
-    ctrl = _controllers()[name](scene, st, model)
+    s = st.dungeon
+    ctrl = _controllers()[name](dungeon_scene(m, st), st, Point(s.radius, st))
     ctrl.sensor = PixelSensor(m.free, s.window_half, s.circle_slack)   # the dungeon's only door to the map
-    rec = EpisodeRecorder(sim.tau)
-    idle = Weights(0.0, 0.0, np.zeros(0), 0.0, np.zeros(2))
-    x, v, v_cmd = m.start.astype(float).copy(), np.zeros(2), np.zeros(2)
-    status, contact, sensed_at, t0 = "timeout", False, [], time.perf_counter()
-    for n in range(sim.n_max + 1):
-        clr = exact_clearance(m, x, s.radius)
-        if contact:
-            clr = min(clr, float(clearance(m, (x + sim.tau / s.substeps * v_cmd)[None], s.radius)[0]))
-        rec.state(x.copy(), v.copy(), clr)
-        end = terminal_status(scene, model, sim, rec.q, clr)
-        if end is not None:
-            status = end
-            break
+    sensed_at = []
+
+    def act(n, x, v):
         version = ctrl.known.version
         obs = ctrl.known_obstacles(n, x)
         if ctrl.known.version != version or n % st.online.T_y == 0:
             sensed_at.append(x.copy())
-        v_cmd = np.asarray(ctrl.desired_velocity(Context(x, v * ctrl.m_o, ctrl.exit, obs, n, n * sim.tau), v, {}),
-                           float)
-        x_new, contact = advance(m, x, v_cmd, s)       # the box and the speed limit apply there
-        v = (x_new - x) / sim.tau
-        x = x_new
-        rec.step(idle, float("nan"))
-    episode = rec.finish(status, time.perf_counter() - t0, m.target, initial=idle)
+        return ctrl.desired_velocity(Context(x, v * ctrl.m_o, ctrl.exit, obs, n, n * st.sim.tau), v, {})
+
+    episode = dungeon_episode(m, st, act)
     return episode, {"circles": ctrl.known.revealed.copy(), "sensed_at": np.array(sensed_at).reshape(-1, 2),
                      "replans": ctrl.stages.replans}
