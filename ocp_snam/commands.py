@@ -119,14 +119,13 @@ def cmd_navigate(args) -> int:
 def _navigate_dungeon(args) -> int:
     """``navigate MAP.png``: one episode of the point agent on a dungeon map (docs/dungeon.md); writes
     metrics.json, trajectory.npz and rollout.png under --out."""
-    from ocp_snam.baselines.dungeon import METHODS, run_method
+    from ocp_snam.baselines.dungeon import check_method, run_method
     from ocp_snam.evaluation.metrics import dungeon_metrics
     from ocp_snam.io import atomic_path, write_json
     from ocp_snam.plotting.dungeon import plot_dungeon_paths
     from ocp_snam.worlds.dungeon import load_dungeon
 
-    if args.method not in METHODS:          # refused before the map is read or anything written
-        run_method(None, None, args.method)
+    check_method(args.method)              # before the map is read or anything written
     for flag in ("no_adapt", "checkpoint"):
         if getattr(args, flag, None):
             raise InputError(f"--{flag.replace('_', '-')}", "applies to --method grl-snam only")

@@ -98,14 +98,19 @@ def _controllers() -> dict:
 METHODS = ("astar-grid", "pf", "cbf", "dwa")
 
 
-def run_method(m, settings, method: str) -> tuple[Episode, dict, bool]:
-    """One episode of ``method`` (one of :data:`METHODS`) on map ``m``: ``(episode, info, full_map)``, ``full_map``
-    True for the method that reads the whole map (its mapping ratio is 1 by definition)."""
+def check_method(method: str) -> None:
+    """InputError (``--method``) unless ``method`` is one of :data:`METHODS`."""
     if method not in METHODS:
         from ocp_snam.errors import InputError
 
         raise InputError("--method", f"{method!r} does not run on a dungeon map yet; the dungeon task has "
                                      f"{', '.join(METHODS)} so far (docs/dungeon.md)")
+
+
+def run_method(m, settings, method: str) -> tuple[Episode, dict, bool]:
+    """One episode of ``method`` (one of :data:`METHODS`) on map ``m``: ``(episode, info, full_map)``, ``full_map``
+    True for the method that reads the whole map (its mapping ratio is 1 by definition)."""
+    check_method(method)
     if method == "astar-grid":
         return (*follow_path(m, settings), True)
     return (*run_local(m, settings, method), False)
