@@ -267,8 +267,11 @@ def _bounds(rng: str):
 
 
 def _out_of_range(item: dict) -> list[str]:
-    """Values for ``item`` that its range refuses."""
+    """Values for ``item`` that its range refuses; none for a free string (a path: "nan" or "abc" name files as well
+    as any, and whether one exists is the command's business, not the settings')."""
     rng, default = item["range"], item["default"]
+    if isinstance(default, str) and "|" not in rng:
+        return []
     if "|" in rng:
         return ["nosuch", "1", "", "[]"] if not isinstance(default, bool) else ["maybe", "2", "[]"]
     b = _bounds(rng)
@@ -292,6 +295,9 @@ def _out_of_range(item: dict) -> list[str]:
     return bad
 
 
+RANGED = [item for item in SETTINGS if _out_of_range(item)]   # the leaves whose range refuses some value
+
+
 @st.composite
 def bad_override(draw):
     """(key, value) that the settings must refuse: an unknown key, a malformed pair, or an out-of-range value."""
@@ -302,7 +308,7 @@ def bad_override(draw):
         return f"{key}=1"
     if what == "malformed":
         return draw(st.sampled_from(["sim.tau", "=1", "sim.tau=", "==", "sim.tau==1"]))
-    item = draw(st.sampled_from(SETTINGS))
+    item = draw(st.sampled_from(RANGED))
     return f"{item['key']}={draw(st.sampled_from(_out_of_range(item)))}"
 
 
