@@ -220,13 +220,10 @@ def end_to_end(tmp: Path, cfg: ReferenceConfig, workers: int, name: str):
 def warm_compile_cache(prob, cfg: ReferenceConfig) -> str:
     """Build (compiling on a cache miss) the relaxed and the hard NLP of ``prob``'s shape under ``cfg``, as the
     workers will: which libraries the cache now holds."""
-    from references import solve as rs
+    from references.solve import stage_solvers
 
-    oc = cfg.settings.ocp
-    key = (rs._RobotKey(type(prob.robot), prob.robot.settings), prob.layout.C, cfg.N, float(cfg.T), float(cfg.lam),
-           oc.compile, oc.compile_dir)
-    rs._solver(*key, cfg.relax, 1, cfg.tol, oc.max_iter)
-    rs._solver(*key, "hard", 1, cfg.tol, oc.max_iter, cfg.settings.references.warm_mu_init)
+    _, hard = stage_solvers(prob, cfg)        # the relaxed NLP is built here, the hard one by the call
+    hard(1)
     return f"{cfg.relax} and hard (1 constraint point per interval)"
 
 

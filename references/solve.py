@@ -195,6 +195,16 @@ def _fail(prob: StageProblem, reason: str, **attrs) -> dict:
                 arrays={}, timing={})
 
 
+def stage_solvers(prob: StageProblem, cfg: ReferenceConfig):
+    """``(relaxed, hard)`` builders of ``prob``'s shape under ``cfg``, each per process and cached
+    (:func:`_solver`): the relaxed NLP, and ``hard(S)`` the hard NLP with S constraint points per interval."""
+    oc = cfg.settings.ocp
+    key = (_RobotKey(type(prob.robot), prob.robot.settings), prob.layout.C, cfg.N, float(cfg.T), float(cfg.lam),
+           oc.compile, oc.compile_dir)
+    return (_solver(*key, cfg.relax, 1, cfg.tol, oc.max_iter),
+            lambda S: _solver(*key, "hard", S, cfg.tol, oc.max_iter, cfg.settings.references.warm_mu_init))
+
+
 def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     """Solve, identify and certify ``prob``: a record ``{id, ok, scene, arrays, attrs, timing}`` (arrays keyed
     ``group/name``; attrs are scalars or strings; timing holds the wall seconds of the relaxed solve, the hard
@@ -202,12 +212,8 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     L = prob.layout
     p = prob.params
     t0 = time.perf_counter()
-    oc = cfg.settings.ocp
-    key = (_RobotKey(type(prob.robot), prob.robot.settings), L.C, cfg.N, float(cfg.T), float(cfg.lam), oc.compile,
-           oc.compile_dir)
     alpha = np.ones(L.n_c)
-    it = cfg.settings.ocp.max_iter
-    rsolver = _solver(*key, cfg.relax, 1, cfg.tol, it)
+    rsolver, hard_solver = stage_solvers(prob, cfg)
     rel = rsolver.solve(p, prob.x_guess, prob.u_guess, mu=cfg.mu, alpha=alpha, dhat=cfg.dhat)
     t1 = time.perf_counter()
     if not rel.success:
@@ -218,7 +224,7 @@ def solve_problem(prob: StageProblem, cfg: ReferenceConfig) -> dict:
     hard, solver, S = solve_without_tunnelling(
         rsolver.ocp, p, rel.x, rel.u, prob.obstacles, prob.robot, "hard", tol=cfg.tunnel_tol,
         max_substeps=cfg.max_substeps,
-        build=lambda S: _solver(*key, "hard", S, cfg.tol, it, cfg.settings.references.warm_mu_init),
+        build=hard_solver,
         warm=hard_warm_start(rel))
     t2 = time.perf_counter()
     if not hard.success:

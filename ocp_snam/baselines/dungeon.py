@@ -30,7 +30,7 @@ def dungeon_episode(m, settings, act) -> Episode:
     (px/s, a unit mass), its clearance the agent's exact one (px); after a contact, the clearance of the refused
     position (negative), so the contact is a collision."""
     from ocp_snam.robots.point import Point
-    from ocp_snam.worlds.dungeon import advance, clearance, dungeon_scene, exact_clearance
+    from ocp_snam.worlds.dungeon import advance, clearance, command, dungeon_scene, exact_clearance
 
     s, sim = settings.dungeon, settings.sim
     scene, model = dungeon_scene(m, settings), Point(s.radius, settings)
@@ -41,7 +41,8 @@ def dungeon_episode(m, settings, act) -> Episode:
     for n in range(sim.n_max + 1):
         clr = exact_clearance(m, x, s.radius)
         if contact:
-            clr = min(clr, float(clearance(m, (x + sim.tau / s.substeps * v_cmd)[None], s.radius)[0]))
+            refused = x + sim.tau / s.substeps * command(v_cmd, s)     # the sub-step advance did not take
+            clr = min(clr, float(clearance(m, refused[None], s.radius)[0]))
         rec.state(x.copy(), v.copy(), clr)
         end = terminal_status(scene, model, sim, rec.q, clr)
         if end is not None:
@@ -130,16 +131,12 @@ def run_local(m, settings, name: str) -> tuple[Episode, dict]:
     st = dungeon_settings(settings)
     s = st.dungeon
     ctrl = _controllers()[name](dungeon_scene(m, st), st, Point(s.radius, st))
-    ctrl.sensor = PixelSensor(m.free, s.window_half, s.circle_slack)   # the dungeon's only door to the map
-    sensed_at = []
+    ctrl.sensor = sensor = PixelSensor(m.free, s.window_half, s.circle_slack)   # the dungeon's only door to the map
 
     def act(n, x, v):
-        version = ctrl.known.version
         obs = ctrl.known_obstacles(n, x)
-        if ctrl.known.version != version or n % st.online.T_y == 0:
-            sensed_at.append(x.copy())
         return ctrl.desired_velocity(Context(x, v * ctrl.m_o, ctrl.exit, obs, n, n * st.sim.tau), v, {})
 
     episode = dungeon_episode(m, st, act)
-    return episode, {"circles": ctrl.known.revealed.copy(), "sensed_at": np.array(sensed_at).reshape(-1, 2),
+    return episode, {"circles": ctrl.known.revealed.copy(), "sensed_at": np.array(sensor.centres).reshape(-1, 2),
                      "replans": ctrl.stages.replans}

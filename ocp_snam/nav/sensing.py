@@ -57,12 +57,14 @@ class PixelSensor:
         self._free = np.asarray(free, bool).copy()
         self._covered = np.zeros(self._free.shape, bool)
         self.half, self.slack = float(half), float(slack)
+        self.centres: list[tuple[float, float]] = []     # every window's centre, in the order sensed (px)
 
     def sense(self, centre) -> np.ndarray:
         """Delta E: circles (k, 4) over the wall pixels of ``W(centre)`` not held by an earlier answer."""
         from ocp_snam.geometry.circles import fit_circles, window_cells
 
         cx, cy = float(centre[0]), float(centre[1])
+        self.centres.append((cx, cy))
         window = (cx - self.half, cy - self.half, cx + self.half, cy + self.half)
         C = fit_circles(self._free, window, self.slack, self._covered)
         if len(C):

@@ -24,7 +24,6 @@ from ocp_snam.errors import InputError
 START_GRAY = 209
 TARGET_GRAY = (60, 80)      # inclusive: the red block's inside (68) and most of its antialiased rim
 FREE_ABOVE = 150
-SHAPE = (480, 640)          # rows, columns of every map of the data set
 
 
 @dataclass(frozen=True)
@@ -139,9 +138,9 @@ def dungeon_files(folder: str | os.PathLike) -> list[Path]:
 
 def reference_path(m: DungeonMap, radius: float):
     """The grid A* path (:func:`ocp_snam.geometry.astar.astar`: 8-connected, no corner cutting, octile costs) from
-    the start's pixel to the target's over the pixels :meth:`DungeonMap.clear` gives for ``radius``; its
-    ``length`` (px) is the task's L_ref. InputError naming the map when a marker's pixel is not clear or the target
-    cannot be reached."""
+    the start's pixel to the target's over the pixels :meth:`DungeonMap.clear` gives for ``radius`` (its string
+    pulling gives L_ref, :func:`reference_length`). InputError naming the map when a marker's pixel is not clear or
+    the target cannot be reached."""
     from ocp_snam.geometry.astar import astar
 
     mask = m.clear(radius)
