@@ -123,13 +123,19 @@ def _navigate_dungeon(args) -> int:
     from ocp_snam.evaluation.metrics import dungeon_metrics
     from ocp_snam.io import atomic_path, write_json
     from ocp_snam.plotting.dungeon import plot_dungeon_paths
+    from ocp_snam.settings import replace
     from ocp_snam.worlds.dungeon import load_dungeon
 
     check_method(args.method)              # before the map is read or anything written
-    for flag in ("no_adapt", "checkpoint"):
-        if getattr(args, flag, None):
-            raise InputError(f"--{flag.replace('_', '-')}", "applies to --method grl-snam only")
+    if args.no_adapt and args.method != "grl-snam":
+        raise InputError("--no-adapt", "applies to --method grl-snam only")
+    if args.checkpoint is not None:
+        raise InputError("--checkpoint", "no trained navigator runs on a dungeon map yet: GRL-SNAM runs there with "
+                                         "the fixed weights of the settings and the online adaptation "
+                                         "(docs/dungeon.md)")
     settings = settings_of(args)
+    if args.no_adapt:
+        settings = replace(settings, {"online.adapt": False})
     m = load_dungeon(args.scene)
     out = prepare_out_dir(args.out)
     episode, info, full = run_method(m, settings, args.method)

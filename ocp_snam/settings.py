@@ -360,9 +360,17 @@ class DungeonSettings:
                                unit="px", lo=0.0, lo_open=True)
     s_stage: float = setting(60.0, "side of the square stage cells (the stage manager's tiles)", unit="px",
                              symbol="s_stage", lo=0.0, lo_open=True)
-    px_per_m: float = setting(16.0, "the scale at which the ring task's metric stage-manager and local-controller "
-                                    "settings (stages.*, local.*) apply on a dungeon map: a 16 px block is one "
+    px_per_m: float = setting(16.0, "the scale at which the ring task's metric settings (stages.*, local.*, "
+                                    "barrier.*, weights.*, online.*) apply on a dungeon map: a 16 px block is one "
                                     "metre", unit="px/m", lo=0.0, lo_open=True)
+    mu: float = setting(5.0, "GRL-SNAM's initial frame damping on a dungeon map: point.mass / tau, so that one "
+                             "symplectic-Euler step forgets the momentum and the velocity is the gradient flow's, "
+                             "-(tau / m) grad R (the paper's first-order navigation)", unit="kg/s", symbol="mu",
+                        lo=0.0)
+    v_min: float = setting(0.75, "GRL-SNAM's speed floor in the clear (the ring's v_min / v_max = 1/4 of v_max)",
+                           unit="px/s", lo=0.0)
+    eps_prog: float = setting(0.5625, "GRL-SNAM's progress setpoint towards the stage exit, 1.875 px/s (the ring's "
+                                      "5/8 of v_max)", unit="px/step", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

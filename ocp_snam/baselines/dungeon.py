@@ -1,6 +1,7 @@
 """The dungeon task's baselines (docs/dungeon.md): grid A* on the full map followed by the point agent
 (:func:`follow_path`), and the ring task's stagewise local controllers PF, CBF and DWA through the dungeon's
-window sensor and the same stage manager (:func:`run_local`).
+window sensor and the same stage manager (:func:`run_local`); and the list of every method that runs on a dungeon
+map (:data:`METHODS`, :func:`run_method`), GRL-SNAM's (:mod:`ocp_snam.nav.dungeon`) among them.
 
 The path is planned for a disc of ``dungeon.radius + dungeon.d_wp`` (the waypoint clearance), falling back to the
 bare radius where that leaves no path, and followed by pure pursuit: each period the agent aims at the path
@@ -13,47 +14,10 @@ follower never turns back), at full speed, slowing so as not to overshoot the ta
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
-from ocp_snam.sim.episode import Episode, EpisodeRecorder
-from ocp_snam.sim.policy import Weights
-from ocp_snam.sim.simulate import terminal_status
-
-
-def dungeon_episode(m, settings, act) -> Episode:
-    """The point agent on map ``m`` under ``settings`` (already :func:`~ocp_snam.worlds.dungeon.dungeon_settings`),
-    each period commanded by ``act(n, x, v) -> v_cmd`` (px/s; ``x`` the position, ``v`` the last executed velocity)
-    and moved by :func:`~ocp_snam.worlds.dungeon.advance`, until the ring task's termination rules end it
-    (:func:`ocp_snam.sim.simulate.terminal_status`). The episode's ``q`` (N+1, 2) px, ``p`` the executed velocity
-    (px/s, a unit mass), its clearance the agent's exact one (px); after a contact, the clearance of the refused
-    position (negative), so the contact is a collision."""
-    from ocp_snam.robots.point import Point
-    from ocp_snam.worlds.dungeon import advance, clearance, command, dungeon_scene, exact_clearance
-
-    s, sim = settings.dungeon, settings.sim
-    scene, model = dungeon_scene(m, settings), Point(s.radius, settings)
-    rec = EpisodeRecorder(sim.tau)
-    idle = Weights(0.0, 0.0, np.zeros(0), 0.0, np.zeros(2))
-    x, v, v_cmd = m.start.astype(float).copy(), np.zeros(2), np.zeros(2)
-    status, contact, t0 = "timeout", False, time.perf_counter()
-    for n in range(sim.n_max + 1):
-        clr = exact_clearance(m, x, s.radius)
-        if contact:
-            refused = x + sim.tau / s.substeps * command(v_cmd, s)     # the sub-step advance did not take
-            clr = min(clr, float(clearance(m, refused[None], s.radius)[0]))
-        rec.state(x.copy(), v.copy(), clr)
-        end = terminal_status(scene, model, sim, rec.q, clr)
-        if end is not None:
-            status = end
-            break
-        v_cmd = np.asarray(act(n, x, v), float)
-        x_new, contact = advance(m, x, v_cmd, s)          # the box and the speed limit apply there
-        v = (x_new - x) / sim.tau
-        x = x_new
-        rec.step(idle, float("nan"))
-    return rec.finish(status, time.perf_counter() - t0, m.target, initial=idle)
+from ocp_snam.sim.episode import Episode
+from ocp_snam.worlds.dungeon import dungeon_episode
 
 
 def follow_path(m, settings) -> tuple[Episode, dict]:
@@ -96,7 +60,7 @@ def _controllers() -> dict:
 
 
 #: the methods that run on a dungeon map so far (docs/dungeon.md)
-METHODS = ("astar-grid", "pf", "cbf", "dwa")
+METHODS = ("grl-snam", "astar-grid", "pf", "cbf", "dwa")
 
 
 def check_method(method: str) -> None:
@@ -112,6 +76,10 @@ def run_method(m, settings, method: str) -> tuple[Episode, dict, bool]:
     """One episode of ``method`` (one of :data:`METHODS`) on map ``m``: ``(episode, info, full_map)``, ``full_map``
     True for the method that reads the whole map (its mapping ratio is 1 by definition)."""
     check_method(method)
+    if method == "grl-snam":
+        from ocp_snam.nav.dungeon import grl_snam_episode
+
+        return (*grl_snam_episode(m, settings), False)
     if method == "astar-grid":
         return (*follow_path(m, settings), True)
     return (*run_local(m, settings, method), False)

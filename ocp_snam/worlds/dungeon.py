@@ -8,11 +8,15 @@ antialiased edges around it); both count as free, and each is placed at the cent
 Coordinates are pixels with the image's orientation: ``x`` is the column and ``y`` the row (down), pixel
 ``(row i, column j)`` is the unit square ``[j, j + 1] x [i, i + 1]``, its centre ``(j + 0.5, i + 0.5)``. So
 ``floor(x), floor(y)`` index the arrays, and a plot puts ``y = 0`` at the top (``imshow`` with ``origin="upper"``).
+
+The environment side of an episode is here too: the agent's step (:func:`advance`) and the loop that runs any
+controller on a map under the ring task's termination rules (:func:`dungeon_episode`).
 """
 
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -228,7 +232,10 @@ def reference_length(m: DungeonMap, radius: float) -> float:
 
 
 #: powers of length of the units of the stage manager's and the local controllers' leaves (time is not scaled)
-LENGTH_POWERS = {"m": 1, "m/s": 1, "m/s^2": 1, "m^3/s": 3, "1/m": -1}
+#: how a metric unit of the settings tree scales with length (J = kg m^2 / s^2, N = kg m / s^2; time is not scaled)
+LENGTH_POWERS = {"m": 1, "m/s": 1, "m/s^2": 1, "m^3/s": 3, "1/m": -1, "J": 2, "J/m": 1, "N": 1, "m or m/s": 1}
+#: the branches whose metric leaves are read in "metres" of ``dungeon.px_per_m`` px on a dungeon map
+SCALED_BRANCHES = ("stages", "local", "barrier", "weights", "online")
 
 
 def dungeon_settings(settings):
@@ -237,23 +244,28 @@ def dungeon_settings(settings):
     * the shared simulation leaves from ``settings.dungeon``: ``sim.tau``, ``sim.window_half``, ``sim.eps_goal``,
       ``sim.n_max``, ``sim.stuck_window``, ``sim.eps_stuck``, ``sim.d_safe``, and ``online.v_max`` (the speed
       limit); no wall discs (``sim.wall_barrier`` off: the map's border is wall pixels, sensed as circles);
-    * the stage manager's and the local controllers' metric leaves (``stages.*``, ``local.*`` in m, m/s, m/s^2,
-      m^3/s, 1/m) scaled by ``dungeon.px_per_m``, and the stage tiles ``dungeon.s_stage`` square.
+    * the metric leaves of :data:`SCALED_BRANCHES` (in :data:`LENGTH_POWERS`' units) scaled by
+      ``dungeon.px_per_m``, and the stage tiles ``dungeon.s_stage`` square;
+    * GRL-SNAM's leaves that do not scale with length alone, since the control period is ten times the ring's:
+      the initial damping ``weights.mu``, the speed floor ``online.v_min`` and the progress setpoint
+      ``online.eps_prog`` from ``dungeon.mu``, ``dungeon.v_min`` and ``dungeon.eps_prog``.
 
-    So the termination rules, the metrics, the stage manager and the controllers of the ring task apply
-    unchanged."""
+    So the termination rules, the metrics, the stage manager, the controllers and the online loop of the ring
+    task apply unchanged. Applying it twice scales twice: it takes the ring task's settings."""
     from ocp_snam.settings import describe, replace
 
     d = settings.dungeon
-    over = {"sim.tau": d.tau, "sim.window_half": d.window_half, "sim.eps_goal": d.eps_goal, "sim.n_max": d.n_max,
-            "sim.stuck_window": d.stuck_window, "sim.eps_stuck": d.eps_stuck, "sim.d_safe": d.d_safe,
-            "sim.wall_barrier": False, "online.v_max": d.v_max}
-    for name in ("stages", "local"):
+    over = {}
+    for name in SCALED_BRANCHES:
         for leaf in describe(getattr(settings, name), name + "."):
             k = LENGTH_POWERS.get(leaf["unit"])
             if k is not None and isinstance(leaf["default"], float):
                 over[leaf["key"]] = leaf["default"] * d.px_per_m ** k
-    over.update({"stages.width": d.s_stage, "stages.height": d.s_stage})
+    over.update({"sim.tau": d.tau, "sim.window_half": d.window_half, "sim.eps_goal": d.eps_goal, "sim.n_max": d.n_max,
+                 "sim.stuck_window": d.stuck_window, "sim.eps_stuck": d.eps_stuck, "sim.d_safe": d.d_safe,
+                 "sim.wall_barrier": False, "online.v_max": d.v_max})
+    over.update({"stages.width": d.s_stage, "stages.height": d.s_stage, "weights.mu": d.mu, "online.v_min": d.v_min,
+                 "online.eps_prog": d.eps_prog})
     return replace(settings, over)
 
 
@@ -266,3 +278,41 @@ def dungeon_scene(m: DungeonMap, settings):
     W, H = m.size
     return Scene(Workspace(0.0, W, 0.0, H), np.zeros((0, 4)), m.start.copy(), m.target.copy(), "point",
                  float(settings.dungeon.radius), "dungeon", 0, {"map": m.path})
+
+
+def dungeon_episode(m, settings, act, record=None) -> Episode:
+    """The point agent on map ``m`` under ``settings`` (already :func:`~ocp_snam.worlds.dungeon.dungeon_settings`),
+    each period commanded by ``act(n, x, v) -> v_cmd`` (px/s; ``x`` the position, ``v`` the last executed velocity)
+    and moved by :func:`~ocp_snam.worlds.dungeon.advance`, until the ring task's termination rules end it
+    (:func:`ocp_snam.sim.simulate.terminal_status`). The episode's ``q`` (N+1, 2) px, ``p`` the executed velocity
+    (px/s, a unit mass), its clearance the agent's exact one (px); after a contact, the clearance of the refused
+    position (negative), so the contact is a collision. ``record() -> (Weights, H)``, called after each ``act``,
+    gives that step's weights and energy (J) for the episode's weight columns (default: zero weights, H NaN: a
+    controller without them)."""
+    from ocp_snam.robots.point import Point
+    from ocp_snam.sim.episode import EpisodeRecorder
+    from ocp_snam.sim.policy import Weights
+    from ocp_snam.sim.simulate import terminal_status
+
+    s, sim = settings.dungeon, settings.sim
+    scene, model = dungeon_scene(m, settings), Point(s.radius, settings)
+    rec = EpisodeRecorder(sim.tau)
+    idle = Weights(0.0, 0.0, np.zeros(0), 0.0, np.zeros(2))
+    x, v, v_cmd = m.start.astype(float).copy(), np.zeros(2), np.zeros(2)
+    status, contact, t0 = "timeout", False, time.perf_counter()
+    for n in range(sim.n_max + 1):
+        clr = exact_clearance(m, x, s.radius)
+        if contact:
+            refused = x + sim.tau / s.substeps * command(v_cmd, s)     # the sub-step advance did not take
+            clr = min(clr, float(clearance(m, refused[None], s.radius)[0]))
+        rec.state(x.copy(), v.copy(), clr)
+        end = terminal_status(scene, model, sim, rec.q, clr)
+        if end is not None:
+            status = end
+            break
+        v_cmd = np.asarray(act(n, x, v), float)
+        x_new, contact = advance(m, x, v_cmd, s)          # the box and the speed limit apply there
+        v = (x_new - x) / sim.tau
+        x = x_new
+        rec.step(*(record() if record is not None else (idle, float("nan"))))
+    return rec.finish(status, time.perf_counter() - t0, m.target, initial=idle)

@@ -506,7 +506,28 @@ def test_navigate_runs_grid_astar_on_a_dungeon_map(tmp_path, capsys):
     assert m["status"] == "goal" and m["method"] == "astar-grid" and m["L_ref"] > 0 and m["mapping_ratio"] == 1.0
     capsys.readouterr()
     bad = tmp_path / "bad"
-    assert main(["navigate", str(png), "--method", "grl-snam", "--out", str(bad)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: --method: 'grl-snam' does not run on a dungeon map yet")
-    assert not bad.exists()
+    for args, flag in ((["--method", "ppo-kin"], "--method: 'ppo-kin' does not run on a dungeon map yet"),
+                       (["--method", "pf", "--no-adapt"], "--no-adapt: applies to --method grl-snam only"),
+                       (["--method", "grl-snam", "--checkpoint", str(out)], "--checkpoint: no trained navigator")):
+        assert main(["navigate", str(png), *args, "--out", str(bad)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"error: {flag}"), err
+        assert not bad.exists()
+
+
+def test_navigate_runs_grl_snam_on_a_dungeon_map(tmp_path):
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from ocp_snam.cli import main
+
+    png = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dungeon_maps" / "train" / "1.png"
+    out = tmp_path / "run"
+    assert main(["navigate", str(png), "--method", "grl-snam", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "goal" and m["method"] == "grl-snam" and m["collisions"] == 0
+    assert 0.0 < m["mapping_ratio"] < 0.2
+    with np.load(out / "trajectory.npz") as z:
+        assert z["circles"].shape[1] == 4 and len(z["sensed_at"]) > 0 and np.all(z["beta"] > 0)
