@@ -243,10 +243,19 @@ def cmd_ocp_solve(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    """Methods x split x environments x pairs: episodes.csv, summary.csv/.md, dashboard.png, paths.png."""
+    """Methods x split x environments x pairs: episodes.csv, summary.csv/.md, dashboard.png, paths.png; with
+    ``--task dungeon``, methods x the maps of ``--maps`` (ocp_snam.evaluation.dungeon)."""
     from ocp_snam.evaluation.harness import evaluate
     from ocp_snam.evaluation.methods import available
 
+    if args.task == "dungeon":
+        return _evaluate_dungeon(args)
+    for flag, value in (("--maps", args.maps), ("--figure-map", args.figure_map)):
+        if value is not None:
+            raise InputError(flag, "applies to --task dungeon only")
+    for flag, value in (("--split", args.split), ("--n", args.n)):
+        if value is None:
+            raise InputError(flag, "is required for --task ring")
     _check_split(args.split)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in available()]
@@ -262,6 +271,35 @@ def cmd_evaluate(args) -> int:
     prepare_out_dir(args.out)      # before any episode runs
     rows = evaluate(args.split, args.n, methods, args.out, seed=args.seed, workers=args.workers,
                     executor=args.executor, settings=settings)
+    print(Path(args.out, "summary.md").read_text())
+    print(f"wrote {len(rows)} episodes to {args.out}")
+    return 0
+
+
+def _evaluate_dungeon(args) -> int:
+    """``evaluate --task dungeon --maps DIR``: every map x method (docs/dungeon.md)."""
+    from ocp_snam.baselines.dungeon import METHODS
+    from ocp_snam.evaluation.dungeon import evaluate_dungeon
+
+    for flag, value in (("--split", args.split), ("--n", args.n), ("--pairs", args.pairs),
+                        ("--checkpoint", args.checkpoint), ("--d-thr", args.d_thr)):
+        if value is not None:
+            raise InputError(flag, "applies to --task ring only")
+    if args.maps is None:
+        raise InputError("--maps", "is required for --task dungeon: a folder of dungeon map PNGs (or one PNG)")
+    if not Path(args.maps).exists():
+        raise InputError("--maps", f"{args.maps} does not exist")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if not methods or bad:
+        raise InputError("--methods", f"unknown on a dungeon map: {bad or 'empty list'} (the dungeon task has "
+                                      f"{', '.join(METHODS)})")
+    positive(args.workers, "--workers", integer=True, minimum=1)
+    settings = settings_of(args)
+    check_run_size(settings, workers=args.workers)
+    prepare_out_dir(args.out)
+    rows = evaluate_dungeon(args.maps, methods, args.out, workers=args.workers, executor=args.executor,
+                            settings=settings, figure_map=args.figure_map)
     print(Path(args.out, "summary.md").read_text())
     print(f"wrote {len(rows)} episodes to {args.out}")
     return 0
@@ -309,9 +347,13 @@ def register(sub) -> None:
     add_settings_args(o)
     o.set_defaults(func=cmd_ocp_solve)
 
-    p = sub.add_parser("evaluate", help="methods x split x environments x start-goal pairs")
-    p.add_argument("--split", required=True, help="train, test-id or test-ood")
-    p.add_argument("--n", type=int, required=True, help="environments")
+    p = sub.add_parser("evaluate", help="methods x split x environments x start-goal pairs (or x dungeon maps)")
+    p.add_argument("--task", choices=("ring", "dungeon"), default="ring",
+                   help="ring: generated scenes (--split, --n); dungeon: the maps of --maps")
+    p.add_argument("--split", default=None, help="train, test-id or test-ood (--task ring)")
+    p.add_argument("--n", type=int, default=None, help="environments (--task ring)")
+    p.add_argument("--maps", default=None, help="a folder of dungeon map PNGs, or one (--task dungeon)")
+    p.add_argument("--figure-map", default=None, help="the map of fig:dungeon_map (default: the first)")
     p.add_argument("--pairs", type=int, default=None, help="start-goal pairs per environment (evaluation.pairs)")
     p.add_argument("--methods", required=True, help="comma-separated, e.g. grl-snam,astar-rigid,cbf")
     p.add_argument("--checkpoint", default=None, help="grl-snam: a trained navigator (train folder or checkpoint.pt)")

@@ -369,8 +369,9 @@ class DungeonSettings:
                         lo=0.0)
     v_min: float = setting(0.75, "GRL-SNAM's speed floor in the clear (the ring's v_min / v_max = 1/4 of v_max)",
                            unit="px/s", lo=0.0)
-    eps_prog: float = setting(0.5625, "GRL-SNAM's progress setpoint towards the stage exit, 1.875 px/s (the ring's "
-                                      "5/8 of v_max)", unit="px/step", lo=0.0, lo_open=True)
+    eps_prog: float = setting(0.75, "GRL-SNAM's progress setpoint towards the stage exit: 2.5 px/s, the bottom of "
+                                    "the paper's v_max range (the ring's 5/8 of v_max, 1.9 px/s, stalled the "
+                                    "long train maps into timeouts)", unit="px/step", lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -86,10 +86,12 @@ class AdaptStep:
 class SecantAdapter:
     """State of the online correction: J (3 x (3+k)), P (3 x 2), and the previous y, zeta and u."""
 
-    def __init__(self, s: OnlineSettings, zeta0: np.ndarray, fallback: np.ndarray | None = None):
+    def __init__(self, s: OnlineSettings, zeta0: np.ndarray, fallback: np.ndarray | None = None,
+                 mu_max: float = np.inf):
         """``zeta0`` (3+k,) the first proposal: the relative scale of J and the box. An entry that is 0 (a policy
         may propose an exact zero) takes its scale from ``fallback`` (the fixed weights; 1 where that is 0 too),
-        and its box is ``[0, zeta_ratio * scale]``."""
+        and its box is ``[0, zeta_ratio * scale]``. ``mu_max`` (kg/s) caps the damping's box besides: the
+        explicit damping of a step of tau reverses the velocity beyond ``m / tau``."""
         self.s = s
         k = s.k_alpha
         self.sign = sign_pattern(k)
@@ -104,6 +106,8 @@ class SecantAdapter:
         self.kappa = np.array([s.kappa_beta, s.kappa_lam] + [s.kappa_alpha] * k + [s.kappa_mu])
         self.zeta_min = zeta0 / s.zeta_ratio
         self.zeta_max = s.zeta_ratio * self.scale
+        self.zeta_max[-1] = min(self.zeta_max[-1], mu_max)
+        self.zeta_min[-1] = min(self.zeta_min[-1], self.zeta_max[-1])
         self.y_prev: np.ndarray | None = None
         self.u_prev: np.ndarray | None = None
 

@@ -264,7 +264,8 @@ class OnlineNavigator:
                 ws = self.settings.weights
                 z0 = np.concatenate([[prop.beta, prop.lam], np.full(s.k_alpha, ws.alpha), [prop.mu]])
                 fixed = np.concatenate([[ws.beta, ws.lam], np.full(s.k_alpha, ws.alpha), [ws.mu]])
-                self.adapter = SecantAdapter(s, z0, fixed)
+                # beyond mu = m / tau the explicit damping overshoots: the velocity would flip sign every step
+                self.adapter = SecantAdapter(s, z0, fixed, mu_max=float(model.mass[0]) / sim.tau)
             zeta_prev = None
             if prev is not None:
                 zeta_prev = zeta.copy()   # obstacles sensed since n-1 count as unchanged

@@ -266,3 +266,29 @@ def test_port_sensitivity_matches_finite_differences_of_the_observables():
     fd = np.column_stack([(y_after(h * e) - y_after(-h * e)) / (2 * h) for e in np.eye(2)])
     np.testing.assert_allclose(fd[:2], (T + 1) / T * P_bar[:2], rtol=1e-7, atol=1e-10)
     np.testing.assert_allclose(fd[2], P_bar[2], rtol=1e-7, atol=1e-10)
+
+
+def test_the_damping_stays_at_or_below_the_explicit_steps_deadbeat_value():
+    """Beyond mu = m / tau one explicit damped step reverses the velocity (the dungeon's tau = 0.3 s puts that
+    at 5 kg/s for a 1.5 kg agent); the adapter's box keeps mu at or below ``mu_max`` however long the secant asks
+    for more damping, where the plain box would allow ``zeta_ratio`` times the proposal."""
+    m, tau = 1.5, 0.3
+    p = np.array([3.0 * m, 0.0])
+    for mu, flips in ((0.9 * m / tau, False), (1.1 * m / tau, True)):
+        port = PortParams.frame(2, mu, np.zeros(2), np.zeros(0))
+        _, p1 = symplectic_euler(np.zeros(2), p, lambda q: np.zeros(2), np.full(2, 1.0 / m), tau, port)
+        assert (p1[0] < 0) == flips
+    zeta0 = ZETA0.copy()
+    zeta0[-1] = 0.8 * m / tau
+    plain = SecantAdapter(S, zeta0).zeta_max[-1]
+    assert plain == pytest.approx(S.zeta_ratio * zeta0[-1]) and plain > m / tau
+    ad = SecantAdapter(S, zeta0, mu_max=m / tau)
+    P_bar = port_sensitivity((0.0, 1.0), (1.0, 0.0), (1.0, 0.0), tau, 5, m)
+    zeta, prev = zeta0.copy(), None
+    for _ in range(100):           # twice the speed ceiling every step: more damping wanted
+        speed = 2.0 * S.v_max
+        dy = desired_increment(1.0, S.eps_prog, speed, S)
+        assert dy[2] > 0
+        res = ad.step(np.array([-1.0, 1.0, -speed]), dy, zeta, prev, _cols(2), np.zeros(2), P_bar)
+        prev, zeta = zeta, res.zeta
+    assert zeta[-1] == pytest.approx(m / tau, rel=1e-12) and zeta[-1] <= m / tau
