@@ -173,6 +173,31 @@ def cmd_scenes_generate(args) -> int:
     return 0
 
 
+def cmd_scenes_dungeon(args) -> int:
+    """``scenes dungeon --maps DIR``: stage scenes cut from dungeon maps for ``references generate``
+    (ocp_snam.worlds.dungeon_stages; docs/dungeon.md)."""
+    from tqdm import tqdm
+
+    from ocp_snam.worlds.dungeon import dungeon_files, load_dungeon
+    from ocp_snam.worlds.dungeon_stages import stage_scenes
+
+    positive(args.per_map, "--per-map", integer=True, minimum=1)
+    positive(args.seed, "--seed", integer=True, minimum=0)
+    settings = settings_of(args)
+    files = [Path(args.maps)] if str(args.maps).lower().endswith(".png") else dungeon_files(args.maps)
+    check_run_size(settings, scenes=len(files) * args.per_map)
+    out = prepare_out_dir(args.out)
+    maps = [load_dungeon(f) for f in files]           # every map read before anything is written
+    out.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for i, (f, m) in enumerate(tqdm(list(zip(files, maps)), unit="map", desc="stages")):
+        for sc in stage_scenes(m, i, args.per_map, args.seed, settings):
+            sc.save(out / f"dungeon_{f.stem}_stage{sc.meta['stage_index']:02d}.json")
+            n += 1
+    print(f"wrote {n} stage scenes of {len(files)} maps to {out}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     """Squeeze scene plus a few generated test-id scenes with the online GRL-SNAM loop (fixed initial weights,
     online adaptation); writes under --out."""
@@ -324,6 +349,13 @@ def register(sub) -> None:
     g.add_argument("--out", required=True)
     add_settings_args(g)
     g.set_defaults(func=cmd_scenes_generate)
+    g = ssub.add_parser("dungeon", help="stage scenes cut from dungeon maps (for references generate)")
+    g.add_argument("--maps", required=True, help="a folder of dungeon map PNGs, or one")
+    g.add_argument("--per-map", type=int, default=4, help="stage scenes per map")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--out", required=True)
+    add_settings_args(g)
+    g.set_defaults(func=cmd_scenes_dungeon)
 
     p = sub.add_parser("navigate", help="run one episode on a scene")
     p.add_argument("scene", help="scene JSON file, or a dungeon map PNG (--method astar-grid, pf, cbf or dwa so far)")

@@ -24,18 +24,11 @@ def follow_path(m, settings) -> tuple[Episode, dict]:
     """One episode of grid A* on map ``m`` (a :class:`~ocp_snam.worlds.dungeon.DungeonMap`) under ``settings``
     (module docstring; the episode as :func:`dungeon_episode`): ``(episode, info)``, ``info`` with the planning
     radius and the path (n, 2) px."""
-    from ocp_snam.errors import InputError
-    from ocp_snam.worlds.dungeon import dungeon_settings, reference_path
+    from ocp_snam.worlds.dungeon import dungeon_settings, waypoint_path
 
     settings = dungeon_settings(settings)
     s, tau = settings.dungeon, settings.sim.tau
-    try:
-        radius = s.radius + s.d_wp
-        cells = reference_path(m, radius).cells
-    except InputError:
-        radius = s.radius
-        cells = reference_path(m, radius).cells
-    xy = np.vstack([m.start, cells[1:-1, ::-1] + 0.5, m.target])
+    radius, xy = waypoint_path(m, s)
     arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
     last = [0]                                        # the path point the follower has reached
 

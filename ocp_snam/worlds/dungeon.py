@@ -158,6 +158,19 @@ def reference_path(m: DungeonMap, radius: float):
     return path
 
 
+def waypoint_path(m: DungeonMap, s) -> tuple[float, np.ndarray]:
+    """The path the dungeon's path users follow (``s``: the ``dungeon`` settings): grid A* for a disc of
+    ``radius + d_wp`` (the waypoint clearance), or of the bare radius where that leaves no path, as points (n, 2)
+    px from the start through the path's pixel centres to the target. Returns ``(planning radius, points)``."""
+    try:
+        radius = s.radius + s.d_wp
+        cells = reference_path(m, radius).cells
+    except InputError:
+        radius = s.radius
+        cells = reference_path(m, radius).cells
+    return radius, np.vstack([m.start, cells[1:-1, ::-1] + 0.5, m.target])
+
+
 def clearance(m: DungeonMap, points, radius: float) -> np.ndarray:
     """(n,) clearance (px) of a disc of ``radius`` at ``points`` (n, 2): the exact distance of its centre to the
     walls' squares minus the radius, negative on contact; +inf beyond ``radius + 1`` px of every wall (only a
