@@ -129,11 +129,9 @@ def _navigate_dungeon(args) -> int:
     check_method(args.method)              # before the map is read or anything written
     if args.no_adapt and args.method != "grl-snam":
         raise InputError("--no-adapt", "applies to --method grl-snam only")
-    if args.checkpoint is not None:
-        raise InputError("--checkpoint", "no trained navigator runs on a dungeon map yet: GRL-SNAM runs there with "
-                                         "the fixed weights of the settings and the online adaptation "
-                                         "(docs/dungeon.md)")
-    settings = settings_of(args)
+    if args.checkpoint is not None and args.method != "grl-snam":
+        raise InputError("--checkpoint", "applies to --method grl-snam only")
+    settings = _checkpoint(args, settings_of(args))
     if args.no_adapt:
         settings = replace(settings, {"online.adapt": False})
     m = load_dungeon(args.scene)
@@ -306,8 +304,7 @@ def _evaluate_dungeon(args) -> int:
     from ocp_snam.baselines.dungeon import METHODS
     from ocp_snam.evaluation.dungeon import evaluate_dungeon
 
-    for flag, value in (("--split", args.split), ("--n", args.n), ("--pairs", args.pairs),
-                        ("--checkpoint", args.checkpoint), ("--d-thr", args.d_thr)):
+    for flag, value in (("--split", args.split), ("--n", args.n), ("--pairs", args.pairs), ("--d-thr", args.d_thr)):
         if value is not None:
             raise InputError(flag, "applies to --task ring only")
     if args.maps is None:
@@ -319,8 +316,11 @@ def _evaluate_dungeon(args) -> int:
     if not methods or bad:
         raise InputError("--methods", f"unknown on a dungeon map: {bad or 'empty list'} (the dungeon task has "
                                       f"{', '.join(METHODS)})")
+    if args.checkpoint is not None and methods != ["grl-snam"]:
+        raise InputError("--checkpoint", "applies to --methods grl-snam alone (its rows are the trained "
+                                         "navigator's)")
     positive(args.workers, "--workers", integer=True, minimum=1)
-    settings = settings_of(args)
+    settings = _checkpoint(args, settings_of(args))
     check_run_size(settings, workers=args.workers)
     prepare_out_dir(args.out)
     rows = evaluate_dungeon(args.maps, methods, args.out, workers=args.workers, executor=args.executor,

@@ -508,7 +508,7 @@ def test_navigate_runs_grid_astar_on_a_dungeon_map(tmp_path, capsys):
     bad = tmp_path / "bad"
     for args, flag in ((["--method", "ppo-kin"], "--method: 'ppo-kin' does not run on a dungeon map yet"),
                        (["--method", "pf", "--no-adapt"], "--no-adapt: applies to --method grl-snam only"),
-                       (["--method", "grl-snam", "--checkpoint", str(out)], "--checkpoint: no trained navigator")):
+                       (["--method", "grl-snam", "--checkpoint", str(out)], "--checkpoint: ")):
         assert main(["navigate", str(png), *args, "--out", str(bad)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith(f"error: {flag}"), err

@@ -78,3 +78,39 @@ def test_grl_snam_knows_the_map_only_through_its_window():
     ep2, info2 = grl_snam_episode(painted, st)
     np.testing.assert_array_equal(ep2.q, ep.q)
     np.testing.assert_array_equal(info2["circles"], info["circles"])
+
+
+def test_metric_policy_shows_its_policy_the_context_in_metres():
+    """The tokens MetricPolicy hands on equal build_tokens of the same state built in metres, and the port force
+    comes back in px units (N of 16 px per m); the weights pass unchanged."""
+    from ocp_snam.nav.dungeon import MetricPolicy
+    from ocp_snam.robots.point import Point
+    from ocp_snam.sim.policy import Context, Weights, build_tokens
+
+    k = 16.0
+    st = Settings()
+    rng = np.random.default_rng(4)
+    q, v, goal = rng.uniform(0, 200, 2), rng.normal(0, 2, 2), rng.uniform(0, 200, 2)
+    obs = np.c_[q + rng.normal(0, 8, (6, 2)), rng.uniform(1, 4, 6), np.ones(6)]
+    frame_v = rng.normal(0, 2, (6, 2))
+    seen = []
+
+    def inner(ctx):
+        seen.append(ctx)
+        return Weights(0.7, 3.0, np.full(len(ctx.obstacles), 2.0), 4.5, np.array([0.25, -0.5]))
+
+    def tokens(scale, robot):
+        o = np.c_[obs[:, :3] * scale, obs[:, 3]]
+        d = robot.obstacle_clearances(q * scale, o)
+        active = np.flatnonzero(d <= 5.0 * scale)
+        shape = np.array([d.min()])
+        return build_tokens(q * scale, v * scale, goal * scale, o, d, active, frame_v * scale, shape, 1.0), active
+
+    px_tokens, active = tokens(1.0, Point(2.0, st))
+    m_tokens, m_active = tokens(1.0 / k, Point(2.0 / k, st))
+    assert len(active) >= 2 and np.array_equal(active, m_active)
+    w = MetricPolicy(inner, k)(Context(q, 1.5 * v, goal, obs, 3, 0.9, active, px_tokens))
+    np.testing.assert_allclose(seen[0].tokens, m_tokens, rtol=1e-12)
+    np.testing.assert_allclose(seen[0].q, q / k) and np.testing.assert_allclose(seen[0].obstacles[:, 2], obs[:, 2] / k)
+    assert (w.beta, w.lam, w.mu) == (0.7, 3.0, 4.5) and np.array_equal(w.alpha, np.full(6, 2.0))
+    np.testing.assert_allclose(w.u_f, [0.25 * k, -0.5 * k])
