@@ -42,7 +42,7 @@ from ocp_snam.nav.sensing import SensedMap, WindowSensor
 from ocp_snam.robots import robot_for
 from ocp_snam.sim.episode import Episode
 from ocp_snam.sim.simulate import simulate
-from ocp_snam.nav.stages import exit_map, navigator_stages, tile_depth
+from ocp_snam.nav.stages import exit_map, navigator_stages, sense_due, tile_depth
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -83,8 +83,7 @@ class StagewiseController(ABC):
     # ---- the environment-facing callback: the sensed map E_n
     def known_obstacles(self, n: int, q: np.ndarray) -> np.ndarray:
         """Sense (every ``T_y`` steps, or at the exit), update the stage exit, and return E_n (C, 4)."""
-        near_exit = math.hypot(float(q[0] - self.exit[0]), float(q[1] - self.exit[1])) < self.settings.sim.eps_goal
-        if n % self.settings.online.T_y == 0 or near_exit:
+        if sense_due(n, q, self.exit, self.settings):
             self.known.update(self.sensor.sense(q[:2]))
             sig = self.stages.update(q[:2], self.known.revealed, self.known.version)
             self.exit, self.stage = sig.exit, sig.index

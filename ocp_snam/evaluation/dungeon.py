@@ -76,9 +76,9 @@ def summary_markdown(summ: dict, maps: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def manifest(maps, settings) -> dict:
-    """What determines a row besides its method and map: the task and the settings tree (its SHA-256 over
-    ``as_dict``, and its overrides of the defaults, for the error message)."""
+def manifest(settings) -> dict:
+    """What determines a row besides its method and map (a row is keyed by the map's file name): the task and
+    the settings tree (its SHA-256 over ``as_dict``, and its overrides of the defaults, for the error message)."""
     from ocp_snam.settings import as_dict, overrides
 
     tree = json.dumps(as_dict(settings), sort_keys=True, default=repr)
@@ -109,7 +109,7 @@ def evaluate_dungeon(maps, methods, out, workers: int = WORKERS, executor: str =
     if figure_map is not None and figure_map not in {f.name for f in files}:
         raise InputError("--figure-map", f"{figure_map!r} is not one of the maps of {maps}")
     out = Path(out)
-    man = manifest(maps, settings)
+    man = manifest(settings)
     check_manifest(out, man)
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_lock(lock_path(out), "--out"):
@@ -117,7 +117,10 @@ def evaluate_dungeon(maps, methods, out, workers: int = WORKERS, executor: str =
         write_json(manifest_path(out), man)
         for method in methods:
             (out / "episodes" / method).mkdir(parents=True, exist_ok=True)
-        row_path = lambda method, f: out / "episodes" / method / f"{Path(f).stem}.json"    # noqa: E731
+
+        def row_path(method, f) -> Path:
+            return out / "episodes" / method / f"{Path(f).stem}.json"
+
         todo = {(method, f.name): (str(f), method, settings) for method in methods for f in files
                 if not row_path(method, f).exists()}
         total = len(files) * len(methods)

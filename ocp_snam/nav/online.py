@@ -34,7 +34,7 @@ import numpy as np
 
 from ocp_snam.nav.adaptation import SecantAdapter, desired_increment, port_sensitivity
 from ocp_snam.nav.sensing import SensedMap, WindowSensor
-from ocp_snam.nav.stages import exit_map, navigator_stages
+from ocp_snam.nav.stages import exit_map, navigator_stages, sense_due
 from ocp_snam.physics.dynamics import PortParams, integrator, kinetic, symplectic_euler
 from ocp_snam.physics.energy import PreparedObstacles
 from ocp_snam.robots import robot_for
@@ -175,9 +175,8 @@ class OnlineNavigator:
     def sense(self, n: int, q: np.ndarray, rec: dict) -> Sensed:
         """(A) Every T_y steps, or at the exit: sense the window, grow E_n, update the stage signal and exit;
         then the active set."""
-        s, sim = self.s, self.settings.sim
         delta = np.zeros((0, 4))
-        if n % s.T_y == 0 or np.hypot(*(q[:2] - self.exit)) < sim.eps_goal:
+        if sense_due(n, q, self.exit, self.settings):
             delta = self.sensor.sense(q[:2])
             self.anchor = q[:2].copy()            # E_sensor's anchor: the centre of the last window sensed
             self.known.update(delta)

@@ -99,6 +99,14 @@ def navigator_stages(robot, workspace: Workspace, goal, settings, full_map: np.n
                         window_half=settings.sim.window_half, full_map=full_map)
 
 
+def sense_due(n: int, q, exit_, settings) -> bool:
+    """Whether a stagewise navigator senses (and updates its stage) at step ``n`` in state ``q``: every
+    ``online.T_y`` steps, and whenever the centre is within ``sim.eps_goal`` of the current exit ``exit_`` (2,).
+    The rule of GRL-SNAM's loop, shared by the staged baselines and the RL environments."""
+    return n % settings.online.T_y == 0 or math.hypot(float(q[0] - exit_[0]), float(q[1] - exit_[1])) < \
+        settings.sim.eps_goal
+
+
 @dataclass(frozen=True)
 class StageSignal:
     """What the stage manager tells the navigator: the stage index, its exit ``g_t`` (2,) and whether it re-planned."""

@@ -15,6 +15,7 @@ controller on a map under the ring task's termination rules (:func:`dungeon_epis
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -293,39 +294,78 @@ def dungeon_scene(m: DungeonMap, settings):
                  float(settings.dungeon.radius), "dungeon", 0, {"map": m.path})
 
 
-def dungeon_episode(m, settings, act, record=None) -> Episode:
-    """The point agent on map ``m`` under ``settings`` (already :func:`~ocp_snam.worlds.dungeon.dungeon_settings`),
-    each period commanded by ``act(n, x, v) -> v_cmd`` (px/s; ``x`` the position, ``v`` the last executed velocity)
-    and moved by :func:`~ocp_snam.worlds.dungeon.advance`, until the ring task's termination rules end it
-    (:func:`ocp_snam.sim.simulate.terminal_status`). The episode's ``q`` (N+1, 2) px, ``p`` the executed velocity
-    (px/s, a unit mass), its clearance the agent's exact one (px); after a contact, the clearance of the refused
-    position (negative), so the contact is a collision. ``record() -> (Weights, H)``, called after each ``act``,
-    gives that step's weights and energy (J) for the episode's weight columns (default: zero weights, H NaN: a
-    controller without them)."""
-    from ocp_snam.robots.point import Point
-    from ocp_snam.sim.episode import EpisodeRecorder
-    from ocp_snam.sim.policy import Weights
-    from ocp_snam.sim.simulate import terminal_status
+class DungeonRun:
+    """The environment side of one episode of the point agent on map ``m`` under ``settings`` (already
+    :func:`dungeon_settings`): the agent's state, its step (:func:`advance`) and the ring task's termination rules
+    (:func:`ocp_snam.sim.simulate.terminal_status`). :attr:`status` is None while the episode runs; ``x`` (2,) px is
+    the position, ``v`` (2,) px/s the last executed velocity. The clearance recorded is the agent's exact one (px);
+    after a contact, the clearance of the refused position (negative), so the contact is a collision.
+    ``start`` (2,) px: where the agent starts (default the map's start marker; the RL environments' stagewise
+    regime starts on the waypoint path). Every controller of the dungeon runs through it (:func:`dungeon_episode`,
+    the RL environments)."""
 
-    s, sim = settings.dungeon, settings.sim
-    scene, model = dungeon_scene(m, settings), Point(s.radius, settings)
-    rec = EpisodeRecorder(sim.tau)
-    idle = Weights(0.0, 0.0, np.zeros(0), 0.0, np.zeros(2))
-    x, v, v_cmd = m.start.astype(float).copy(), np.zeros(2), np.zeros(2)
-    status, contact, t0 = "timeout", False, time.perf_counter()
-    for n in range(sim.n_max + 1):
-        clr = exact_clearance(m, x, s.radius)
-        if contact:
-            refused = x + sim.tau / s.substeps * command(v_cmd, s)     # the sub-step advance did not take
-            clr = min(clr, float(clearance(m, refused[None], s.radius)[0]))
-        rec.state(x.copy(), v.copy(), clr)
-        end = terminal_status(scene, model, sim, rec.q, clr)
-        if end is not None:
-            status = end
-            break
-        v_cmd = np.asarray(act(n, x, v), float)
-        x_new, contact = advance(m, x, v_cmd, s)          # the box and the speed limit apply there
-        v = (x_new - x) / sim.tau
-        x = x_new
-        rec.step(*(record() if record is not None else (idle, float("nan"))))
-    return rec.finish(status, time.perf_counter() - t0, m.target, initial=idle)
+    def __init__(self, m: DungeonMap, settings, start=None):
+        from ocp_snam.robots.point import Point
+        from ocp_snam.sim.episode import EpisodeRecorder
+        from ocp_snam.sim.policy import Weights
+
+        self.m, self.settings = m, settings
+        self.s, self.sim = settings.dungeon, settings.sim
+        self.scene, self.model = dungeon_scene(m, settings), Point(self.s.radius, settings)
+        self.rec = EpisodeRecorder(self.sim.tau)
+        self.idle = Weights(0.0, 0.0, np.zeros(0), 0.0, np.zeros(2))
+        self.x = (m.start if start is None else np.asarray(start, float)).astype(float).copy()
+        self.v, self.v_cmd = np.zeros(2), np.zeros(2)
+        self.contact, self.status, self.clr = False, None, math.inf
+        self.t0 = time.perf_counter()
+        self._observe()
+
+    @property
+    def n(self) -> int:
+        """Steps taken."""
+        return len(self.rec.q) - 1
+
+    def _observe(self) -> None:
+        from ocp_snam.sim.simulate import terminal_status
+
+        s, sim = self.s, self.sim
+        clr = exact_clearance(self.m, self.x, s.radius)
+        if self.contact:
+            refused = self.x + sim.tau / s.substeps * command(self.v_cmd, s)     # the sub-step advance did not take
+            clr = min(clr, float(clearance(self.m, refused[None], s.radius)[0]))
+        self.clr = clr
+        self.rec.state(self.x.copy(), self.v.copy(), clr)
+        self.status = terminal_status(self.scene, self.model, sim, self.rec.q, clr)
+
+    def step(self, v_cmd, weights=None, H: float = float("nan")) -> str | None:
+        """Hold the command ``v_cmd`` (2,) px/s for one period (the box and the speed limit apply) and return the
+        episode's status after it (None: it goes on); ``weights`` and ``H`` (J) are the step's, for the episode's
+        weight columns (default: zero weights, H NaN: a controller without them)."""
+        if self.status is not None:
+            raise RuntimeError(f"the episode has ended ({self.status})")
+        self.v_cmd = np.asarray(v_cmd, float)
+        x_new, self.contact = advance(self.m, self.x, self.v_cmd, self.s)
+        self.v = (x_new - self.x) / self.sim.tau
+        self.x = x_new
+        self.rec.step(self.idle if weights is None else weights, H)
+        self._observe()
+        return self.status
+
+    def finish(self) -> Episode:
+        """The episode (its wall time since the run began)."""
+        return self.rec.finish(self.status or "timeout", time.perf_counter() - self.t0, self.m.target,
+                               initial=self.idle)
+
+
+def dungeon_episode(m, settings, act, record=None) -> Episode:
+    """The point agent on map ``m`` under ``settings`` (already :func:`dungeon_settings`), each period commanded by
+    ``act(n, x, v) -> v_cmd`` (px/s; ``x`` the position, ``v`` the last executed velocity) through
+    :class:`DungeonRun` until its termination rules end it. The episode's ``q`` (N+1, 2) px, ``p`` the executed
+    velocity (px/s, a unit mass), its clearance as :class:`DungeonRun` records it. ``record() -> (Weights, H)``,
+    called after each ``act``, gives that step's weights and energy (J) for the episode's weight columns (default:
+    zero weights, H NaN: a controller without them)."""
+    run = DungeonRun(m, settings)
+    while run.status is None:
+        v_cmd = act(run.n, run.x, run.v)
+        run.step(v_cmd, *(record() if record is not None else ()))
+    return run.finish()

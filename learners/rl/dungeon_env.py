@@ -1,0 +1,183 @@
+"""``ocp_snam/Dungeon-v0``: the point agent on the dungeon's train maps as a gymnasium environment (issue 18;
+docs/rl.md).
+
+The same robot, sensor, stage manager and termination rules as every other dungeon method: the agent's step and
+the rules are :class:`~ocp_snam.worlds.dungeon.DungeonRun`, the map is known only through
+:class:`~ocp_snam.nav.sensing.PixelSensor`'s circles, and the stage manager plans exits on them (sensed when
+:func:`~ocp_snam.nav.stages.sense_due`), all under :func:`~ocp_snam.worlds.dungeon.dungeon_settings`.
+
+**Regimes.** ``stagewise``: a reset starts the agent on a random point of a random train map's waypoint path
+(:func:`~ocp_snam.worlds.dungeon.waypoint_path`), the goal is the stage manager's exit, and the episode is
+truncated after ``horizon`` steps (the learner's short windows). ``full``: the map's start, the map's target as
+the goal, and the ``dungeon.n_max`` budget.
+
+**Observation** (float32, in [-1, 1]): the goal's offset ``g - x`` divided by ``max(|g - x|, 2 window_half)``
+(the direction, and the distance within a window), the executed velocity over ``v_max``, then ``k`` slots of the
+nearest sensed circles, each ``(dx, dy, r, d, 1)`` with offsets, radius and clearance over ``window_half``
+(clipped), padded with zeros (the last entry is the mask).
+
+**Actions** (float32 in [-1, 1]^a, the parameterisation ``param``):
+
+* ``kin`` (a = 2): the velocity command, ``action_max`` px/s per unit;
+* ``dyn`` (a = 2): a force on the frame, ``f_max = m v_max / tau`` per unit, through the agent's damped dynamics
+  ``p+ = p - tau (mu p / m - F)`` with GRL-SNAM's damping ``weights.mu`` (``dungeon.mu``); the step's velocity
+  ``p+ / m`` is the command;
+* ``coef`` (a = 3): the Hamiltonian coefficients ``(alpha, beta, gamma)``, each ``w0 * zeta_ratio ** a_i`` about
+  GRL-SNAM's fixed weights ``w0`` (``weights.alpha``, ``weights.beta``, the damping ``dungeon.mu``), driving the
+  same energies as GRL-SNAM: one symplectic-Euler step of ``R(q; beta, alpha)`` on the sensed circles towards the
+  goal, with damping gamma; its velocity is the command.
+
+**Reward** per step: the progress towards the goal over the most one step can make (``v_max tau``), minus 0.01;
+plus 10 when the episode ends at the goal (the target, or in the stagewise regime the stage exit too), minus 10
+on a collision. ``terminated`` at the goal, a collision, out of bounds or stuck; ``truncated`` at the budget.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+REGIMES = ("stagewise", "full")
+PARAMS = ("kin", "dyn", "coef")
+GOAL_BONUS, COLLISION_PENALTY, STEP_COST = 10.0, 10.0, 0.01
+
+
+class DungeonEnv(gym.Env):
+    """The dungeon as an environment (module docstring). ``maps``: a folder of train map PNGs (required);
+    ``regime`` and ``param`` as above; ``settings`` the full tree (default: the defaults); ``k`` circle slots;
+    ``horizon`` the stagewise regime's steps (default ``learner.H``)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, maps=None, regime: str = "stagewise", param: str = "kin", settings=None, k: int = 16,
+                 horizon: int | None = None):
+        from ocp_snam.settings import Settings
+        from ocp_snam.worlds.dungeon import dungeon_files, dungeon_settings
+
+        if maps is None:
+            raise ValueError("DungeonEnv needs maps=<a folder of train map PNGs> (../shared/data/dungeon_maps/train)")
+        if regime not in REGIMES or param not in PARAMS:
+            raise ValueError(f"regime must be one of {REGIMES} and param one of {PARAMS}, got {regime!r}, {param!r}")
+        self.files = [Path(maps)] if str(maps).lower().endswith(".png") else dungeon_files(maps)
+        self.regime, self.param, self.k = regime, param, int(k)
+        self.base = settings or Settings()
+        self.settings = dungeon_settings(self.base)
+        self.horizon = int(horizon if horizon is not None else self.base.learner.H)
+        self._maps: dict = {}
+        self.observation_space = spaces.Box(-1.0, 1.0, (4 + 5 * self.k,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (3 if param == "coef" else 2,), np.float32)
+        self.run = None
+
+    # ------------------------------------------------------------------ helpers
+    def _map(self, i: int):
+        from ocp_snam.worlds.dungeon import load_dungeon
+
+        if i not in self._maps:
+            self._maps[i] = load_dungeon(self.files[i])
+        return self._maps[i]
+
+    def _sense(self) -> None:
+        from ocp_snam.nav.stages import sense_due
+
+        if sense_due(self.run.n, self.run.x, self.exit, self.settings):
+            self.known.update(self.sensor.sense(self.run.x))
+            self.exit = self.stages.update(self.run.x, self.known.revealed, self.known.version).exit
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The goal of the observation and the reward (px): the stage exit, or the target (``full``)."""
+        return self.exit if self.regime == "stagewise" else self.run.m.target
+
+    def _obs(self) -> np.ndarray:
+        d, x = self.settings.dungeon, self.run.x
+        g = self.goal - x
+        out = np.zeros(self.observation_space.shape, np.float32)
+        out[:2] = g / max(math.hypot(*g), 2.0 * d.window_half)
+        out[2:4] = self.run.v / d.v_max
+        obs = self.known.obstacles
+        if len(obs):
+            rel = obs[:, :2] - x
+            clr = np.hypot(rel[:, 0], rel[:, 1]) - obs[:, 2] - d.radius
+            near = np.argsort(clr, kind="stable")[: self.k]
+            slots = np.c_[rel[near], obs[near, 2], clr[near]] / d.window_half
+            out[4:4 + 5 * len(near)] = np.c_[np.clip(slots, -1.0, 1.0), np.ones(len(near))].ravel()
+        return out
+
+    def command(self, action: np.ndarray) -> np.ndarray:
+        """The velocity command (2,) px/s of ``action`` under :attr:`param` (module docstring)."""
+        from ocp_snam.physics.dynamics import symplectic_euler
+
+        st, run = self.settings, self.run
+        d, model = st.dungeon, run.model
+        a = np.clip(np.asarray(action, float), -1.0, 1.0)
+        if self.param == "kin":
+            return a * d.action_max
+        m = float(model.mass[0])
+        p = model.mass * run.v
+        if self.param == "dyn":
+            force = a * (m * d.v_max / st.sim.tau)
+            port = model.port(st.weights.mu, force)
+            _, p1 = symplectic_euler(run.x, p, lambda q: np.zeros(2), 1.0 / model.mass, st.sim.tau, port)
+            return p1 / model.mass
+        ratio = st.online.zeta_ratio
+        alpha, beta, gamma = (w0 * ratio ** ai for w0, ai in zip((st.weights.alpha, st.weights.beta, d.mu), a))
+        ws = st.weights
+
+        def grad(q):
+            return model.value_grad(q, self.known.prepared, beta, 0.0, alpha, self.exit,
+                                    goal_saturation=ws.goal_saturation)[1]
+
+        _, p1 = symplectic_euler(run.x, p, grad, 1.0 / model.mass, st.sim.tau, model.port(gamma, np.zeros(2)))
+        return p1 / model.mass
+
+    # ------------------------------------------------------------------ the gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """A seeded draw of a train map (and, stagewise, of a start on its waypoint path)."""
+        from ocp_snam.nav.sensing import PixelSensor, SensedMap
+        from ocp_snam.nav.stages import navigator_stages
+        from ocp_snam.worlds.dungeon import DungeonRun, waypoint_path
+
+        super().reset(seed=seed)
+        rng = self.np_random
+        self.map_index = int(rng.integers(len(self.files)))
+        m = self._map(self.map_index)
+        d = self.settings.dungeon
+        start = None
+        if self.regime == "stagewise":
+            _, xy = waypoint_path(m, d)
+            arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+            t = rng.uniform(0.0, max(arc[-1] - d.eps_goal, 0.0))
+            start = np.array([np.interp(t, arc, xy[:, 0]), np.interp(t, arc, xy[:, 1])])
+        self.run = DungeonRun(m, self.settings, start)
+        self.sensor = PixelSensor(m.free, d.window_half, d.circle_slack)
+        self.known = SensedMap.initial(self.run.scene.workspace, self.settings.sim)
+        self.stages = navigator_stages(self.run.model, self.run.scene.workspace, m.target, self.settings)
+        self.exit = m.target.copy()
+        self._sense()
+        self.steps = 0
+        return self._obs(), {"map": self.files[self.map_index].name}
+
+    def step(self, action):
+        d = self.settings.dungeon
+        goal = self.goal.copy()
+        before = math.hypot(*(goal - self.run.x))
+        status = self.run.step(self.command(action))
+        self.steps += 1
+        after = math.hypot(*(goal - self.run.x))
+        reward = (before - after) / (d.v_max * self.settings.sim.tau) - STEP_COST
+        at_exit = self.regime == "stagewise" and after < self.settings.sim.eps_goal
+        if status == "goal" or at_exit:
+            reward += GOAL_BONUS
+        elif status == "collision":
+            reward -= COLLISION_PENALTY
+        terminated = at_exit or status in ("goal", "collision", "out_of_bounds", "stuck")
+        truncated = not terminated and (status == "timeout" or (self.regime == "stagewise"
+                                                                 and self.steps >= self.horizon))
+        if not (terminated or truncated):
+            self._sense()
+        info = {"status": status or ("goal" if at_exit else None), "clearance": self.run.clr}
+        return self._obs(), float(reward), bool(terminated), bool(truncated), info
