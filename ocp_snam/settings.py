@@ -375,6 +375,17 @@ class DungeonSettings:
 
 
 @dataclass(frozen=True)
+class RLSettings:
+    """The deep-RL baselines' environments (issue 18; docs/rl.md)."""
+
+    slots: int = setting(16, "nearest sensed obstacles in an observation (zero-padded, with a mask)", lo=1)
+    stage_horizon: int = setting(6, "steps of a stagewise episode (the learner's window H)", unit="steps", lo=1)
+    goal_bonus: float = setting(10.0, "reward at the goal (the target; stagewise, the stage exit too)", lo=0.0)
+    collision_penalty: float = setting(10.0, "reward lost on a collision", lo=0.0)
+    step_cost: float = setting(0.01, "reward lost per step, beside the progress term (at most 1 per step)", lo=0.0)
+
+
+@dataclass(frozen=True)
 class WorldSettings:
     """The splits of the procedural generator: ``train`` and ``test-id`` share statistics; ``test-ood`` narrows the
     gaps (most need a squeeze) and densifies the clutter."""
@@ -554,6 +565,7 @@ class Settings:
     local: LocalControlSettings = branch(LocalControlSettings)
     worlds: WorldSettings = branch(WorldSettings)
     dungeon: DungeonSettings = branch(DungeonSettings)
+    rl: RLSettings = branch(RLSettings)
     ocp: OcpSettings = branch(OcpSettings)
     references: ReferenceSettings = branch(ReferenceSettings)
     evaluation: EvaluationSettings = branch(EvaluationSettings)

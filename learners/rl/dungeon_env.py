@@ -9,10 +9,10 @@ the rules are :class:`~ocp_snam.worlds.dungeon.DungeonRun`, the map is known onl
 **Regimes.** ``stagewise``: a reset starts the agent on a random point of a random train map's waypoint path
 (:func:`~ocp_snam.worlds.dungeon.waypoint_path`), the goal is the stage manager's exit, and the episode is
 truncated after ``horizon`` steps (the learner's short windows). ``full``: the map's start, the map's target as
-the goal, and the ``dungeon.n_max`` budget.
+the goal, and the ``dungeon.n_max`` budget. ``horizon`` is ``rl.stage_horizon``.
 
 **Observation** (float32, in [-1, 1]): the goal's offset ``g - x`` divided by ``max(|g - x|, 2 window_half)``
-(the direction, and the distance within a window), the executed velocity over ``v_max``, then ``k`` slots of the
+(the direction, and the distance within a window), the executed velocity over ``v_max``, then ``rl.slots`` of the
 nearest sensed circles, each ``(dx, dy, r, d, 1)`` with offsets, radius and clearance over ``window_half``
 (clipped), padded with zeros (the last entry is the mask).
 
@@ -27,9 +27,9 @@ nearest sensed circles, each ``(dx, dy, r, d, 1)`` with offsets, radius and clea
   same energies as GRL-SNAM: one symplectic-Euler step of ``R(q; beta, alpha)`` on the sensed circles towards the
   goal, with damping gamma; its velocity is the command.
 
-**Reward** per step: the progress towards the goal over the most one step can make (``v_max tau``), minus 0.01;
-plus 10 when the episode ends at the goal (the target, or in the stagewise regime the stage exit too), minus 10
-on a collision. ``terminated`` at the goal, a collision, out of bounds or stuck; ``truncated`` at the budget.
+**Reward** per step: the progress towards the goal over the most one step can make (``v_max tau``), minus
+``rl.step_cost``; plus ``rl.goal_bonus`` when the episode ends at the goal (the target, or in the stagewise regime
+the stage exit too), minus ``rl.collision_penalty`` on a collision. ``terminated`` at the goal, a collision, out of bounds or stuck; ``truncated`` at the budget.
 """
 
 from __future__ import annotations
@@ -43,18 +43,16 @@ from gymnasium import spaces
 
 REGIMES = ("stagewise", "full")
 PARAMS = ("kin", "dyn", "coef")
-GOAL_BONUS, COLLISION_PENALTY, STEP_COST = 10.0, 10.0, 0.01
 
 
 class DungeonEnv(gym.Env):
     """The dungeon as an environment (module docstring). ``maps``: a folder of train map PNGs (required);
-    ``regime`` and ``param`` as above; ``settings`` the full tree (default: the defaults); ``k`` circle slots;
-    ``horizon`` the stagewise regime's steps (default ``learner.H``)."""
+    ``regime`` and ``param`` as above; ``settings`` the full tree (default: the defaults), whose ``rl`` branch
+    gives the slots, the stagewise horizon and the reward's constants."""
 
     metadata = {"render_modes": []}
 
-    def __init__(self, maps=None, regime: str = "stagewise", param: str = "kin", settings=None, k: int = 16,
-                 horizon: int | None = None):
+    def __init__(self, maps=None, regime: str = "stagewise", param: str = "kin", settings=None):
         from ocp_snam.settings import Settings
         from ocp_snam.worlds.dungeon import dungeon_files, dungeon_settings
 
@@ -63,10 +61,11 @@ class DungeonEnv(gym.Env):
         if regime not in REGIMES or param not in PARAMS:
             raise ValueError(f"regime must be one of {REGIMES} and param one of {PARAMS}, got {regime!r}, {param!r}")
         self.files = [Path(maps)] if str(maps).lower().endswith(".png") else dungeon_files(maps)
-        self.regime, self.param, self.k = regime, param, int(k)
         self.base = settings or Settings()
+        self.rl = self.base.rl
+        self.regime, self.param, self.k = regime, param, self.rl.slots
         self.settings = dungeon_settings(self.base)
-        self.horizon = int(horizon if horizon is not None else self.base.learner.H)
+        self.horizon = self.rl.stage_horizon
         self._maps: dict = {}
         self.observation_space = spaces.Box(-1.0, 1.0, (4 + 5 * self.k,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (3 if param == "coef" else 2,), np.float32)
@@ -168,12 +167,12 @@ class DungeonEnv(gym.Env):
         status = self.run.step(self.command(action))
         self.steps += 1
         after = math.hypot(*(goal - self.run.x))
-        reward = (before - after) / (d.v_max * self.settings.sim.tau) - STEP_COST
+        reward = (before - after) / (d.v_max * self.settings.sim.tau) - self.rl.step_cost
         at_exit = self.regime == "stagewise" and after < self.settings.sim.eps_goal
         if status == "goal" or at_exit:
-            reward += GOAL_BONUS
+            reward += self.rl.goal_bonus
         elif status == "collision":
-            reward -= COLLISION_PENALTY
+            reward -= self.rl.collision_penalty
         terminated = at_exit or status in ("goal", "collision", "out_of_bounds", "stuck")
         truncated = not terminated and (status == "timeout" or (self.regime == "stagewise"
                                                                  and self.steps >= self.horizon))
