@@ -20,3 +20,5 @@ $OCP train --refs runs/dungeon_refs.h5 --out runs/dungeon_nav --steps 400 --seed
 $OCP evaluate --task dungeon --maps $DATA/test --methods grl-snam --checkpoint runs/dungeon_nav --figure-map 72.png \
     --out paper/results/dungeon_learned --workers "$W"
 cp runs/dungeon_nav/metrics.csv runs/dungeon_nav/curves.png paper/results/dungeon_learned/
+$OCP evaluate --task dungeon --maps $DATA/test --methods grl-snam --checkpoint runs/dungeon_nav --figure-map 72.png \
+    --set online.adapt=false --out paper/results/dungeon_learned_noadapt --workers "$W"
