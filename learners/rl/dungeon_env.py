@@ -25,7 +25,7 @@ nearest sensed circles, each ``(dx, dy, r, d, 1)`` with offsets, radius and clea
 * ``coef`` (a = 3): the Hamiltonian coefficients ``(alpha, beta, gamma)``, each ``w0 * zeta_ratio ** a_i`` about
   GRL-SNAM's fixed weights ``w0`` (``weights.alpha``, ``weights.beta``, the damping ``dungeon.mu``), driving the
   same energies as GRL-SNAM: one symplectic-Euler step of ``R(q; beta, alpha)`` on the sensed circles towards the
-  goal, with damping gamma; its velocity is the command.
+  stage exit (GRL-SNAM's goal term, in both regimes), with damping gamma; its velocity is the command.
 
 **Reward** per step: the progress towards the goal over the most one step can make (``v_max tau``), minus
 ``rl.step_cost``; plus ``rl.goal_bonus`` when the episode ends at the goal (the target, or in the stagewise regime
