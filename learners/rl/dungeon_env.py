@@ -37,20 +37,15 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-REGIMES = ("stagewise", "full")
-PARAMS = ("kin", "dyn", "coef")
+from learners.rl.base import TaskEnv
 
 
-class DungeonEnv(gym.Env):
+class DungeonEnv(TaskEnv):
     """The dungeon as an environment (module docstring). ``maps``: a folder of train map PNGs (required);
     ``regime`` and ``param`` as above; ``settings`` the full tree (default: the defaults), whose ``rl`` branch
     gives the slots, the stagewise horizon and the reward's constants."""
-
-    metadata = {"render_modes": []}
 
     def __init__(self, maps=None, regime: str = "stagewise", param: str = "kin", settings=None):
         from ocp_snam.settings import Settings
@@ -58,53 +53,35 @@ class DungeonEnv(gym.Env):
 
         if maps is None:
             raise ValueError("DungeonEnv needs maps=<a folder of train map PNGs> (../shared/data/dungeon_maps/train)")
-        if regime not in REGIMES or param not in PARAMS:
-            raise ValueError(f"regime must be one of {REGIMES} and param one of {PARAMS}, got {regime!r}, {param!r}")
+        base = settings or Settings()
+        st = dungeon_settings(base)
+        self.setup(regime, param, base, st, st.dungeon.window_half, st.dungeon.v_max)
         self.files = [Path(maps)] if str(maps).lower().endswith(".png") else dungeon_files(maps)
-        self.base = settings or Settings()
-        self.rl = self.base.rl
-        self.regime, self.param, self.k = regime, param, self.rl.slots
-        self.settings = dungeon_settings(self.base)
-        self.horizon = self.rl.stage_horizon
         self._maps: dict = {}
-        self.observation_space = spaces.Box(-1.0, 1.0, (4 + 5 * self.k,), np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, (3 if param == "coef" else 2,), np.float32)
         self.run = None
 
-    # ------------------------------------------------------------------ helpers
+    @property
+    def q(self) -> np.ndarray:
+        return self.run.x
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.run.v
+
+    @property
+    def robot(self):
+        return self.run.model
+
+    @property
+    def target(self) -> np.ndarray:
+        return self.run.m.target
+
     def _map(self, i: int):
         from ocp_snam.worlds.dungeon import load_dungeon
 
         if i not in self._maps:
             self._maps[i] = load_dungeon(self.files[i])
         return self._maps[i]
-
-    def _sense(self) -> None:
-        from ocp_snam.nav.stages import sense_due
-
-        if sense_due(self.run.n, self.run.x, self.exit, self.settings):
-            self.known.update(self.sensor.sense(self.run.x))
-            self.exit = self.stages.update(self.run.x, self.known.revealed, self.known.version).exit
-
-    @property
-    def goal(self) -> np.ndarray:
-        """The goal of the observation and the reward (px): the stage exit, or the target (``full``)."""
-        return self.exit if self.regime == "stagewise" else self.run.m.target
-
-    def _obs(self) -> np.ndarray:
-        d, x = self.settings.dungeon, self.run.x
-        g = self.goal - x
-        out = np.zeros(self.observation_space.shape, np.float32)
-        out[:2] = g / max(math.hypot(*g), 2.0 * d.window_half)
-        out[2:4] = self.run.v / d.v_max
-        obs = self.known.obstacles
-        if len(obs):
-            rel = obs[:, :2] - x
-            clr = np.hypot(rel[:, 0], rel[:, 1]) - obs[:, 2] - d.radius
-            near = np.argsort(clr, kind="stable")[: self.k]
-            slots = np.c_[rel[near], obs[near, 2], clr[near]] / d.window_half
-            out[4:4 + 5 * len(near)] = np.c_[np.clip(slots, -1.0, 1.0), np.ones(len(near))].ravel()
-        return out
 
     def command(self, action: np.ndarray) -> np.ndarray:
         """The velocity command (2,) px/s of ``action`` under :attr:`param` (module docstring)."""
@@ -122,9 +99,8 @@ class DungeonEnv(gym.Env):
             port = model.port(st.weights.mu, force)
             _, p1 = symplectic_euler(run.x, p, lambda q: np.zeros(2), 1.0 / model.mass, st.sim.tau, port)
             return p1 / model.mass
-        ratio = st.online.zeta_ratio
-        alpha, beta, gamma = (w0 * ratio ** ai for w0, ai in zip((st.weights.alpha, st.weights.beta, d.mu), a))
         ws = st.weights
+        alpha, beta, gamma = self.coefficients(a, (ws.alpha, ws.beta, d.mu))
 
         def grad(q):
             return model.value_grad(q, self.known.prepared, beta, 0.0, alpha, self.exit,
@@ -156,9 +132,9 @@ class DungeonEnv(gym.Env):
         self.known = SensedMap.initial(self.run.scene.workspace, self.settings.sim)
         self.stages = navigator_stages(self.run.model, self.run.scene.workspace, m.target, self.settings)
         self.exit = m.target.copy()
-        self._sense()
+        self.sense(0)
         self.steps = 0
-        return self._obs(), {"map": self.files[self.map_index].name}
+        return self.observation(), {"map": self.files[self.map_index].name}
 
     def step(self, action):
         d = self.settings.dungeon
@@ -166,17 +142,6 @@ class DungeonEnv(gym.Env):
         before = math.hypot(*(goal - self.run.x))
         status = self.run.step(self.command(action))
         self.steps += 1
-        after = math.hypot(*(goal - self.run.x))
-        reward = (before - after) / (d.v_max * self.settings.sim.tau) - self.rl.step_cost
-        at_exit = self.regime == "stagewise" and after < self.settings.sim.eps_goal
-        if status == "goal" or at_exit:
-            reward += self.rl.goal_bonus
-        elif status == "collision":
-            reward -= self.rl.collision_penalty
-        terminated = at_exit or status in ("goal", "collision", "out_of_bounds", "stuck")
-        truncated = not terminated and (status == "timeout" or (self.regime == "stagewise"
-                                                                 and self.steps >= self.horizon))
-        if not (terminated or truncated):
-            self._sense()
-        info = {"status": status or ("goal" if at_exit else None), "clearance": self.run.clr}
-        return self._obs(), float(reward), bool(terminated), bool(truncated), info
+        obs, reward, term, trunc, info = self.finish_step(goal, before, status, d.v_max * self.settings.sim.tau)
+        info["clearance"] = self.run.clr
+        return obs, reward, term, trunc, info

@@ -52,6 +52,16 @@ def _clip_norm(x: np.ndarray, r: float) -> np.ndarray:
     return x * (r / nrm) if nrm > r else x
 
 
+def velocity_port_force(v: np.ndarray, v_des: np.ndarray, P: LocalControlSettings, mu: float, m_o: float,
+                        v_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """The frame port force that drives the frame velocity ``v`` (2,) m/s towards ``v_des`` (module docstring):
+    ``(u_f (2,) N, a (2,) m/s^2)`` with ``a = clip(k_v (v_des - v), a_max)`` and ``u_f = mu v + M_o a``, clipped to
+    ``mu v_max + M_o a_max`` (damping ``mu`` kg/s, frame mass ``m_o`` kg, ``P`` the ``local`` settings)."""
+    a = _clip_norm(P.k_v * (v_des - v), P.a_max)
+    u = _clip_norm(mu * v + m_o * a, mu * v_max + m_o * P.a_max)
+    return u, a
+
+
 # ----------------------------------------------------------------------------- the shared base
 
 class StagewiseController(ABC):
@@ -105,12 +115,8 @@ class StagewiseController(ABC):
         """The controller's desired frame velocity (2,) m/s; may add entries to ``rec``."""
 
     def port_force(self, v: np.ndarray, v_des: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(u_f (2,) N, a (2,) m/s^2)``: ``a = clip(k_v (v_des - v), a_max)``, ``u_f = mu v + M_o a``."""
-        P = self.params
-        a = _clip_norm(P.k_v * (v_des - v), P.a_max)
-        mu = self.settings.weights.mu
-        u = _clip_norm(mu * v + self.m_o * a, mu * self.v_max + self.m_o * P.a_max)
-        return u, a
+        """``(u_f (2,) N, a (2,) m/s^2)`` of :func:`velocity_port_force` with this controller's settings."""
+        return velocity_port_force(v, v_des, self.params, self.settings.weights.mu, self.m_o, self.v_max)
 
     def __call__(self, ctx: Context) -> Weights:
         v = np.asarray(ctx.p[:2], float) / self.m_o

@@ -1,0 +1,97 @@
+"""What the project's gymnasium environments share (issue 18; docs/rl.md): the observation, the reward and the
+end of a step, the regimes and parameterisations, and the stagewise sensing of the other methods.
+
+A task environment holds a robot ``robot`` at state ``q`` with frame velocity ``v`` (the centre's, in the task's
+units), the sensed map ``known`` (:class:`~ocp_snam.nav.sensing.SensedMap`), its stage manager ``stages`` and exit
+``exit``, the target ``target``, and the full settings tree ``settings`` the task runs under. Subclasses make the
+reset and the step's physics; :meth:`TaskEnv.finish_step` turns the step's status into reward and flags.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+REGIMES = ("stagewise", "full")
+PARAMS = ("kin", "dyn", "coef")
+
+
+class TaskEnv(gym.Env):
+    """The shared half of a task environment (module docstring). ``extra`` observation entries come after the
+    velocity (the ring's scale); ``length`` (the window's half side) scales offsets, radii and clearances."""
+
+    metadata = {"render_modes": []}
+
+    def setup(self, regime: str, param: str, base, settings, length: float, v_max: float, extra: int = 0) -> None:
+        if regime not in REGIMES or param not in PARAMS:
+            raise ValueError(f"regime must be one of {REGIMES} and param one of {PARAMS}, got {regime!r}, {param!r}")
+        self.regime, self.param = regime, param
+        self.base, self.settings, self.rl = base, settings, base.rl
+        self.k, self.horizon = self.rl.slots, self.rl.stage_horizon
+        self.length, self.v_max, self.extra = float(length), float(v_max), int(extra)
+        self.observation_space = spaces.Box(-1.0, 1.0, (4 + extra + 5 * self.k,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (3 if param == "coef" else 2,), np.float32)
+
+    @property
+    def goal(self) -> np.ndarray:
+        """The goal of the observation and the reward: the stage exit, or the target (``full``)."""
+        return self.exit if self.regime == "stagewise" else self.target
+
+    def sense(self, n: int) -> None:
+        """At step ``n``, the other methods' sensing and stage update (:func:`~ocp_snam.nav.stages.sense_due`)."""
+        from ocp_snam.nav.stages import sense_due
+
+        if sense_due(n, self.q, self.exit, self.settings):
+            self.known.update(self.sensor.sense(self.q[:2]))
+            self.exit = self.stages.update(self.q[:2], self.known.revealed, self.known.version).exit
+
+    def extra_features(self) -> np.ndarray:
+        """The task's own observation entries in [-1, 1] (``extra`` of them)."""
+        return np.zeros(0)
+
+    def observation(self) -> np.ndarray:
+        """Goal offset over ``max(|g - c|, 2 length)``, velocity over ``v_max``, the extra entries, then the
+        ``rl.slots`` nearest sensed obstacles ``(dx, dy, r, d) / length`` (clipped) with a mask, zero-padded."""
+        c = np.asarray(self.q[:2], float)
+        g = self.goal - c
+        out = np.zeros(self.observation_space.shape, np.float32)
+        out[:2] = g / max(math.hypot(*g), 2.0 * self.length)
+        out[2:4] = np.clip(self.v / self.v_max, -1.0, 1.0)
+        out[4:4 + self.extra] = self.extra_features()
+        obs = self.known.obstacles
+        if len(obs):
+            d = self.robot.obstacle_clearances(self.q, obs)
+            near = np.argsort(d, kind="stable")[: self.k]
+            slots = np.c_[obs[near, :2] - c, obs[near, 2], d[near]] / self.length
+            out[4 + self.extra:4 + self.extra + 5 * len(near)] = np.c_[np.clip(slots, -1.0, 1.0),
+                                                                       np.ones(len(near))].ravel()
+        return out
+
+    def finish_step(self, goal: np.ndarray, before: float, status: str | None, step_length: float):
+        """``(observation, reward, terminated, truncated, info)`` after a step towards ``goal`` that began
+        ``before`` from it and ended with ``status`` (None: the episode goes on); ``step_length`` the most one
+        step can advance. Senses for the next step when the episode goes on."""
+        rl = self.rl
+        after = math.hypot(*(goal - np.asarray(self.q[:2], float)))
+        reward = (before - after) / step_length - rl.step_cost
+        at_exit = self.regime == "stagewise" and after < self.settings.sim.eps_goal
+        if status == "goal" or at_exit:
+            reward += rl.goal_bonus
+        elif status == "collision":
+            reward -= rl.collision_penalty
+        terminated = at_exit or status in ("goal", "collision", "out_of_bounds", "stuck")
+        truncated = not terminated and (status == "timeout" or (self.regime == "stagewise"
+                                                                 and self.steps >= self.horizon))
+        if not (terminated or truncated):
+            self.sense(self.steps)
+        info = {"status": status or ("goal" if at_exit else None)}
+        return self.observation(), float(reward), bool(terminated), bool(truncated), info
+
+    def coefficients(self, action, w0: tuple[float, float, float]) -> tuple[float, float, float]:
+        """``(alpha, beta, gamma) = w0 * zeta_ratio ** action`` (the coef parameterisation)."""
+        ratio = self.settings.online.zeta_ratio
+        a = np.clip(np.asarray(action, float), -1.0, 1.0)
+        return tuple(float(w * ratio ** ai) for w, ai in zip(w0, a))
