@@ -24,8 +24,33 @@ def train_command(args) -> int:
     return 0
 
 
+def rl_train_command(args) -> int:
+    """``rl train``: one deep-RL baseline run (learners.rl.train); exit 0 when its steps are done (a rerun on the
+    same folder resumes), 2 on bad input."""
+    from ocp_snam.cli import positive, prepare_out_dir, settings_of
+
+    from .rl.train import train_rl
+
+    positive(args.steps, "--steps", integer=True, minimum=1)
+    positive(args.envs, "--envs", integer=True, minimum=1)
+    positive(args.seed, "--seed", integer=True, minimum=0)
+    positive(args.checkpoint_every, "--checkpoint-every", integer=True, minimum=1)
+    flag, source = ("--scenes", args.scenes) if args.task == "ring" else ("--maps", args.maps)
+    if source is None or not Path(source).exists():
+        raise InputError(flag, f"is required for --task {args.task} and must exist, got {source}")
+    settings = settings_of(args)
+    out = prepare_out_dir(args.out)
+    try:
+        model = train_rl(args.task, args.algo, args.param, args.regime, source, out, args.steps, seed=args.seed,
+                         n_envs=args.envs, checkpoint_every=args.checkpoint_every, settings=settings)
+    except ValueError as e:
+        raise InputError("--out", str(e)) from None
+    print(f"wrote {model} ({args.steps} environment steps; progress.csv, curves.png beside it)")
+    return 0
+
+
 def register(sub) -> None:
-    """Add ``train`` to the ``ocp-snam`` parser's ``sub``."""
+    """Add ``train`` and ``rl train`` to the ``ocp-snam`` parser's ``sub``."""
     from ocp_snam.cli import add_settings_args
 
     p = sub.add_parser("train", help="train the navigator g_xi on a reference dataset (resumes in --out)")
@@ -35,3 +60,20 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the initialisation, the split and every draw")
     add_settings_args(p)
     p.set_defaults(func=train_command)
+
+    p = sub.add_parser("rl", help="the deep-RL baselines (the [rl] extra; docs/rl.md)")
+    rsub = p.add_subparsers(dest="rl_command", required=True)
+    r = rsub.add_parser("train", help="train PPO, SAC or TRPO on a task's train split (resumes in --out)")
+    r.add_argument("--task", choices=("ring", "dungeon"), required=True)
+    r.add_argument("--algo", choices=("ppo", "sac", "trpo"), required=True)
+    r.add_argument("--param", choices=("kin", "dyn", "coef"), required=True)
+    r.add_argument("--regime", choices=("stagewise", "full"), default="stagewise")
+    r.add_argument("--maps", default=None, help="dungeon: a folder of train map PNGs")
+    r.add_argument("--scenes", default=None, help="ring: a folder of train scene files (scenes generate)")
+    r.add_argument("--steps", type=int, required=True, help="environment steps in all")
+    r.add_argument("--envs", type=int, default=1, help="vectorised environments (subprocesses when > 1)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--checkpoint-every", type=int, default=10_000, help="environment steps between checkpoints")
+    r.add_argument("--out", required=True)
+    add_settings_args(r)
+    r.set_defaults(func=rl_train_command)
