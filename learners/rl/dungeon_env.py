@@ -58,6 +58,7 @@ class DungeonEnv(TaskEnv):
         self.setup(regime, param, base, st, st.dungeon.window_half, st.dungeon.v_max)
         self.files = [Path(maps)] if str(maps).lower().endswith(".png") else dungeon_files(maps)
         self._maps: dict = {}
+        self._paths: dict = {}       # map index -> (arc (n,), points (n, 2)) of its waypoint path: a reset's A*
         self.run = None
 
     @property
@@ -123,8 +124,10 @@ class DungeonEnv(TaskEnv):
         d = self.settings.dungeon
         start = None
         if self.regime == "stagewise":
-            _, xy = waypoint_path(m, d)
-            arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+            if self.map_index not in self._paths:
+                _, xy = waypoint_path(m, d)
+                self._paths[self.map_index] = (np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))], xy)
+            arc, xy = self._paths[self.map_index]
             t = rng.uniform(0.0, max(arc[-1] - d.eps_goal, 0.0))
             start = np.array([np.interp(t, arc, xy[:, 0]), np.interp(t, arc, xy[:, 1])])
         self.run = DungeonRun(m, self.settings, start)
