@@ -182,7 +182,7 @@ def cmd_scenes_dungeon(args) -> int:
     positive(args.per_map, "--per-map", integer=True, minimum=1)
     positive(args.seed, "--seed", integer=True, minimum=0)
     settings = settings_of(args)
-    files = [Path(args.maps)] if str(args.maps).lower().endswith(".png") else dungeon_files(args.maps)
+    files = dungeon_files(args.maps)
     check_run_size(settings, scenes=len(files) * args.per_map)
     out = prepare_out_dir(args.out)
     maps = [load_dungeon(f) for f in files]           # every map read before anything is written

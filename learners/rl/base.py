@@ -90,6 +90,25 @@ class TaskEnv(gym.Env):
         info = {"status": status or ("goal" if at_exit else None)}
         return self.observation(), float(reward), bool(terminated), bool(truncated), info
 
+    def start_on_path(self, key, make, fits=lambda c: True, tries: int = 1):
+        """A start (2,) drawn uniformly by arc length on the path ``make()`` ((n, 2) points, or None) of the scene
+        or map ``key``, short of its last ``sim.eps_goal``, that ``fits`` (at most ``tries`` draws); None when there
+        is no path or no draw fits. Each key's path is planned once: resets do not repeat it."""
+        from ocp_snam.geometry.astar import arc_lengths, points_at
+
+        paths = self.__dict__.setdefault("_paths", {})
+        if key not in paths:
+            xy = make()
+            paths[key] = None if xy is None else (arc_lengths(xy), xy)
+        if paths[key] is None:
+            return None
+        arc, xy = paths[key]
+        for _ in range(tries):
+            c = points_at(xy, arc, self.np_random.uniform(0.0, max(arc[-1] - self.settings.sim.eps_goal, 0.0)))[0]
+            if fits(c):
+                return c
+        return None
+
     def coefficients(self, action, w0: tuple[float, float, float]) -> tuple[float, float, float]:
         """``(alpha, beta, gamma) = w0 * zeta_ratio ** action`` (the coef parameterisation)."""
         ratio = self.settings.online.zeta_ratio

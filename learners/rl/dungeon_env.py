@@ -35,7 +35,6 @@ the stage exit too), minus ``rl.collision_penalty`` on a collision. ``terminated
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -56,9 +55,8 @@ class DungeonEnv(TaskEnv):
         base = settings or Settings()
         st = dungeon_settings(base)
         self.setup(regime, param, base, st, st.dungeon.window_half, st.dungeon.v_max)
-        self.files = [Path(maps)] if str(maps).lower().endswith(".png") else dungeon_files(maps)
+        self.files = dungeon_files(maps)
         self._maps: dict = {}
-        self._paths: dict = {}       # map index -> (arc (n,), points (n, 2)) of its waypoint path: a reset's A*
         self.run = None
 
     @property
@@ -124,12 +122,7 @@ class DungeonEnv(TaskEnv):
         d = self.settings.dungeon
         start = None
         if self.regime == "stagewise":
-            if self.map_index not in self._paths:
-                _, xy = waypoint_path(m, d)
-                self._paths[self.map_index] = (np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))], xy)
-            arc, xy = self._paths[self.map_index]
-            t = rng.uniform(0.0, max(arc[-1] - d.eps_goal, 0.0))
-            start = np.array([np.interp(t, arc, xy[:, 0]), np.interp(t, arc, xy[:, 1])])
+            start = self.start_on_path(self.map_index, lambda: waypoint_path(m, d)[1])
         self.run = DungeonRun(m, self.settings, start)
         self.sensor = PixelSensor(m.free, d.window_half, d.circle_slack)
         self.known = SensedMap.initial(self.run.scene.workspace, self.settings.sim)

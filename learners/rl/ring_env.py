@@ -101,17 +101,14 @@ class RingEnv(TaskEnv):
         self.q, self.p = self.robot.rest_state(sc.start), np.zeros(self.robot.nq)
         self.truth = PreparedObstacles.of(sc.obstacles)
         if self.regime == "stagewise":
-            path, _ = plan_rigid(sc, self.robot)
-            if path is not None:
-                xy = path.xy
-                arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
-                for _ in range(20):
-                    t = rng.uniform(0.0, max(arc[-1] - st.sim.eps_goal, 0.0))
-                    c = np.array([np.interp(t, arc, xy[:, 0]), np.interp(t, arc, xy[:, 1])])
-                    q = self.robot.rest_state(c)
-                    if self.robot.min_clearance(q, self.truth) > st.sim.d_safe:
-                        self.q = q
-                        break
+            def plan():
+                path, _ = plan_rigid(sc, self.robot)
+                return None if path is None else path.xy
+
+            fits = lambda c: self.robot.min_clearance(self.robot.rest_state(c), self.truth) > st.sim.d_safe  # noqa: E731
+            c = self.start_on_path(self.scene_index, plan, fits, tries=20)
+            if c is not None:
+                self.q = self.robot.rest_state(c)
         self.sensor = WindowSensor(sc.obstacles, st.sim.window_half)
         self.known = SensedMap.initial(sc.workspace, st.sim)
         self.stages = navigator_stages(self.robot, sc.workspace, self.target, st, exit_map(sc, st))

@@ -24,12 +24,13 @@ def follow_path(m, settings) -> tuple[Episode, dict]:
     """One episode of grid A* on map ``m`` (a :class:`~ocp_snam.worlds.dungeon.DungeonMap`) under ``settings``
     (module docstring; the episode as :func:`dungeon_episode`): ``(episode, info)``, ``info`` with the planning
     radius and the path (n, 2) px."""
+    from ocp_snam.geometry.astar import arc_lengths
     from ocp_snam.worlds.dungeon import dungeon_settings, waypoint_path
 
     settings = dungeon_settings(settings)
     s, tau = settings.dungeon, settings.sim.tau
     radius, xy = waypoint_path(m, s)
-    arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+    arc = arc_lengths(xy)
     last = [0]                                        # the path point the follower has reached
 
     def act(n, x, v):

@@ -105,7 +105,7 @@ def evaluate_dungeon(maps, methods, out, workers: int = WORKERS, executor: str =
     settings = settings or Settings()
     for method in methods:
         check_method(method)
-    files = [Path(maps)] if str(maps).lower().endswith(".png") else dungeon_files(maps)
+    files = dungeon_files(maps)
     if figure_map is not None and figure_map not in {f.name for f in files}:
         raise InputError("--figure-map", f"{figure_map!r} is not one of the maps of {maps}")
     out = Path(out)

@@ -249,6 +249,24 @@ def shortcut(points_xy: np.ndarray, segment_ok: Callable[[np.ndarray, np.ndarray
     return pts[keep]
 
 
+def arc_lengths(xy: np.ndarray) -> np.ndarray:
+    """(n,) cumulative arc length at the vertices of a polyline ``xy`` (n, 2), starting at 0, in its units."""
+    return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
+
+
+def points_at(xy: np.ndarray, arc: np.ndarray, s) -> np.ndarray:
+    """(len(s), 2) the points at arc lengths ``s`` along the polyline ``xy`` (n, 2) whose vertex arc lengths are
+    ``arc`` (:func:`arc_lengths`), clipped to its ends."""
+    s = np.atleast_1d(np.asarray(s, float))
+    return np.c_[np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1])]
+
+
+def resample(xy: np.ndarray, arc: np.ndarray, a: float, b: float, n: int) -> np.ndarray:
+    """(n, 2) points equally spaced in arc length from ``a`` to ``b`` along the polyline ``xy`` (m, 2) whose vertex
+    arc lengths are ``arc`` (:func:`arc_lengths`)."""
+    return points_at(xy, arc, np.linspace(a, b, n))
+
+
 def polyline_length(xy: np.ndarray) -> float:
     """Length of a polyline ``xy`` (n, 2), in its units."""
     xy = np.asarray(xy, float)

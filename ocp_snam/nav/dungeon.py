@@ -10,9 +10,9 @@ All of it runs in pixels, under :func:`~ocp_snam.worlds.dungeon.dungeon_settings
 
 from __future__ import annotations
 
-import numpy as np
-
 from dataclasses import replace as dc_replace
+
+import numpy as np
 
 from ocp_snam.sim.episode import Episode
 from ocp_snam.sim.policy import Context, WeightPolicy, Weights
@@ -59,8 +59,9 @@ def grl_snam_episode(m, settings, policy: WeightPolicy | None = None, timed: boo
     weights ``settings.weights`` as the dungeon reads them) and the online adaptation of
     ``online.adapt``. Returns ``(episode, info)``: the episode as :func:`~ocp_snam.worlds.dungeon.dungeon_episode`
     gives it with the weights and H of each step, its ``extras`` the loop's per-step records (as
-    :func:`ocp_snam.nav.online.navigate`: ``y``, ``dy_des``, ``events``, ``stage``, ``exit``), ``info`` the sensed circles (k, 4) px, the sensing
-    positions (s, 2) px and the re-plans; with ``timed``, seconds per phase in ``info["timings"]``."""
+    :func:`ocp_snam.nav.online.navigate`: ``y``, ``dy_des``, ``events``, ``stage``, ``exit``), ``info`` the sensed
+    circles (k, 4) px, the sensing positions (s, 2) px and the re-plans; with ``timed``, seconds per phase in
+    ``info["timings"]``."""
     from ocp_snam.nav.online import OnlineNavigator
     from ocp_snam.nav.sensing import PixelSensor
     from ocp_snam.robots.point import Point

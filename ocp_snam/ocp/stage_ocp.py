@@ -28,6 +28,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ocp_snam.geometry.astar import arc_lengths, resample  # noqa: F401  (the stage problems' guesses use them)
 from ocp_snam.ocp.solver import DHAT, OCP
 from ocp_snam.scene import Scene, Workspace
 
@@ -216,18 +217,6 @@ def detour_guess(workspace: Workspace, start, target, obstacles: np.ndarray, rob
     shape[0] = start[2:]                                    # (N+1, 0) for a rigid robot
     x = np.c_[x, shape]
     return x, np.diff(x, axis=0) / (T / N)
-
-
-def arc_lengths(xy: np.ndarray) -> np.ndarray:
-    """(n,) cumulative arc length (m) at the vertices of a polyline ``xy`` (n, 2), starting at 0."""
-    return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))]
-
-
-def resample(xy: np.ndarray, arc: np.ndarray, a: float, b: float, n: int) -> np.ndarray:
-    """(n, 2) points equally spaced in arc length from ``a`` to ``b`` (m) along the polyline ``xy`` (m, 2)
-    whose vertex arc lengths are ``arc`` (:func:`arc_lengths`)."""
-    s = np.linspace(a, b, n)
-    return np.c_[np.interp(s, arc, xy[:, 0]), np.interp(s, arc, xy[:, 1])]
 
 
 def solve_without_tunnelling(ocp: OCP, p, x_guess, u_guess, obstacles, robot, relax: str = "hard",

@@ -134,7 +134,9 @@ def load_dungeon(path: str | os.PathLike) -> DungeonMap:
 
 def dungeon_files(folder: str | os.PathLike) -> list[Path]:
     """The ``*.png`` maps of ``folder``, numbered ones in numeric order (``2.png`` before ``10.png``), then the
-    others by name; InputError if none."""
+    others by name; InputError if none. A ``.png`` path is the list of that one map."""
+    if str(folder).lower().endswith(".png"):
+        return [Path(folder)]
     files = sorted(Path(folder).glob("*.png"), key=lambda f: (0, int(f.stem), "") if f.stem.isdigit() else (1, 0, f.stem))
     if not files:
         raise InputError(str(folder), "no .png dungeon maps in this folder")
@@ -159,6 +161,12 @@ def reference_path(m: DungeonMap, radius: float):
     return path
 
 
+def path_points(m: DungeonMap, cells: np.ndarray) -> np.ndarray:
+    """A grid path ``cells`` (n, 2) (row, col) from the start's pixel to the target's as points (n, 2) px: the
+    start, the pixel centres between, the target."""
+    return np.vstack([m.start, cells[1:-1, ::-1] + 0.5, m.target])
+
+
 def waypoint_path(m: DungeonMap, s) -> tuple[float, np.ndarray]:
     """The path the dungeon's path users follow (``s``: the ``dungeon`` settings): grid A* for a disc of
     ``radius + d_wp`` (the waypoint clearance), or of the bare radius where that leaves no path, as points (n, 2)
@@ -169,7 +177,7 @@ def waypoint_path(m: DungeonMap, s) -> tuple[float, np.ndarray]:
     except InputError:
         radius = s.radius
         cells = reference_path(m, radius).cells
-    return radius, np.vstack([m.start, cells[1:-1, ::-1] + 0.5, m.target])
+    return radius, path_points(m, cells)
 
 
 def clearance(m: DungeonMap, points, radius: float) -> np.ndarray:
@@ -226,7 +234,7 @@ def pulled_path(m: DungeonMap, cells: np.ndarray, radius: float) -> np.ndarray:
     """String pulling of a grid path ``cells`` (n, 2) (row, col) from the start to the target: from each kept
     point, the last of the following path points that it sees in one :func:`segment_clear` sweep, scanning
     forward until a sweep fails. Returns the kept points (k, 2) px, from ``m.start`` to ``m.target``."""
-    pts = np.vstack([m.start, cells[1:-1, ::-1] + 0.5, m.target])
+    pts = path_points(m, cells)
     keep, i, n = [0], 0, len(pts)
     while i < n - 1:
         j = i + 1                     # consecutive path points are neighbouring clear pixels: always kept
@@ -245,7 +253,6 @@ def reference_length(m: DungeonMap, radius: float) -> float:
     return polyline_length(pulled_path(m, reference_path(m, radius).cells, radius))
 
 
-#: powers of length of the units of the stage manager's and the local controllers' leaves (time is not scaled)
 #: how a metric unit of the settings tree scales with length (J = kg m^2 / s^2, N = kg m / s^2; time is not scaled)
 LENGTH_POWERS = {"m": 1, "m/s": 1, "m/s^2": 1, "m^3/s": 3, "1/m": -1, "J": 2, "J/m": 1, "N": 1, "m or m/s": 1}
 #: the branches whose metric leaves are read in "metres" of ``dungeon.px_per_m`` px on a dungeon map

@@ -30,6 +30,7 @@ def stage_scenes(m, map_index: int, n: int, seed: int, settings) -> list[Scene]:
     reaches up to ``circle_slack + sqrt(2)/2`` px into free space) is drawn again, at most ``4 n`` draws in all.
     ``meta`` names the map, the window's centre (px) and the scale."""
     from ocp_snam.errors import InputError
+    from ocp_snam.geometry.astar import arc_lengths, points_at
     from ocp_snam.geometry.circles import fit_circles
     from ocp_snam.robots import check_scene
     from ocp_snam.worlds.dungeon import waypoint_path
@@ -37,7 +38,7 @@ def stage_scenes(m, map_index: int, n: int, seed: int, settings) -> list[Scene]:
     d = settings.dungeon
     k = 1.0 / d.px_per_m
     _, xy = waypoint_path(m, d)
-    arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+    arc = arc_lengths(xy)
     H, W = m.shape
     rng = np.random.default_rng([seed, map_index])
     out: list[Scene] = []
@@ -45,8 +46,8 @@ def stage_scenes(m, map_index: int, n: int, seed: int, settings) -> list[Scene]:
         if len(out) == n:
             break
         s_c = rng.uniform(0.0, arc[-1])
-        c, a, b = (np.array([np.interp(t, arc, xy[:, 0]), np.interp(t, arc, xy[:, 1])])
-                   for t in (s_c, max(0.0, s_c - REACH * d.window_half), min(arc[-1], s_c + REACH * d.window_half)))
+        c, a, b = points_at(xy, arc, [s_c, max(0.0, s_c - REACH * d.window_half),
+                                      min(arc[-1], s_c + REACH * d.window_half)])
         if np.hypot(*(b - a)) < 2.0 * d.eps_goal:
             continue                                       # too short to be a stage (the target's block)
         lo, hi = np.maximum(c - d.window_half, 0.0), np.minimum(c + d.window_half, [W, H])
