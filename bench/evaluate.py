@@ -3,23 +3,29 @@
 The same seeded scenes (``--envs`` environments x ``--pairs`` start-goal pairs of ``--split``) and methods run
 through the harness's task (:func:`ocp_snam.evaluation.harness.episode_task`) twice, each variant in a fresh
 ``--workers`` spawn pool (started and its imports done before the clock), tasks in the harness's order (method
-by method, the pairs of one environment in a row):
+by method, the pairs of one environment in a row). With ``--maps DIR`` the first ``--count`` dungeon maps of DIR
+run instead, through :func:`ocp_snam.evaluation.dungeon.run_map`.
 
 * **baseline**, the previous path: every clearance field computed anew (``gridmap.set_field_cache(0)``), the
   mapping ratio of the full-map methods computed before it is overwritten with 1, and the previous A*
   (:func:`old_astar`: it builds and lists the whole grid's move graph, and a failed search expands the start's
-  whole component);
+  whole component); in the stage manager the move graph through scipy's COO conversion (:func:`old_move_graph`),
+  the move sources found at every reweighting, each sensing's new obstacles measured on the whole grid, and
+  every route search unbounded;
 * **current**: the per-process field cache (the pairs of one environment share its fields), no mapping ratio for
-  the full-map methods, and the A* that generates moves as it expands and answers an unreachable goal from the
-  mask's 4-connected components.
+  the full-map methods, the A* that generates moves as it expands and answers an unreachable goal from the
+  mask's 4-connected components; the directly built move graph, its sources kept with it, new obstacles
+  measured where they can lower the field (:func:`ocp_snam.geometry.gridmap.lower_clearance`), and route
+  searches bounded first (:func:`ocp_snam.geometry.astar.search_to`).
 
 The variants run ``--repeats`` times each, alternated (baseline, current, baseline, ...), so that a drift of this
 shared machine hits both alike. Every episode row must be equal across all runs (every column but
-``compute_time_s``, exactly); otherwise the script exits 1 naming them, before any timing is printed. Then, per
-method, the median seconds per episode of each variant over its repeats and their ratio, and the wall-clock ratio.
+``compute_time_s`` and ``wall_time_s``, exactly); otherwise the script exits 1 naming them, before any timing is
+printed. Then, per method, the median seconds per episode of each variant over its repeats and their ratio, and
+the wall-clock ratio.
 
     python bench/evaluate.py [--split test-id] [--envs 2] [--pairs 6] [--methods a,b] [--workers 2] [--seed 0]
-                             [--repeats 2]
+                             [--repeats 2] [--maps DIR --count 4]
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ import numpy as np  # noqa: E402
 
 import ocp_snam.geometry.astar as A  # noqa: E402
 
-TIMING = ("compute_time_s",)      # the only columns that may differ
+TIMING = ("compute_time_s", "wall_time_s")      # the only columns that may differ
 
 
 def _warm(_):
@@ -115,10 +121,67 @@ def _old_metrics(episode_metrics):
     return metrics
 
 
+def old_move_graph(free: np.ndarray):
+    """The previous move graph: every move listed, then scipy's COO-to-CSR conversion (it sorts each row)."""
+    from scipy.sparse import csr_matrix
+
+    free = np.asarray(free, bool)
+    H, W = free.shape
+    P = np.pad(free, 1, constant_values=False)
+
+    def shifted(dr, dc):
+        return P[1 + dr : 1 + dr + H, 1 + dc : 1 + dc + W]
+
+    src, dst, cost = [], [], []
+    for dr, dc, c in A._MOVES:
+        ok = free & shifted(dr, dc)
+        if dr and dc:
+            ok &= shifted(dr, 0) & shifted(0, dc)
+        s = np.flatnonzero(ok)
+        src.append(s)
+        dst.append(s + dr * W + dc)
+        cost.append(np.full(len(s), c))
+    return csr_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))), shape=(H * W, H * W))
+
+
+def old_reweighted(G, cell_cost, sources=None):
+    """The previous reweighting: the moves' sources found anew, the graph copied."""
+    f = np.asarray(cell_cost, float).ravel()
+    src = np.repeat(np.arange(G.shape[0]), np.diff(G.indptr))
+    out = G.copy()
+    out.data = G.data * 0.5 * (f[src] + f[G.indices])
+    return out
+
+
+def _old_stage_planning() -> None:
+    """Put the previous stage-planning path in place in this worker (see the module's docstring)."""
+    from scipy.sparse.csgraph import dijkstra
+
+    import ocp_snam.nav.stages as S
+    from ocp_snam.geometry.gridmap import clearance_on
+    from ocp_snam.scene import Workspace
+
+    everywhere = Workspace(-math.inf, math.inf, -math.inf, math.inf)
+
+    def lower(field, grid, obstacles, inflate=0.0):
+        np.minimum(field, clearance_on(grid, everywhere, obstacles, inflate), out=field)
+
+    def unbounded(*args, limit=None, **kw):
+        return dijkstra(*args, **kw)
+
+    A.move_graph = S.move_graph = old_move_graph
+    S.reweighted, S.move_sources, S.lower_clearance = old_reweighted, (lambda G: None), lower
+    S.dijkstra = unbounded
+    S.search_to = lambda G, source, target, bound=math.inf: dijkstra(G, directed=True, indices=source,
+                                                                      return_predecessors=True)
+
+
 def run_one(args) -> tuple[dict, float]:
-    """One episode of ``(variant, method, scene dict, settings)``: its row and its seconds in this worker."""
-    variant, method, scene_dict, settings = args
+    """One episode of ``(variant, method, scene dict or dungeon map path, settings)``: its row and its seconds in
+    this worker."""
+    variant, method, scene, settings = args
     import ocp_snam.evaluation.metrics as metrics
+    from ocp_snam.evaluation.dungeon import run_map
     from ocp_snam.evaluation.harness import episode_task
     from ocp_snam.geometry.gridmap import set_field_cache
 
@@ -126,9 +189,10 @@ def run_one(args) -> tuple[dict, float]:
         metrics._current = metrics.episode_metrics
         metrics.episode_metrics = _old_metrics(metrics._current)
         A.astar = old_astar
+        _old_stage_planning()
     set_field_cache(0 if variant == "baseline" else 8)
     t = time.perf_counter()
-    row = episode_task(method, scene_dict, settings)
+    row = run_map(scene, method, settings)[0] if isinstance(scene, str) else episode_task(method, scene, settings)
     return row, time.perf_counter() - t
 
 
@@ -163,11 +227,21 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=2, help="runs of each variant, alternated")
+    ap.add_argument("--maps", help="a folder of dungeon maps: run the dungeon methods on them instead")
+    ap.add_argument("--count", type=int, default=4, help="dungeon maps taken from --maps (the first ones)")
     a = ap.parse_args(argv)
     settings = Settings()
-    scenes = generate_scenes(a.split, a.envs * a.pairs, a.seed, pairs_per_env=a.pairs, settings=settings)
-    methods = a.methods.split(",")
-    tasks = [(m, sc.to_dict(), settings) for m in methods for sc in scenes]
+    if a.maps:
+        from ocp_snam.baselines.dungeon import METHODS
+        from ocp_snam.worlds.dungeon import dungeon_files
+
+        methods = a.methods.split(",") if a.methods != ",".join(available()) else list(METHODS)
+        files = [str(f) for f in dungeon_files(a.maps)[: a.count]]
+        tasks = [(m, f, settings) for m in methods for f in files]
+    else:
+        scenes = generate_scenes(a.split, a.envs * a.pairs, a.seed, pairs_per_env=a.pairs, settings=settings)
+        methods = a.methods.split(",")
+        tasks = [(m, sc.to_dict(), settings) for m in methods for sc in scenes]
     runs = {"baseline": [], "current": []}
     walls = {"baseline": 0.0, "current": 0.0}
     for _ in range(a.repeats):             # alternated, so that a drift of the machine hits both alike
@@ -176,13 +250,17 @@ def main(argv=None) -> int:
             runs[variant].append(res)
             walls[variant] += wall
     first = runs["baseline"][0]
-    bad = [f"{variant} {t[0]} {t[1]['meta']['env_index']}/{t[1]['meta']['pair_index']}: {k} {rb[k]!r} != {rc[k]!r}"
+    def name(t):
+        return t[1] if isinstance(t[1], str) else f"{t[1]['meta']['env_index']}/{t[1]['meta']['pair_index']}"
+
+    bad = [f"{variant} {t[0]} {name(t)}: {k} {rb[k]!r} != {rc[k]!r}"
            for variant, reps in runs.items() for res in reps
            for t, (rb, _), (rc, _) in zip(tasks, first, res) for k in rb if k not in TIMING and not _same(rb[k], rc[k])]
     if bad:
         print("FAIL: the rows differ:\n  " + "\n  ".join(bad[:20]), file=sys.stderr)
         return 1
-    print(f"{a.split}, {a.envs} environments x {a.pairs} pairs, {len(methods)} methods, {a.workers} workers, "
+    where = f"{len(files)} dungeon maps of {a.maps}" if a.maps else f"{a.split}, {a.envs} environments x {a.pairs} pairs"
+    print(f"{where}, {len(methods)} methods, {a.workers} workers, "
           f"{a.repeats} alternated repeats: {len(tasks)} episodes per variant and repeat, rows equal (every column "
           f"but {', '.join(TIMING)})")
     print(f"  {'method':18s} {'baseline s/ep':>14s} {'current s/ep':>13s} {'ratio':>6s}")

@@ -7,6 +7,7 @@ octile benchmarks.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 from dataclasses import dataclass
@@ -45,8 +46,24 @@ class PlannedPath:
     grid_length: float
 
 
+@functools.lru_cache(maxsize=4)
+def _move_tables(H: int, W: int) -> tuple[list, np.ndarray, np.ndarray]:
+    """The moves sorted by flat offset (a row's targets then come in ascending order) and, for every (cell, move)
+    pair of an (H, W) grid in flat order, its target's flat index and its cost (read-only)."""
+    moves = sorted(_MOVES, key=lambda m: m[0] * W + m[1])
+    itype = np.int32 if H * W < 2 ** 31 else np.int64
+    offset = np.array([dr * W + dc for dr, dc, _ in moves], itype)
+    target = (np.arange(H * W, dtype=itype)[:, None] + offset[None, :]).ravel()
+    cost = np.tile(np.array([c for _, _, c in moves]), H * W)
+    target.flags.writeable = cost.flags.writeable = False
+    return moves, target, cost
+
+
 def move_graph(free: np.ndarray) -> csr_matrix:
-    """Sparse (H W, H W) graph of the allowed moves between free cells; flat index = row * W + col."""
+    """Sparse (H W, H W) graph of the allowed moves between free cells; flat index = row * W + col.
+
+    Built as CSR directly, rows in flat order and each row's columns ascending: the arrays that scipy's COO
+    conversion gave before (it sorted them, at twice the cost), so a Dijkstra on it breaks ties as before."""
     free = np.asarray(free, bool)
     H, W = free.shape
     P = np.pad(free, 1, constant_values=False)
@@ -54,16 +71,16 @@ def move_graph(free: np.ndarray) -> csr_matrix:
     def shifted(dr: int, dc: int) -> np.ndarray:
         return P[1 + dr : 1 + dr + H, 1 + dc : 1 + dc + W]
 
-    src, dst, cost = [], [], []
-    for dr, dc, c in _MOVES:
-        ok = free & shifted(dr, dc)
+    moves, target, cost = _move_tables(H, W)
+    ok = np.empty((H, W, len(moves)), bool)
+    for k, (dr, dc, _) in enumerate(moves):
+        np.logical_and(free, shifted(dr, dc), out=ok[:, :, k])
         if dr and dc:
-            ok &= shifted(dr, 0) & shifted(0, dc)
-        s = np.flatnonzero(ok)
-        src.append(s)
-        dst.append(s + dr * W + dc)
-        cost.append(np.full(len(s), c))
-    return csr_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))), shape=(H * W, H * W))
+            ok[:, :, k] &= shifted(dr, 0) & shifted(0, dc)
+    e = np.flatnonzero(ok)                    # the allowed (cell, move) pairs, in CSR order
+    indptr = np.zeros(H * W + 1, target.dtype)
+    np.cumsum(np.bitwise_count(ok.reshape(H * W, len(moves)).view(np.uint64).ravel()), out=indptr[1:])
+    return csr_matrix((cost[e], target[e], indptr), shape=(H * W, H * W))
 
 
 def _check_cell(free: np.ndarray, rc, name: str) -> int:
@@ -191,14 +208,19 @@ def weighted_move_graph(free: np.ndarray, cell_cost: np.ndarray) -> csr_matrix:
     return reweighted(move_graph(free), cell_cost)
 
 
-def reweighted(G: csr_matrix, cell_cost: np.ndarray) -> csr_matrix:
-    """A copy of the move graph ``G`` (:func:`move_graph`) whose moves cost ``l (f_u + f_v) / 2`` under the per-cell
-    cost ``cell_cost`` (H, W), as :func:`weighted_move_graph`; lets a caller keep ``G`` while only the costs change."""
+def move_sources(G: csr_matrix) -> np.ndarray:
+    """(nnz,) source node of each move of the CSR graph ``G``, in ``G.data``'s order."""
+    return np.repeat(np.arange(G.shape[0], dtype=G.indices.dtype), np.diff(G.indptr))
+
+
+def reweighted(G: csr_matrix, cell_cost: np.ndarray, sources: np.ndarray | None = None) -> csr_matrix:
+    """The move graph ``G`` (:func:`move_graph`) with moves costing ``l (f_u + f_v) / 2`` under the per-cell cost
+    ``cell_cost`` (H, W), as :func:`weighted_move_graph`; lets a caller keep ``G`` while only the costs change. It
+    shares ``G``'s index arrays. ``sources``: :func:`move_sources` of ``G``, for a caller that reweights one graph
+    often."""
     f = np.asarray(cell_cost, float).ravel()
-    src = np.repeat(np.arange(G.shape[0]), np.diff(G.indptr))
-    out = G.copy()
-    out.data = G.data * 0.5 * (f[src] + f[G.indices])
-    return out
+    src = move_sources(G) if sources is None else sources
+    return csr_matrix((G.data * 0.5 * (f[src] + f[G.indices]), G.indices, G.indptr), shape=G.shape)
 
 
 def chain_moves(cells: np.ndarray, cell_cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -209,6 +231,21 @@ def chain_moves(cells: np.ndarray, cell_cost: np.ndarray) -> tuple[np.ndarray, n
     fc = np.asarray(cell_cost, float)[cells[:, 0], cells[:, 1]]
     lengths = np.hypot(*np.diff(cells, axis=0).T)
     return lengths, lengths * 0.5 * (fc[:-1] + fc[1:])
+
+
+def search_to(G: csr_matrix, source: int, target: int, bound: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+    """``(dist, pred)`` (n,) of scipy's Dijkstra on ``G`` from ``source`` (flat indices), searching first only the
+    nodes within cost ``bound`` (G's units) and again without it if ``target`` is not among them.
+
+    On every node it reaches, the path to ``target`` included, the result is the unbounded search's bit for bit:
+    scipy's queue pops in one total order (distance, then the larger index) and popped distances never decrease,
+    so the nodes within the bound are scanned in the same order with or without it. Nodes beyond it get inf and
+    -9999. tests/unit/test_astar.py checks this on grids full of ties."""
+    if math.isfinite(bound):
+        dist, pred = dijkstra(G, directed=True, indices=source, return_predecessors=True, limit=bound)
+        if math.isfinite(dist[target]):
+            return dist, pred
+    return dijkstra(G, directed=True, indices=source, return_predecessors=True)
 
 
 def predecessor_cells(pred: np.ndarray, source: int, target: int, width: int) -> np.ndarray:

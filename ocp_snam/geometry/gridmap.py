@@ -198,6 +198,35 @@ def clearance_on(grid: Grid, workspace, obstacles: np.ndarray, inflate: float = 
     return clr - inflate
 
 
+def lower_clearance(field: np.ndarray, grid: Grid, obstacles: np.ndarray, inflate: float = 0.0) -> None:
+    """Lower ``field`` (ny, nx) in place to the clearance (m) of more ``obstacles`` (k, 4) inflated by ``inflate``.
+
+    ``field`` must be nowhere above the walls' term of :func:`clearance_on` with the same ``inflate`` (a field it
+    built, lowered since). The result is then ``np.minimum(field, clearance_on(grid, ws, obstacles, inflate))`` bit
+    for bit, but each obstacle is measured only on the cells where it can be below ``field``'s largest value: a
+    cell farther than that (plus the radius, the inflation and a cell) along x or y keeps its value."""
+    obs = np.asarray(obstacles, float).reshape(-1, 4)
+    if not len(obs):
+        return
+    top = float(field.max())
+    xs, ys = grid.centers()
+
+    def span(v: float, reach: float, v0: float, n: int) -> tuple[int, int]:
+        if not math.isfinite(reach):
+            return 0, n
+        lo, hi = (math.floor((w - v0) / grid.h) for w in (v - reach, v + reach))
+        return max(0, lo), min(n, max(0, hi + 2))
+
+    for ox, oy, r, _ in obs:
+        reach = top + inflate + r + grid.h
+        (c0, c1), (r0, r1) = span(ox, reach, grid.x0, grid.nx), span(oy, reach, grid.y0, grid.ny)
+        if c0 >= c1 or r0 >= r1:
+            continue
+        d = np.hypot(xs[None, c0:c1] - ox, ys[r0:r1, None] - oy) - r - inflate
+        sub = field[r0:r1, c0:c1]
+        np.minimum(sub, d, out=sub)
+
+
 def wall_clearance(grid: Grid, ws) -> np.ndarray:
     """(ny, nx) distance (m) of ``grid``'s cell centres to the nearest wall of the box ``ws``."""
     xs, ys = grid.centers()

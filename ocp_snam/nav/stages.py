@@ -49,11 +49,17 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from ocp_snam.geometry.astar import (chain_moves, grid_distances, move_graph, predecessor_cells, reweighted,
-                                    squeeze_penalty)
+from ocp_snam.geometry.astar import (chain_moves, grid_distances, move_graph, move_sources, predecessor_cells,
+                                    reweighted, search_to, squeeze_penalty)
 from ocp_snam.settings import StageSettings
-from ocp_snam.geometry.gridmap import HALF_DIAG, clearance_on, segment_disc_clearance, wall_clearance, workspace_grid
+from ocp_snam.geometry.gridmap import (HALF_DIAG, clearance_on, lower_clearance, segment_disc_clearance, wall_clearance,
+                                      workspace_grid)
 from ocp_snam.scene import Workspace
+
+# the first search for a route is bounded by the last route's cost times this, plus these cells (graph units);
+# speed only: a search that finds nothing within the bound is repeated unbounded, and the result is the same
+_BOUND_RATIO, _BOUND_CELLS = 1.5, 10.0
+
 
 def stage_tiling(ws: Workspace, width: float, height: float, overlap: float) -> np.ndarray:
     """(n, 4) tiles ``(xmin, xmax, ymin, ymax)`` covering ``ws``, row-major from the lower left."""
@@ -314,8 +320,7 @@ class StageManager:
             self._field = clearance_on(grid, self.workspace, self._obs, self.settings.r_inflate)
             self._field[self._near_wall] = -1e9
         elif n > k:
-            new = clearance_on(grid, self.workspace, self._obs[k:], self.settings.r_inflate)
-            np.minimum(self._field, new, out=self._field)
+            lower_clearance(self._field, grid, self._obs[k:], self.settings.r_inflate)
         self._field_rows = self._obs.copy()
         clr = self._field.copy()
         clr[self.closed] = -1e9
@@ -323,15 +328,16 @@ class StageManager:
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         return clr, start, goal
 
-    def _moves(self, free: np.ndarray, start) -> csr_matrix:
-        """The move graph of ``free`` (the robot's cell ``start`` forced open). When that cell is free anyway the
-        graph is the map's own, which is kept until the mask changes (new obstacles), not rebuilt as the robot
-        moves; a robot squeezed below the floor gets one built for it."""
+    def _moves(self, free: np.ndarray, start) -> tuple[csr_matrix, np.ndarray | None]:
+        """The move graph of ``free`` (the robot's cell ``start`` forced open) and its moves' sources (or None).
+        When that cell is free anyway the graph is the map's own, which is kept until the mask changes (new
+        obstacles), not rebuilt as the robot moves; a robot squeezed below the floor gets one built for it."""
         if not (self._field[start] >= self.floor and not self.closed[start]):
-            return move_graph(free)
+            return move_graph(free), None
         if self._graph is None or not np.array_equal(self._graph[0], free):
-            self._graph = (free.copy(), move_graph(free))
-        return self._graph[1]
+            G = move_graph(free)
+            self._graph = (free.copy(), G, move_sources(G))
+        return self._graph[1:]
 
     def _plan(self, c, force: bool, grew: bool = False, why: str = "first", close_pinch: bool = False) -> bool:
         """Re-plan from ``c``; adopt the new route if ``force`` (logged as ``why``), if the kept one is cut or if the
@@ -352,11 +358,14 @@ class StageManager:
         free = clr >= self.floor
         f = 1.0 + s.squeeze_weight * squeeze_penalty(clr, self.r_rest, self.floor) ** s.squeeze_power \
             + s.unknown_weight * ~self.seen
-        G = reweighted(self._moves(free, start), f)
+        moves, sources = self._moves(free, start)
+        G = reweighted(moves, f, sources)
         W = self.grid.nx
         si, gi = start[0] * W + start[1], goal[0] * W + goal[1]
-        # from the goal: the moves' costs are symmetric, so this is every cell's cost to go
-        to_go, pred = dijkstra(G, directed=True, indices=gi, return_predecessors=True)
+        # from the goal (the moves' costs are symmetric), first within a bound on the new cost to go: the last
+        # one's with room for a longer detour; beyond it the search is repeated unbounded (exact either way)
+        bound = _BOUND_RATIO * self.cost / self.grid.h + _BOUND_CELLS if math.isfinite(self.cost) else math.inf
+        to_go, pred = search_to(G, gi, si, bound)
         if close_pinch:
             if not math.isfinite(to_go[si]):        # the pinch is the only way: keep trying it
                 return False
@@ -430,16 +439,25 @@ class StageManager:
         tail = rest[closed[-1] + 1 :]
         if not len(tail):
             return None
-        W = self.grid.nx
+        W, h = self.grid.nx, self.grid.h
         si = rest[0, 0] * W + rest[0, 1]
-        d, pred = dijkstra(G, directed=True, indices=si, return_predecessors=True)
         # rejoin the old route anywhere within `rejoin` (m) along it past the cut: the repair may round the new
         # obstacle's end, but a detour round its far side rejoins too late to compete
         lengths, costs = chain_moves(tail, f)
         along, to_end = np.r_[0.0, np.cumsum(lengths)], np.r_[np.cumsum(costs[::-1])[::-1], 0.0]
-        cand = np.flatnonzero(along * self.grid.h <= self.settings.rejoin)
-        total = d[tail[cand, 0] * W + tail[cand, 1]] * self.grid.h + to_end[cand] * self.grid.h
+        cand = np.flatnonzero(along * h <= self.settings.rejoin)
+        flat = tail[cand, 0] * W + tail[cand, 1]
+        # first search within a bound on the detour: the old route's cost to the farthest rejoin cell, with room.
+        # A candidate beyond it costs at least `least`; a best one below that is the unbounded search's (exact)
+        bound = _BOUND_RATIO * float(chain_moves(rest[: closed[-1] + 2 + cand[-1]], f)[1].sum()) + _BOUND_CELLS
+        d, pred = dijkstra(G, directed=True, indices=si, return_predecessors=True, limit=bound)
+        total = d[flat] * h + to_end[cand] * h
         k = int(np.argmin(total))
+        least = bound * h + float(to_end[cand].min()) * h
+        if not total[k] < least:
+            d, pred = dijkstra(G, directed=True, indices=si, return_predecessors=True)
+            total = d[flat] * h + to_end[cand] * h
+            k = int(np.argmin(total))
         if not math.isfinite(total[k]):
             return None
         j = int(cand[k])

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ocp_snam.geometry.astar import (SQRT2, astar, grid_distances, move_graph, octile_heuristic, polyline_length,
-                                    shortest_path)
+from ocp_snam.geometry.astar import (SQRT2, astar, grid_distances, move_graph, move_sources, octile_heuristic,
+                                    polyline_length, predecessor_cells, reweighted, search_to, shortest_path)
 from ocp_snam.geometry.gridmap import clearance_field, free_mask, segment_clearance
 from ocp_snam.geometry.movingai import read_map, read_scenarios
-from ocp_snam.scene import Scene
+from ocp_snam.scene import Scene, Workspace
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "movingai"
 MAPS = ["arena", "den312d", "lak110d", "ost102d"]
@@ -309,3 +309,106 @@ def test_vectorised_string_pulling_keeps_the_same_points():
     slow = shortcut(pts, one)
     assert 2 < len(slow) < len(pts) // 4
     np.testing.assert_array_equal(shortcut(pts, one, fan), slow)
+
+
+def _coo_move_graph(free: np.ndarray):
+    """The move graph as a COO list of every allowed move, converted by scipy (sorted, summed): an independent
+    construction of what :func:`move_graph` builds directly."""
+    from scipy.sparse import coo_matrix
+
+    H, W = free.shape
+    rows, cols, costs = [], [], []
+    for r in range(H):
+        for c in range(W):
+            if not free[r, c]:
+                continue
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    rr, cc = r + dr, c + dc
+                    if (dr or dc) and 0 <= rr < H and 0 <= cc < W and free[rr, cc] \
+                            and (not (dr and dc) or (free[r + dr, c] and free[r, c + dc])):
+                        rows.append(r * W + c)
+                        cols.append(rr * W + cc)
+                        costs.append(SQRT2 if dr and dc else 1.0)
+    return coo_matrix((costs, (rows, cols)), shape=(H * W, H * W)).tocsr()
+
+
+def test_move_graph_is_the_sorted_csr_of_every_allowed_move():
+    """The directly built CSR has the arrays of the COO list of allowed moves after scipy's conversion: same row
+    pointers, column order (ascending in each row) and costs, so a Dijkstra over either breaks ties alike."""
+    for free, _ in _random_grids(21):
+        if free.size > 1600:
+            continue
+        G, ref = move_graph(free), _coo_move_graph(free)
+        ref.sort_indices()
+        assert np.array_equal(G.indptr, ref.indptr) and np.array_equal(G.indices, ref.indices)
+        assert np.array_equal(G.data, ref.data)
+        assert G.has_sorted_indices
+
+
+def test_reweighted_with_cached_sources_equals_plain():
+    """Passing :func:`move_sources` changes nothing; the moves cost ``l (f_u + f_v) / 2``."""
+    rng = np.random.default_rng(5)
+    free = rng.random((30, 40)) >= 0.2
+    G = move_graph(free)
+    f = 1.0 + rng.random(free.shape)
+    a, b = reweighted(G, f), reweighted(G, f, move_sources(G))
+    assert np.array_equal(a.data, b.data) and np.array_equal(a.indices, G.indices)
+    coo = a.tocoo()
+    ff = f.ravel()
+    np.testing.assert_array_equal(coo.data, G.tocoo().data * 0.5 * (ff[coo.row] + ff[coo.col]))
+
+
+def test_bounded_search_equals_the_unbounded_one_within_its_bound():
+    """search_to's exactness rests on scipy's Dijkstra: with ``limit`` it gives every node within the limit the
+    unbounded search's distance and predecessor bit for bit. Checked on grids full of equal-cost ties (unit and
+    two-level costs), at bounds from the 10th to the 90th percentile of the distances; search_to's target path
+    is then the unbounded one's, whether the bound holds it or not."""
+    from scipy.sparse.csgraph import dijkstra
+
+    rng = np.random.default_rng(8)
+    checked = 0
+    for free, _ in _random_grids(9):
+        G = move_graph(free)
+        if rng.random() < 0.5:
+            G = reweighted(G, 1.0 + 2.0 * (rng.random(free.shape) < 0.3))
+        s = int(rng.choice(np.flatnonzero(free)))
+        d0, p0 = dijkstra(G, directed=True, indices=s, return_predecessors=True)
+        reach = d0[np.isfinite(d0)]
+        for q in (0.1, 0.5, 0.9):
+            L = float(np.quantile(reach, q))
+            d1, p1 = dijkstra(G, directed=True, indices=s, return_predecessors=True, limit=L)
+            inside = d0 <= L
+            assert np.array_equal(d1[inside], d0[inside]) and np.array_equal(p1[inside], p0[inside])
+            assert np.isinf(d1[~inside]).all()
+            t = int(rng.choice(np.flatnonzero(np.isfinite(d0))))
+            d2, p2 = search_to(G, s, t, L)
+            assert d2[t] == d0[t]
+            W = free.shape[1]
+            assert np.array_equal(predecessor_cells(p2, s, t, W), predecessor_cells(p0, s, t, W))
+            checked += inside.sum() < len(reach)       # the bound cut the search short
+    assert checked >= 20
+
+
+def test_lower_clearance_equals_the_full_field_minimum():
+    """Lowering a field in windows equals ``np.minimum(field, clearance_on(...))`` bit for bit, with obstacles
+    inside, across and outside the box, closed cells (-1e9) and inflation."""
+    from ocp_snam.geometry.gridmap import Grid, clearance_on, lower_clearance
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        ws = Workspace(0.0, float(rng.uniform(2, 20)), 0.0, float(rng.uniform(2, 20)))
+        h = float(rng.uniform(0.03, 0.3))
+        grid = Grid(h / 2, h / 2, h, int(ws.ymax / h), int(ws.xmax / h))
+
+        def discs(n):
+            return np.c_[rng.uniform(-1, ws.xmax + 1, n), rng.uniform(-1, ws.ymax + 1, n), rng.uniform(0.01, 1, n),
+                         np.ones(n)]
+
+        inflate = float(rng.uniform(0, 0.3))
+        field = clearance_on(grid, ws, discs(int(rng.integers(0, 6))), inflate)
+        field[rng.random(field.shape) < 0.05] = -1e9
+        more = discs(int(rng.integers(1, 30)))
+        want = np.minimum(field, clearance_on(grid, ws, more, inflate))
+        lower_clearance(field, grid, more, inflate)
+        assert np.array_equal(field, want)
