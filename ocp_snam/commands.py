@@ -81,19 +81,47 @@ def run_episode(scene, method: str, settings, out: Path | None = None, title: st
     return metrics
 
 
-def _checkpoint(args, settings):
-    """``settings`` with ``online.checkpoint`` set from ``--checkpoint`` (an absolute path), the checkpoint loaded
-    once here so that a missing or unreadable one is bad input before any episode runs."""
+def _checkpoint(args, settings, methods=("grl-snam",), task: str = "ring"):
+    """``settings`` with the trained model of ``--checkpoint`` (an absolute path) set for ``methods``: the navigator
+    of ``grl-snam`` (``online.checkpoint``) or the model of one other package's method (``rl.checkpoint`` for the
+    RL policies, :mod:`ocp_snam.sim.plugins`), which must then be named alone. The model is loaded once here, so
+    that a missing, unreadable or mismatched one is bad input before any episode runs; a plugin method without a
+    model is bad input too."""
     from ocp_snam.robots import make_robot
     from ocp_snam.settings import replace
+    from ocp_snam.sim.plugins import plugins
     from ocp_snam.sim.policy import checkpoint_policy
 
+    mine = [m for m in methods if m in plugins()]
     if getattr(args, "checkpoint", None) is None:
+        for m in mine:
+            key = plugins()[m].checkpoint_key
+            if not _leaf(settings, key):
+                raise InputError("--checkpoint", f"{m} needs its trained model: --checkpoint RUN_DIR (or --set "
+                                                 f"{key}=RUN_DIR)")
+            plugins()[m].call("check", m, _leaf(settings, key), task)
         return settings
     path = str(Path(args.checkpoint).resolve())
+    if mine:
+        if list(methods) != mine[:1]:
+            raise InputError("--checkpoint", f"a trained model applies to one method named alone, got {list(methods)}")
+        settings = replace(settings, {plugins()[mine[0]].checkpoint_key: path})
+        plugins()[mine[0]].call("check", mine[0], path, task)
+        return settings
+    if "grl-snam" not in methods:
+        raise InputError("--checkpoint", f"applies to grl-snam or one trained policy ({', '.join(plugins()) or 'none'}"
+                                         f" installed), got {list(methods)}")
     settings = replace(settings, {"online.checkpoint": path})
     checkpoint_policy(path, make_robot("ring", 0.4, settings), settings)
     return settings
+
+
+def _leaf(settings, key: str):
+    """The value of the dotted settings leaf ``key``."""
+    node = settings
+    for part in key.split("."):
+        node = getattr(node, part)
+    return node
 
 
 def cmd_navigate(args) -> int:
@@ -107,9 +135,7 @@ def cmd_navigate(args) -> int:
         raise InputError("--method", f"unknown method {args.method!r} (available: {', '.join(available())})")
     if args.no_adapt and args.method != "grl-snam":
         raise InputError("--no-adapt", "applies to --method grl-snam only")
-    if args.checkpoint is not None and args.method != "grl-snam":
-        raise InputError("--checkpoint", "applies to --method grl-snam only")
-    settings = _checkpoint(args, settings)
+    settings = _checkpoint(args, settings, [args.method])
     out = prepare_out_dir(args.out)   # before the simulation: an unusable --out is found now, not after it
     m = run_episode(scene, args.method, settings, out, adapt=False if args.no_adapt else None)
     print(table([m], ["status", "spl", "path_length", "L_ref", "min_clearance", "min_scale", "steps"]))
@@ -129,9 +155,7 @@ def _navigate_dungeon(args) -> int:
     check_method(args.method)              # before the map is read or anything written
     if args.no_adapt and args.method != "grl-snam":
         raise InputError("--no-adapt", "applies to --method grl-snam only")
-    if args.checkpoint is not None and args.method != "grl-snam":
-        raise InputError("--checkpoint", "applies to --method grl-snam only")
-    settings = _checkpoint(args, settings_of(args))
+    settings = _checkpoint(args, settings_of(args), [args.method], task="dungeon")
     if args.no_adapt:
         settings = replace(settings, {"online.adapt": False})
     m = load_dungeon(args.scene)
@@ -289,7 +313,8 @@ def cmd_evaluate(args) -> int:
     if args.d_thr is not None and not (math.isfinite(args.d_thr) and args.d_thr >= 0):
         raise InputError("--d-thr", f"must be a finite number >= 0, got {args.d_thr}")
     positive(args.seed, "--seed", integer=True, minimum=0)
-    settings = _checkpoint(args, settings_of(args, {"evaluation.d_thr": args.d_thr, "evaluation.pairs": args.pairs}))
+    settings = _checkpoint(args, settings_of(args, {"evaluation.d_thr": args.d_thr, "evaluation.pairs": args.pairs}),
+                           methods)
     check_run_size(settings, workers=args.workers, scenes=args.n * settings.evaluation.pairs)
     prepare_out_dir(args.out)      # before any episode runs
     rows = evaluate(args.split, args.n, methods, args.out, seed=args.seed, workers=args.workers,
@@ -301,7 +326,7 @@ def cmd_evaluate(args) -> int:
 
 def _evaluate_dungeon(args) -> int:
     """``evaluate --task dungeon --maps DIR``: every map x method (docs/dungeon.md)."""
-    from ocp_snam.baselines.dungeon import METHODS
+    from ocp_snam.baselines.dungeon import methods as dungeon_methods
     from ocp_snam.evaluation.dungeon import evaluate_dungeon
 
     for flag, value in (("--split", args.split), ("--n", args.n), ("--pairs", args.pairs), ("--d-thr", args.d_thr)):
@@ -312,15 +337,15 @@ def _evaluate_dungeon(args) -> int:
     if not Path(args.maps).exists():
         raise InputError("--maps", f"{args.maps} does not exist")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    bad = [m for m in methods if m not in METHODS]
+    bad = [m for m in methods if m not in dungeon_methods()]
     if not methods or bad:
         raise InputError("--methods", f"unknown on a dungeon map: {bad or 'empty list'} (the dungeon task has "
-                                      f"{', '.join(METHODS)})")
-    if args.checkpoint is not None and methods != ["grl-snam"]:
-        raise InputError("--checkpoint", "applies to --methods grl-snam alone (its rows are the trained "
-                                         "navigator's)")
+                                      f"{', '.join(dungeon_methods())})")
+    if args.checkpoint is not None and methods != ["grl-snam"] and len(methods) != 1:
+        raise InputError("--checkpoint", "applies to --methods grl-snam or one trained policy, named alone (its "
+                                         "rows are the trained model's)")
     positive(args.workers, "--workers", integer=True, minimum=1)
-    settings = _checkpoint(args, settings_of(args))
+    settings = _checkpoint(args, settings_of(args), methods, task="dungeon")
     check_run_size(settings, workers=args.workers)
     prepare_out_dir(args.out)
     rows = evaluate_dungeon(args.maps, methods, args.out, workers=args.workers, executor=args.executor,

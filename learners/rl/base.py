@@ -25,10 +25,17 @@ class TaskEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def setup(self, regime: str, param: str, base, settings, length: float, v_max: float, extra: int = 0) -> None:
+    def setup(self, regime: str, param: str, base, settings, length: float, v_max: float, extra: int = 0,
+              goal: str | None = None) -> None:
+        """``goal``: what the observation and the reward aim at, ``"exit"`` (the stage exit; the default of the
+        stagewise regime) or ``"target"`` (the default of the full one). A policy trained stagewise runs a full
+        episode with ``goal="exit"``, as it was trained."""
         if regime not in REGIMES or param not in PARAMS:
             raise ValueError(f"regime must be one of {REGIMES} and param one of {PARAMS}, got {regime!r}, {param!r}")
+        if goal not in (None, "exit", "target"):
+            raise ValueError(f"goal must be 'exit' or 'target', got {goal!r}")
         self.regime, self.param = regime, param
+        self.aim = goal or ("exit" if regime == "stagewise" else "target")
         self.base, self.settings, self.rl = base, settings, base.rl
         self.k, self.horizon = self.rl.slots, self.rl.stage_horizon
         self.length, self.v_max, self.extra = float(length), float(v_max), int(extra)
@@ -37,8 +44,8 @@ class TaskEnv(gym.Env):
 
     @property
     def goal(self) -> np.ndarray:
-        """The goal of the observation and the reward: the stage exit, or the target (``full``)."""
-        return self.exit if self.regime == "stagewise" else self.target
+        """The goal of the observation and the reward: the stage exit, or the target (``goal`` of :meth:`setup`)."""
+        return self.exit if self.aim == "exit" else self.target
 
     def sense(self, n: int) -> None:
         """At step ``n``, the other methods' sensing and stage update (:func:`~ocp_snam.nav.stages.sense_due`)."""

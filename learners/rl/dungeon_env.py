@@ -44,9 +44,10 @@ from learners.rl.base import TaskEnv
 class DungeonEnv(TaskEnv):
     """The dungeon as an environment (module docstring). ``maps``: a folder of train map PNGs (required);
     ``regime`` and ``param`` as above; ``settings`` the full tree (default: the defaults), whose ``rl`` branch
-    gives the slots, the stagewise horizon and the reward's constants."""
+    gives the slots, the stagewise horizon and the reward's constants; ``goal`` as :meth:`TaskEnv.setup`."""
 
-    def __init__(self, maps=None, regime: str = "stagewise", param: str = "kin", settings=None):
+    def __init__(self, maps=None, regime: str = "stagewise", param: str = "kin", settings=None,
+                 goal: str | None = None):
         from ocp_snam.settings import Settings
         from ocp_snam.worlds.dungeon import dungeon_files, dungeon_settings
 
@@ -54,7 +55,7 @@ class DungeonEnv(TaskEnv):
             raise ValueError("DungeonEnv needs maps=<a folder of train map PNGs> (../shared/data/dungeon_maps/train)")
         base = settings or Settings()
         st = dungeon_settings(base)
-        self.setup(regime, param, base, st, st.dungeon.window_half, st.dungeon.v_max)
+        self.setup(regime, param, base, st, st.dungeon.window_half, st.dungeon.v_max, goal=goal)
         self.files = dungeon_files(maps)
         self._maps: dict = {}
         self.run = None

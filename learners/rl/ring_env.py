@@ -35,7 +35,8 @@ class RingEnv(TaskEnv):
     --split train``) or a list of :class:`~ocp_snam.scene.Scene` (required); ``regime``, ``param``, ``settings``
     as :class:`~learners.rl.dungeon_env.DungeonEnv`."""
 
-    def __init__(self, scenes=None, regime: str = "stagewise", param: str = "kin", settings=None):
+    def __init__(self, scenes=None, regime: str = "stagewise", param: str = "kin", settings=None,
+                 goal: str | None = None):
         from ocp_snam.scene import Scene
         from ocp_snam.settings import Settings
 
@@ -44,7 +45,7 @@ class RingEnv(TaskEnv):
         st = settings or Settings()
         s_min = st.ring.s_min
         self.s_min = s_min
-        self.setup(regime, param, st, st, st.sim.window_half, st.online.v_max, extra=1)
+        self.setup(regime, param, st, st, st.sim.window_half, st.online.v_max, extra=1, goal=goal)
         if isinstance(scenes, (str, Path)):
             scenes = [Scene.load(p) for p in sorted(Path(scenes).glob("*.json")) if p.name != "index.json"]
         self.scenes = list(scenes)

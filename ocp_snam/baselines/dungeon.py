@@ -57,19 +57,31 @@ def _controllers() -> dict:
 METHODS = ("grl-snam", "astar-grid", "pf", "cbf", "dwa")
 
 
+def methods() -> tuple[str, ...]:
+    """:data:`METHODS`, then other installed packages' methods (:mod:`ocp_snam.sim.plugins`; the deep-RL
+    policies)."""
+    from ocp_snam.sim.plugins import plugins
+
+    return METHODS + tuple(plugins())
+
+
 def check_method(method: str) -> None:
-    """InputError (``--method``) unless ``method`` is one of :data:`METHODS`."""
-    if method not in METHODS:
+    """InputError (``--method``) unless ``method`` is one of :func:`methods`."""
+    if method not in methods():
         from ocp_snam.errors import InputError
 
         raise InputError("--method", f"{method!r} does not run on a dungeon map yet; the dungeon task has "
-                                     f"{', '.join(METHODS)} so far (docs/dungeon.md)")
+                                     f"{', '.join(methods())} so far (docs/dungeon.md)")
 
 
 def run_method(m, settings, method: str) -> tuple[Episode, dict, bool]:
-    """One episode of ``method`` (one of :data:`METHODS`) on map ``m``: ``(episode, info, full_map)``, ``full_map``
+    """One episode of ``method`` (one of :func:`methods`) on map ``m``: ``(episode, info, full_map)``, ``full_map``
     True for the method that reads the whole map (its mapping ratio is 1 by definition)."""
+    from ocp_snam.sim.plugins import plugins
+
     check_method(method)
+    if method in plugins():
+        return (*plugins()[method].call("dungeon", method, m, settings), False)
     if method == "grl-snam":
         from ocp_snam.nav.dungeon import grl_snam_episode
 

@@ -25,16 +25,26 @@ RUNNERS = {
 
 
 def available() -> tuple[str, ...]:
-    """The methods whose module is present, in registry order."""
+    """The methods whose module is present, in registry order, then other installed packages' methods
+    (:mod:`ocp_snam.sim.plugins`)."""
     from importlib.util import find_spec
 
-    return tuple(name for name, ref in RUNNERS.items() if find_spec(ref.split(":")[0]) is not None)
+    from ocp_snam.sim.plugins import plugins
+
+    own = tuple(name for name, ref in RUNNERS.items() if find_spec(ref.split(":")[0]) is not None)
+    return own + tuple(plugins())
 
 
 def runner(name: str):
     """The runner of method ``name``; KeyError for an unknown or unavailable one."""
+    from functools import partial
+
+    from ocp_snam.sim.plugins import plugins
+
     if name not in available():
         raise KeyError(name)
+    if name in plugins():
+        return partial(plugins()[name].call, "ring", name)
     mod, fn = RUNNERS[name].split(":")
     return getattr(import_module(mod), fn)
 

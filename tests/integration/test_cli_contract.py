@@ -506,7 +506,8 @@ def test_navigate_runs_grid_astar_on_a_dungeon_map(tmp_path, capsys):
     assert m["status"] == "goal" and m["method"] == "astar-grid" and m["L_ref"] > 0 and m["mapping_ratio"] == 1.0
     capsys.readouterr()
     bad = tmp_path / "bad"
-    for args, flag in ((["--method", "ppo-kin"], "--method: 'ppo-kin' does not run on a dungeon map yet"),
+    for args, flag in ((["--method", "rrt-star"], "--method: 'rrt-star' does not run on a dungeon map yet"),
+                       (["--method", "ppo-kin"], "--checkpoint: ppo-kin needs its trained model"),
                        (["--method", "pf", "--no-adapt"], "--no-adapt: applies to --method grl-snam only"),
                        (["--method", "grl-snam", "--checkpoint", str(out)], "--checkpoint: ")):
         assert main(["navigate", str(png), *args, "--out", str(bad)]) == 2
