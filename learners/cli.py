@@ -38,11 +38,18 @@ def rl_train_command(args) -> int:
     flag, source = ("--scenes", args.scenes) if args.task == "ring" else ("--maps", args.maps)
     if source is None or not Path(source).exists():
         raise InputError(flag, f"is required for --task {args.task} and must exist, got {source}")
+    try:
+        snaps = [int(k) for k in args.snapshots.split(",") if k.strip()] if args.snapshots else []
+    except ValueError:
+        raise InputError("--snapshots", f"expected comma-separated step counts, got {args.snapshots!r}") from None
+    for k in snaps:
+        positive(k, "--snapshots", integer=True, minimum=1)
     settings = settings_of(args)
     out = prepare_out_dir(args.out)
     try:
         model = train_rl(args.task, args.algo, args.param, args.regime, source, out, args.steps, seed=args.seed,
-                         n_envs=args.envs, checkpoint_every=args.checkpoint_every, settings=settings)
+                         n_envs=args.envs, checkpoint_every=args.checkpoint_every, settings=settings,
+                         snapshots=snaps)
     except ValueError as e:
         raise InputError("--out", str(e)) from None
     print(f"wrote {model} ({args.steps} environment steps; progress.csv, curves.png beside it)")
@@ -74,6 +81,8 @@ def register(sub) -> None:
     r.add_argument("--envs", type=int, default=1, help="vectorised environments (subprocesses when > 1)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--checkpoint-every", type=int, default=10_000, help="environment steps between checkpoints")
+    r.add_argument("--snapshots", default=None, help="comma-separated step counts at which to keep the model "
+                                                     "(snapshots/model_K.zip: the learning curves' points)")
     r.add_argument("--out", required=True)
     add_settings_args(r)
     r.set_defaults(func=rl_train_command)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from learners.rl.base import PARAMS
-from learners.rl.train import ALGOS, CONFIG, MODEL, algorithm
+from learners.rl.train import ALGOS, CONFIG, MODEL, SNAPSHOTS, algorithm
 
 #: (algorithm, parameterisation) of every method name
 NAMES = {f"{a}-{p}": (a, p) for a in ALGOS for p in PARAMS}
@@ -39,26 +39,32 @@ def plugins() -> dict:
             for name, (algo, _) in NAMES.items() if find_spec(ALGOS[algo][0]) is not None}
 
 
-def run_folder(path) -> Path:
-    """The ``rl train`` folder of ``path`` (the folder itself, or its ``model.zip``)."""
+def run_files(path) -> tuple[Path, Path]:
+    """``(run.json, model)`` of ``path``: an ``rl train`` folder (its ``model.zip``), or a model file of one (its
+    ``model.zip`` or a snapshot, ``snapshots/model_K.zip``)."""
     p = Path(path)
-    return p.parent if p.name == MODEL else p
+    if p.suffix != ".zip":
+        return p / CONFIG, p / MODEL
+    folder = p.parent.parent if p.parent.name == SNAPSHOTS else p.parent
+    return folder / CONFIG, p
 
 
 @lru_cache(maxsize=4)
-def _load(folder: str, mtime: float):
-    cfg = json.loads((Path(folder) / CONFIG).read_text())
-    return algorithm(cfg["algo"]).load(Path(folder) / MODEL, device="cpu"), cfg
+def _load(config: str, model: str, mtime: float):
+    cfg = json.loads(Path(config).read_text())
+    return algorithm(cfg["algo"]).load(model, device="cpu"), cfg
 
 
 def load(path) -> tuple[object, dict]:
-    """``(model, config)`` of the run at ``path``: the stable-baselines3 model and its ``run.json``; loaded once per
-    process (again when ``model.zip`` changes). FileNotFoundError when either file is missing."""
-    folder = run_folder(path)
-    for f in (folder / CONFIG, folder / MODEL):
+    """``(model, config)`` of the run at ``path`` (:func:`run_files`): the stable-baselines3 model and the run's
+    ``run.json``; loaded once per process (again when the model file changes). FileNotFoundError when either
+    file is missing."""
+    files = run_files(path)
+    for f in files:
         if not f.is_file():
             raise FileNotFoundError(f"{f} does not exist (an `ocp-snam rl train` folder holds {CONFIG} and {MODEL})")
-    return _load(str(folder.resolve()), (folder / MODEL).stat().st_mtime)
+    config, model = (str(f.resolve()) for f in files)
+    return _load(config, model, files[1].stat().st_mtime)
 
 
 def check(name: str, path, task: str) -> None:

@@ -7,7 +7,8 @@ One run is one algorithm x parameterisation x regime x seed on one task's train 
 * stable-baselines3's own logger writing ``progress.csv``; ``curves.png`` (the mean episode return and length
   against environment steps) drawn from it;
 * ``model.zip`` (and, for SAC, ``replay_buffer.pkl``) saved every ``--checkpoint-every`` environment steps and at
-  the end, atomically; ``run.json`` the run's configuration. A rerun on the same folder loads the model and its
+  the end, atomically; ``run.json`` the run's configuration; with ``--snapshots``, copies of the model at those
+  step counts in ``snapshots/`` (the learning curves' points). A rerun on the same folder loads the model and its
   replay buffer and continues to ``--steps`` (stable-baselines3 does not keep the generators' states, so a
   resumed run is not the uninterrupted one draw for draw); a folder of another configuration is refused.
 """
@@ -19,7 +20,7 @@ from pathlib import Path
 
 ALGOS = {"ppo": ("stable_baselines3", "PPO"), "sac": ("stable_baselines3", "SAC"), "trpo": ("sb3_contrib", "TRPO")}
 TASKS = ("ring", "dungeon")
-MODEL, BUFFER, CONFIG = "model.zip", "replay_buffer.pkl", "run.json"
+MODEL, BUFFER, CONFIG, SNAPSHOTS = "model.zip", "replay_buffer.pkl", "run.json", "snapshots"
 
 
 def algorithm(name: str):
@@ -50,10 +51,17 @@ def env_factory(task: str, source: str, regime: str, param: str, settings, seed:
     return make
 
 
+def snapshot_path(out, steps: int) -> Path:
+    """Where a run in ``out`` keeps its model as it was after ``steps`` environment steps."""
+    return Path(out) / SNAPSHOTS / f"model_{int(steps)}.zip"
+
+
 def train_rl(task: str, algo: str, param: str, regime: str, source: str, out, steps: int, seed: int = 0,
-             n_envs: int = 1, checkpoint_every: int = 10_000, settings=None, progress: bool = True) -> Path:
-    """One run (module docstring); returns the path of ``model.zip``. ValueError for an unknown name, or for an
-    ``out`` that holds a run of another configuration."""
+             n_envs: int = 1, checkpoint_every: int = 10_000, settings=None, progress: bool = True,
+             snapshots=()) -> Path:
+    """One run (module docstring); returns the path of ``model.zip``. ``snapshots``: environment step counts at
+    which a copy of the model is kept (:func:`snapshot_path`, for the learning curves), the first time the run
+    passes each. ValueError for an unknown name, or for an ``out`` that holds a run of another configuration."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -93,10 +101,21 @@ def train_rl(task: str, algo: str, param: str, regime: str, source: str, out, st
                 model.save_replay_buffer(tmp.with_suffix(".pkl"))
                 tmp.with_suffix(".pkl").replace(tmp)
 
+    pending = sorted(k for k in set(int(k) for k in snapshots) if not snapshot_path(out, k).exists())
+
+    def keep() -> None:
+        while pending and model.num_timesteps >= pending[0]:
+            path = snapshot_path(out, pending.pop(0))
+            path.parent.mkdir(exist_ok=True)
+            with atomic_path(path) as tmp:
+                model.save(tmp.with_suffix(".zip"))
+                tmp.with_suffix(".zip").replace(tmp)
+
     class Checkpoint(BaseCallback):
         def _on_step(self) -> bool:
             if self.model.num_timesteps % checkpoint_every < self.training_env.num_envs:
                 save()
+            keep()
             return True
 
     left = steps - model.num_timesteps
@@ -105,6 +124,7 @@ def train_rl(task: str, algo: str, param: str, regime: str, source: str, out, st
             model.learn(total_timesteps=left, callback=Checkpoint(), reset_num_timesteps=False,
                         progress_bar=progress and _has_rich())
         save()
+        keep()
     finally:
         vec.close()
     plot_curves(out)
