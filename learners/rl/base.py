@@ -70,12 +70,30 @@ class TaskEnv(gym.Env):
         out[4:4 + self.extra] = self.extra_features()
         obs = self.known.obstacles
         if len(obs):
-            d = self.robot.obstacle_clearances(self.q, obs)
-            near = np.argsort(d, kind="stable")[: self.k]
-            slots = np.c_[obs[near, :2] - c, obs[near, 2], d[near]] / self.length
-            out[4 + self.extra:4 + self.extra + 5 * len(near)] = np.c_[np.clip(slots, -1.0, 1.0),
-                                                                       np.ones(len(near))].ravel()
+            near, d = self.nearest(obs)
+            slots = np.empty((len(near), 5))
+            slots[:, :2] = obs[near, :2] - c
+            slots[:, 2], slots[:, 3] = obs[near, 2], d
+            np.clip(slots[:, :4] / self.length, -1.0, 1.0, out=slots[:, :4])
+            slots[:, 4] = 1.0
+            out[4 + self.extra:4 + self.extra + 5 * len(near)] = slots.ravel()
         return out
+
+    def nearest(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Indices (m,) of the ``rl.slots`` obstacles of ``obs`` (C, 4) nearest to the robot by its clearance,
+        nearest first (ties by index), and their clearances (m,). Only the obstacles that can be among them are
+        measured: with R the robot's extent, an obstacle's clearance lies within R of its gap to the centre, so
+        one whose gap minus R exceeds the k-th smallest gap plus R is beyond k others. The result is the full
+        sort's, bit for bit (each obstacle's clearance is computed alone)."""
+        cand = np.arange(len(obs))
+        if len(obs) > self.k:
+            c = np.asarray(self.q[:2], float)
+            gap = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
+            reach = 2.0 * self.robot.extent(self.q)
+            cand = np.flatnonzero(gap <= np.partition(gap, self.k - 1)[self.k - 1] + reach + 1e-9)
+        d = self.robot.obstacle_clearances(self.q, obs[cand])
+        order = np.argsort(d, kind="stable")[: self.k]
+        return cand[order], d[order]
 
     def finish_step(self, goal: np.ndarray, before: float, status: str | None, step_length: float):
         """``(observation, reward, terminated, truncated, info)`` after a step towards ``goal`` that began

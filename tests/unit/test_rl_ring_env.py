@@ -92,3 +92,32 @@ def test_kin_turns_the_velocity_into_the_baselines_port_force(scenes):
     u, _ = velocity_port_force(env.v, a * st.online.v_max, st.local, st.weights.mu, float(env.robot.mass[0]),
                                st.online.v_max)
     np.testing.assert_array_equal(env.weights(a).u_f, u)
+
+
+def test_the_nearest_slots_are_the_full_sorts(scenes):
+    """The observation's nearest obstacles, measured only where they can be among the k nearest, are the full
+    stable sort's by clearance, with the same clearances bit for bit, on states along episodes with many more
+    sensed discs than slots and on random disc sets about the ring."""
+    env = make(scenes, "full", "kin")
+    rng = np.random.default_rng(4)
+    checked = 0
+    for ep in range(2):
+        env.reset(seed=ep)
+        for _ in range(150):
+            obs = env.known.obstacles
+            if len(obs) > env.k:
+                d = env.robot.obstacle_clearances(env.q, obs)
+                full = np.argsort(d, kind="stable")[: env.k]
+                near, dn = env.nearest(obs)
+                assert np.array_equal(near, full) and np.array_equal(dn, d[full])
+                c = env.q[:2]
+                rand = np.c_[c + rng.uniform(-2, 2, (60, 2)), rng.uniform(0.02, 0.5, 60), np.ones(60)]
+                rand[::7, :2] = rand[1::7, :2][: len(rand[::7])]            # equal centres: ties
+                d = env.robot.obstacle_clearances(env.q, rand)
+                full = np.argsort(d, kind="stable")[: env.k]
+                assert np.array_equal(env.nearest(rand)[0], full)
+                checked += 1
+            _, _, term, trunc, _ = env.step(env.action_space.sample())
+            if term or trunc:
+                break
+    assert checked >= 20
