@@ -49,7 +49,7 @@ def rl_train_command(args) -> int:
     try:
         model = train_rl(args.task, args.algo, args.param, args.regime, source, out, args.steps, seed=args.seed,
                          n_envs=args.envs, checkpoint_every=args.checkpoint_every, settings=settings,
-                         snapshots=snaps)
+                         snapshots=snaps, encoder=args.encoder)
     except ValueError as e:
         raise InputError("--out", str(e)) from None
     print(f"wrote {model} ({args.steps} environment steps; progress.csv, curves.png beside it)")
@@ -81,6 +81,8 @@ def register(sub) -> None:
     r.add_argument("--envs", type=int, default=1, help="vectorised environments (subprocesses when > 1)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--checkpoint-every", type=int, default=10_000, help="environment steps between checkpoints")
+    r.add_argument("--encoder", choices=("set", "mlp"), default="set",
+                   help="observation encoder: the learner's set encoder (default, as the paper) or an MLP")
     r.add_argument("--snapshots", default=None, help="comma-separated step counts at which to keep the model "
                                                      "(snapshots/model_K.zip: the learning curves' points)")
     r.add_argument("--out", required=True)

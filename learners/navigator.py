@@ -59,19 +59,38 @@ def prior_of(weights: WeightSettings) -> dict[str, float]:
     return {k: float(getattr(weights, k)) for k in PRIOR_KEYS}
 
 
-class Navigator(nn.Module):
+class SetEncoder(nn.Module):
+    """The set encoder of g_xi, also the deep-RL baselines' (learners.rl.encoder): a robot row and obstacle rows,
+    each kind with its own linear embedding to ``heads x head_width`` (``settings``: a LearnerSettings), mixed by a
+    Transformer encoder without positional encoding under a padding mask. :meth:`encode` maps ``X`` (B, 1 + C,
+    features) with ``pad`` (B, 1 + C) (True on padding rows) to (B, 1 + C, width); row 0 is the robot's."""
+
+    def __init__(self, settings: LearnerSettings, robot_features: int = TOKEN_FEATURES,
+                 obstacle_features: int = TOKEN_FEATURES):
+        super().__init__()
+        s = settings
+        self.width = width = s.heads * s.head_width
+        self.robot_in = nn.Linear(robot_features, width)
+        self.obstacle_in = nn.Linear(obstacle_features, width)
+        layer = nn.TransformerEncoderLayer(width, s.heads, 2 * width, dropout=0.0, batch_first=True)
+        self.encoder = nn.TransformerEncoder(layer, s.layers, enable_nested_tensor=False)
+
+    def encode(self, robot: torch.Tensor, obstacles: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """``robot`` (B, 1, Fr), ``obstacles`` (B, C, Fo), ``pad`` (B, 1 + C) -> (B, 1 + C, width)."""
+        # the robot row and the obstacle rows are different kinds of token: separate embeddings
+        h = torch.cat([self.robot_in(robot), self.obstacle_in(obstacles)], dim=1)
+        return self.encoder(h, src_key_padding_mask=pad)
+
+
+class Navigator(SetEncoder):
     """g_xi: ``forward(X, pad)`` -> dict of ``alpha`` (B, C_max), ``beta``, ``lam``, ``mu`` (B,), ``u_f`` (B, 2).
     ``prior``: the weights an untrained navigator gives (:func:`prior_of`; default the fixed weights)."""
 
     def __init__(self, settings: LearnerSettings, prior: dict | None = None):
-        super().__init__()
+        super().__init__(settings)
         s = self.settings = settings
         self.prior = dict(prior_of(WeightSettings()) if prior is None else prior)
-        width = s.heads * s.head_width
-        self.robot_in = nn.Linear(TOKEN_FEATURES, width)
-        self.obstacle_in = nn.Linear(TOKEN_FEATURES, width)
-        layer = nn.TransformerEncoderLayer(width, s.heads, 2 * width, dropout=0.0, batch_first=True)
-        self.encoder = nn.TransformerEncoder(layer, s.layers, enable_nested_tensor=False)
+        width = self.width
         self.alpha_head = nn.Linear(width, 1)
         self.robot_head = nn.Linear(width, 5)       # beta, lam, mu, u_f
         for head in self.heads():                   # start at the prior
@@ -96,9 +115,7 @@ class Navigator(nn.Module):
 
     def forward(self, X: torch.Tensor, pad: torch.Tensor) -> dict[str, torch.Tensor]:
         s = self.settings
-        # the robot row and the obstacle rows are different kinds of token: separate embeddings
-        h = torch.cat([self.robot_in(X[:, :1]), self.obstacle_in(X[:, 1:])], dim=1)
-        h = self.encoder(h, src_key_padding_mask=pad)
+        h = self.encode(X[:, :1], X[:, 1:], pad)
         alpha = self._weight(self.alpha_head(h[:, 1:]).squeeze(-1), "alpha").masked_fill(pad[:, 1:], 0.0)
         g = self.robot_head(h[:, 0])
         return dict(alpha=alpha, beta=self._weight(g[:, 0], "beta"), lam=self._weight(g[:, 1], "lam"),

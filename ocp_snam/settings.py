@@ -379,7 +379,8 @@ class RLSettings:
     """The deep-RL baselines' environments (issue 18; docs/rl.md)."""
 
     slots: int = setting(16, "nearest sensed obstacles in an observation (zero-padded, with a mask)", lo=1)
-    stage_horizon: int = setting(6, "steps of a stagewise episode (the learner's window H)", unit="steps", lo=1)
+    stage_horizon: int = setting(48, "steps of a stagewise episode: the learner's window H = 6 extended 8 times "
+                                     "(the paper's K_ext = 8K, 'to support exploration')", unit="steps", lo=1)
     goal_bonus: float = setting(10.0, "reward at the goal (the target; stagewise, the stage exit too)", lo=0.0)
     collision_penalty: float = setting(10.0, "reward lost on a collision", lo=0.0)
     step_cost: float = setting(0.01, "reward lost per step, beside the progress term (at most 1 per step)", lo=0.0)

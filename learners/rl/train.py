@@ -20,6 +20,7 @@ from pathlib import Path
 
 ALGOS = {"ppo": ("stable_baselines3", "PPO"), "sac": ("stable_baselines3", "SAC"), "trpo": ("sb3_contrib", "TRPO")}
 TASKS = ("ring", "dungeon")
+ENCODERS = ("set", "mlp")
 MODEL, BUFFER, CONFIG, SNAPSHOTS = "model.zip", "replay_buffer.pkl", "run.json", "snapshots"
 
 
@@ -56,12 +57,26 @@ def snapshot_path(out, steps: int) -> Path:
     return Path(out) / SNAPSHOTS / f"model_{int(steps)}.zip"
 
 
+def policy_kwargs(encoder: str, settings) -> dict:
+    """stable-baselines3's ``policy_kwargs`` of ``encoder``: ``set``, the learner's set encoder over the observation's
+    slots (:class:`learners.rl.encoder.SetFeatures`, sized by ``settings.learner``); ``mlp``, the library's
+    flattening of the observation."""
+    if encoder == "mlp":
+        return {}
+    from learners.rl.encoder import SetFeatures
+
+    return dict(features_extractor_class=SetFeatures,
+                features_extractor_kwargs=dict(k=settings.rl.slots, settings=settings.learner))
+
+
 def train_rl(task: str, algo: str, param: str, regime: str, source: str, out, steps: int, seed: int = 0,
              n_envs: int = 1, checkpoint_every: int = 10_000, settings=None, progress: bool = True,
-             snapshots=()) -> Path:
+             snapshots=(), encoder: str = "set") -> Path:
     """One run (module docstring); returns the path of ``model.zip``. ``snapshots``: environment step counts at
     which a copy of the model is kept (:func:`snapshot_path`, for the learning curves), the first time the run
-    passes each. ValueError for an unknown name, or for an ``out`` that holds a run of another configuration."""
+    passes each. ``encoder``: ``set`` (the learner's set encoder, the default, as the paper trains its RL
+    baselines) or ``mlp`` (:func:`policy_kwargs`). ValueError for an unknown name, or for an ``out`` that holds a
+    run of another configuration."""
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -69,12 +84,13 @@ def train_rl(task: str, algo: str, param: str, regime: str, source: str, out, st
     from ocp_snam.io import atomic_path, write_json
     from ocp_snam.settings import Settings, as_dict
 
-    if task not in TASKS or algo not in ALGOS:
-        raise ValueError(f"task must be one of {TASKS} and algo one of {tuple(ALGOS)}, got {task!r}, {algo!r}")
+    if task not in TASKS or algo not in ALGOS or encoder not in ENCODERS:
+        raise ValueError(f"task must be one of {TASKS}, algo one of {tuple(ALGOS)} and encoder one of {ENCODERS}, "
+                         f"got {task!r}, {algo!r}, {encoder!r}")
     settings = settings or Settings()
     out = Path(out)
     config = dict(task=task, algo=algo, param=param, regime=regime, source=str(Path(source).resolve()), seed=seed,
-                  n_envs=n_envs, settings=json.loads(json.dumps(as_dict(settings), default=repr)))
+                  n_envs=n_envs, encoder=encoder, settings=json.loads(json.dumps(as_dict(settings), default=repr)))
     cpath = out / CONFIG
     if cpath.exists() and json.loads(cpath.read_text()) != config:
         raise ValueError(f"{out} holds a run of another configuration ({cpath}); use another --out")
@@ -89,7 +105,8 @@ def train_rl(task: str, algo: str, param: str, regime: str, source: str, out, st
         if algo == "sac" and (out / BUFFER).exists():
             model.load_replay_buffer(out / BUFFER)
     else:
-        model = cls("MlpPolicy", vec, seed=seed, device="cpu", verbose=0)
+        model = cls("MlpPolicy", vec, seed=seed, device="cpu", verbose=0,
+                    policy_kwargs=policy_kwargs(encoder, settings))
     model.set_logger(configure(str(out), ["csv"]))
 
     def save() -> None:
