@@ -24,6 +24,22 @@ def train_command(args) -> int:
     return 0
 
 
+def _source_and_snapshots(args) -> tuple[str, list[int]]:
+    """The train scenes (ring) or maps (dungeon) folder of an ``rl`` command, and its ``--snapshots`` counts."""
+    from ocp_snam.cli import positive
+
+    flag, source = ("--scenes", args.scenes) if args.task == "ring" else ("--maps", args.maps)
+    if source is None or not Path(source).exists():
+        raise InputError(flag, f"is required for --task {args.task} and must exist, got {source}")
+    try:
+        snaps = [int(k) for k in args.snapshots.split(",") if k.strip()] if args.snapshots else []
+    except ValueError:
+        raise InputError("--snapshots", f"expected comma-separated step counts, got {args.snapshots!r}") from None
+    for k in snaps:
+        positive(k, "--snapshots", integer=True, minimum=1)
+    return source, snaps
+
+
 def rl_train_command(args) -> int:
     """``rl train``: one deep-RL baseline run (learners.rl.train); exit 0 when its steps are done (a rerun on the
     same folder resumes), 2 on bad input."""
@@ -35,15 +51,7 @@ def rl_train_command(args) -> int:
     positive(args.envs, "--envs", integer=True, minimum=1)
     positive(args.seed, "--seed", integer=True, minimum=0)
     positive(args.checkpoint_every, "--checkpoint-every", integer=True, minimum=1)
-    flag, source = ("--scenes", args.scenes) if args.task == "ring" else ("--maps", args.maps)
-    if source is None or not Path(source).exists():
-        raise InputError(flag, f"is required for --task {args.task} and must exist, got {source}")
-    try:
-        snaps = [int(k) for k in args.snapshots.split(",") if k.strip()] if args.snapshots else []
-    except ValueError:
-        raise InputError("--snapshots", f"expected comma-separated step counts, got {args.snapshots!r}") from None
-    for k in snaps:
-        positive(k, "--snapshots", integer=True, minimum=1)
+    source, snaps = _source_and_snapshots(args)
     settings = settings_of(args)
     out = prepare_out_dir(args.out)
     try:
@@ -53,6 +61,30 @@ def rl_train_command(args) -> int:
     except ValueError as e:
         raise InputError("--out", str(e)) from None
     print(f"wrote {model} ({args.steps} environment steps; progress.csv, curves.png beside it)")
+    return 0
+
+
+def rl_regress_command(args) -> int:
+    """``rl regress``: the velocity regression on a reference file (learners.rl.regression); exit 0 when its
+    steps are done (a rerun on the same folder resumes), 2 on bad input."""
+    from ocp_snam.cli import positive, prepare_out_dir, settings_of
+
+    from .rl.regression import train_regression
+
+    positive(args.steps, "--steps", integer=True, minimum=1)
+    positive(args.seed, "--seed", integer=True, minimum=0)
+    refs = Path(args.refs)
+    if not refs.is_file():
+        raise InputError("--refs", f"{refs} is not a file")
+    source, snaps = _source_and_snapshots(args)
+    settings = settings_of(args)
+    out = prepare_out_dir(args.out)
+    try:
+        model = train_regression(args.task, refs, source, out, args.steps, seed=args.seed, settings=settings,
+                                 snapshots=snaps)
+    except ValueError as e:
+        raise InputError("--out", str(e)) from None
+    print(f"wrote {model} ({args.steps} gradient steps; progress.csv, curves.png beside it)")
     return 0
 
 
@@ -88,3 +120,17 @@ def register(sub) -> None:
     r.add_argument("--out", required=True)
     add_settings_args(r)
     r.set_defaults(func=rl_train_command)
+
+    r = rsub.add_parser("regress", help="the velocity regression (the Kin action fitted to a reference file's "
+                                        "velocities; run as --method vreg-kin; resumes in --out)")
+    r.add_argument("--task", choices=("ring", "dungeon"), required=True)
+    r.add_argument("--refs", required=True, help="reference HDF5 file (references generate) of the task")
+    r.add_argument("--maps", default=None, help="dungeon: the folder of train map PNGs")
+    r.add_argument("--scenes", default=None, help="ring: the folder of train scene files")
+    r.add_argument("--steps", type=int, required=True, help="gradient steps in all")
+    r.add_argument("--seed", type=int, default=0, help="seed of the initialisation, the split and the batches")
+    r.add_argument("--snapshots", default=None, help="comma-separated gradient step counts at which to keep the "
+                                                     "model (snapshots/model_K.zip)")
+    r.add_argument("--out", required=True)
+    add_settings_args(r)
+    r.set_defaults(func=rl_regress_command)

@@ -384,6 +384,9 @@ class RLSettings:
     goal_bonus: float = setting(10.0, "reward at the goal (the target; stagewise, the stage exit too)", lo=0.0)
     collision_penalty: float = setting(10.0, "reward lost on a collision", lo=0.0)
     step_cost: float = setting(0.01, "reward lost per step, beside the progress term (at most 1 per step)", lo=0.0)
+    vreg_batch: int = setting(256, "reference knots per gradient step of the velocity regression (learners.rl."
+                                   "regression; its optimiser and split are the learner's: learner.lr, clip, "
+                                   "val_fraction)", lo=1)
     checkpoint: str = setting("", "a trained RL policy that `navigate`/`evaluate --method ppo-kin ...` run (an "
                                   "`ocp-snam rl train` folder or its model.zip; --checkpoint)")
 

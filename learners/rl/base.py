@@ -55,22 +55,28 @@ class TaskEnv(gym.Env):
             self.known.update(self.sensor.sense(self.q[:2]))
             self.exit = self.stages.update(self.q[:2], self.known.revealed, self.known.version).exit
 
-    def extra_features(self) -> np.ndarray:
-        """The task's own observation entries in [-1, 1] (``extra`` of them)."""
+    def extra_features(self, robot, q) -> np.ndarray:
+        """The task's own observation entries in [-1, 1] (``extra`` of them) of ``robot`` at ``q``."""
         return np.zeros(0)
 
     def observation(self) -> np.ndarray:
-        """Goal offset over ``max(|g - c|, 2 length)``, velocity over ``v_max``, the extra entries, then the
-        ``rl.slots`` nearest sensed obstacles ``(dx, dy, r, d) / length`` (clipped) with a mask, zero-padded."""
-        c = np.asarray(self.q[:2], float)
-        g = self.goal - c
+        """The observation of the environment's state (:meth:`observation_at`)."""
+        return self.observation_at(self.robot, self.q, self.v, self.goal, self.known.obstacles)
+
+    def observation_at(self, robot, q, v, goal, obs) -> np.ndarray:
+        """The observation of ``robot`` at ``q`` with frame velocity ``v`` (2,), aiming at ``goal`` (2,) among the
+        sensed obstacles ``obs`` (C, >= 3 columns x, y, r): the goal offset over ``max(|g - c|, 2 length)``,
+        velocity over ``v_max``, the extra entries, then the ``rl.slots`` nearest obstacles ``(dx, dy, r, d) /
+        length`` (clipped) with a mask, zero-padded. A state need not be the environment's own (the velocity
+        regression observes reference knots, :mod:`learners.rl.regression`)."""
+        c = np.asarray(q[:2], float)
+        g = np.asarray(goal, float) - c
         out = np.zeros(self.observation_space.shape, np.float32)
         out[:2] = g / max(math.hypot(*g), 2.0 * self.length)
-        out[2:4] = np.clip(self.v / self.v_max, -1.0, 1.0)
-        out[4:4 + self.extra] = self.extra_features()
-        obs = self.known.obstacles
+        out[2:4] = np.clip(np.asarray(v, float) / self.v_max, -1.0, 1.0)
+        out[4:4 + self.extra] = self.extra_features(robot, q)
         if len(obs):
-            near, d = self.nearest(obs)
+            near, d = self.nearest(robot, q, obs)
             slots = np.empty((len(near), 5))
             slots[:, :2] = obs[near, :2] - c
             slots[:, 2], slots[:, 3] = obs[near, 2], d
@@ -79,19 +85,19 @@ class TaskEnv(gym.Env):
             out[4 + self.extra:4 + self.extra + 5 * len(near)] = slots.ravel()
         return out
 
-    def nearest(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Indices (m,) of the ``rl.slots`` obstacles of ``obs`` (C, 4) nearest to the robot by its clearance,
-        nearest first (ties by index), and their clearances (m,). Only the obstacles that can be among them are
-        measured: with R the robot's extent, an obstacle's clearance lies within R of its gap to the centre, so
-        one whose gap minus R exceeds the k-th smallest gap plus R is beyond k others. The result is the full
-        sort's, bit for bit (each obstacle's clearance is computed alone)."""
+    def nearest(self, robot, q, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Indices (m,) of the ``rl.slots`` obstacles of ``obs`` (C, >= 3) nearest to ``robot`` at ``q`` by its
+        clearance, nearest first (ties by index), and their clearances (m,). Only the obstacles that can be
+        among them are measured: with R the robot's extent, an obstacle's clearance lies within R of its gap to
+        the centre, so one whose gap minus R exceeds the k-th smallest gap plus R is beyond k others. The result
+        is the full sort's, bit for bit (each obstacle's clearance is computed alone)."""
         cand = np.arange(len(obs))
         if len(obs) > self.k:
-            c = np.asarray(self.q[:2], float)
+            c = np.asarray(q[:2], float)
             gap = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
-            reach = 2.0 * self.robot.extent(self.q)
+            reach = 2.0 * robot.extent(q)
             cand = np.flatnonzero(gap <= np.partition(gap, self.k - 1)[self.k - 1] + reach + 1e-9)
-        d = self.robot.obstacle_clearances(self.q, obs[cand])
+        d = robot.obstacle_clearances(q, obs[cand])
         order = np.argsort(d, kind="stable")[: self.k]
         return cand[order], d[order]
 

@@ -83,6 +83,10 @@ class DungeonEnv(TaskEnv):
             self._maps[i] = load_dungeon(self.files[i])
         return self._maps[i]
 
+    def kin_action(self, v) -> np.ndarray:
+        """The Kin action (2,) that commands the velocity ``v`` (2,) px/s (clipped to the action box)."""
+        return np.clip(np.asarray(v, float) / self.settings.dungeon.action_max, -1.0, 1.0)
+
     def command(self, action: np.ndarray) -> np.ndarray:
         """The velocity command (2,) px/s of ``action`` under :attr:`param` (module docstring)."""
         from ocp_snam.physics.dynamics import symplectic_euler

@@ -1,5 +1,5 @@
 """The trained deep-RL policies as navigation methods of the harness (issue 18; docs/rl.md): ``ppo-kin``,
-``sac-coef``, ``trpo-dyn`` ... on the ring's scenes and the dungeon's maps, through ``navigate`` and ``evaluate``
+``sac-coef``, ``trpo-dyn`` ... and the velocity regression ``vreg-kin`` on the ring's scenes and the dungeon's maps, through ``navigate`` and ``evaluate``
 with ``--checkpoint RUN_DIR`` (an ``ocp-snam rl train`` folder, or its ``model.zip``).
 
 A policy runs one full episode from the scene's (or map's) start to its target, in the environment it was trained
@@ -21,10 +21,17 @@ from pathlib import Path
 import numpy as np
 
 from learners.rl.base import PARAMS
+from learners.rl.regression import ALGO as VREG
 from learners.rl.train import ALGOS, CONFIG, MODEL, SNAPSHOTS, algorithm
 
-#: (algorithm, parameterisation) of every method name
-NAMES = {f"{a}-{p}": (a, p) for a in ALGOS for p in PARAMS}
+#: (algorithm, parameterisation) of every method name: the deep-RL baselines, and the velocity regression
+#: (``vreg-kin``, :mod:`learners.rl.regression`), whose model is a PPO policy file
+NAMES = {**{f"{a}-{p}": (a, p) for a in ALGOS for p in PARAMS}, f"{VREG}-kin": (VREG, "kin")}
+
+
+def model_class(algo: str):
+    """The stable-baselines3 class whose ``load`` reads a model of run algorithm ``algo``."""
+    return algorithm("ppo" if algo == VREG else algo)
 
 
 def plugins() -> dict:
@@ -36,7 +43,7 @@ def plugins() -> dict:
 
     here = __name__
     return {name: Plugin(f"{here}:run_ring", f"{here}:run_dungeon", "rl.checkpoint", f"{here}:check")
-            for name, (algo, _) in NAMES.items() if find_spec(ALGOS[algo][0]) is not None}
+            for name, (algo, _) in NAMES.items() if find_spec(ALGOS["ppo" if algo == VREG else algo][0]) is not None}
 
 
 def run_files(path) -> tuple[Path, Path]:
@@ -52,7 +59,7 @@ def run_files(path) -> tuple[Path, Path]:
 @lru_cache(maxsize=4)
 def _load(config: str, model: str, mtime: float):
     cfg = json.loads(Path(config).read_text())
-    return algorithm(cfg["algo"]).load(model, device="cpu"), cfg
+    return model_class(cfg["algo"]).load(model, device="cpu"), cfg
 
 
 def load(path) -> tuple[object, dict]:

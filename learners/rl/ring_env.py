@@ -52,13 +52,17 @@ class RingEnv(TaskEnv):
         if not self.scenes:
             raise ValueError("RingEnv: no scenes")
 
-    def extra_features(self) -> np.ndarray:
-        s = float(self.robot.scale(self.q))
+    def extra_features(self, robot, q) -> np.ndarray:
+        s = float(robot.scale(q))
         return np.array([np.clip(2.0 * (s - self.s_min) / (1.0 - self.s_min) - 1.0, -1.0, 1.0)])
 
     @property
     def v(self) -> np.ndarray:
         return self.p[:2] / self.robot.mass[:2]
+
+    def kin_action(self, v) -> np.ndarray:
+        """The Kin action (2,) that commands the frame velocity ``v`` (2,) m/s (clipped to the action box)."""
+        return np.clip(np.asarray(v, float) / self.v_max, -1.0, 1.0)
 
     def weights(self, action):
         """The step's :class:`~ocp_snam.sim.policy.Weights` of ``action`` under :attr:`param`."""

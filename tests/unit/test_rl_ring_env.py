@@ -108,14 +108,14 @@ def test_the_nearest_slots_are_the_full_sorts(scenes):
             if len(obs) > env.k:
                 d = env.robot.obstacle_clearances(env.q, obs)
                 full = np.argsort(d, kind="stable")[: env.k]
-                near, dn = env.nearest(obs)
+                near, dn = env.nearest(env.robot, env.q, obs)
                 assert np.array_equal(near, full) and np.array_equal(dn, d[full])
                 c = env.q[:2]
                 rand = np.c_[c + rng.uniform(-2, 2, (60, 2)), rng.uniform(0.02, 0.5, 60), np.ones(60)]
                 rand[::7, :2] = rand[1::7, :2][: len(rand[::7])]            # equal centres: ties
                 d = env.robot.obstacle_clearances(env.q, rand)
                 full = np.argsort(d, kind="stable")[: env.k]
-                assert np.array_equal(env.nearest(rand)[0], full)
+                assert np.array_equal(env.nearest(env.robot, env.q, rand)[0], full)
                 checked += 1
             _, _, term, trunc, _ = env.step(env.action_space.sample())
             if term or trunc:
