@@ -4,9 +4,11 @@
 # checkpoint, evaluate from its episode rows), so rerunning the script continues the whole set; runs that are
 # done are skipped in seconds. JOBS runs go side by side (default 1; one core each).
 #
-#   bash paper/rl_runs.sh                 # every run, in order: the ring's seed 0, the dungeon, the ring's seeds 1-2
-#   ONLY=ring-seed0 bash paper/rl_runs.sh # one part: ring-seed0, dungeon, ring-seeds12
+#   bash paper/rl_runs.sh                 # every run, in order: the ring's seed 0, the velocity regression, the
+#                                         # dungeon, the ring's seeds 1-2
+#   ONLY=ring-seed0 bash paper/rl_runs.sh # one part: ring-seed0, vreg, dungeon, ring-seeds12
 #   bash paper/rl_runs.sh one TASK ALGO PARAM REGIME SEED STEPS   # one run (what the parts call)
+#   bash paper/rl_runs.sh vreg TASK SEED STEPS                    # one velocity regression (the vreg part's)
 #
 # Budgets (the issue's): PPO and TRPO 1M environment steps, SAC 200k at its default update ratio (one gradient
 # step per environment step). Each run keeps its model at the snapshot steps; every snapshot is evaluated on the
@@ -54,6 +56,42 @@ one() {
   echo "done: $out"
 }
 
+vreg() {   # the velocity regression (learners.rl.regression) on the task's references, then its evaluations
+  local task=$1 seed=$2 steps=$3 snaps=100,300,1000,3000,$3
+  local out="$R/$task/stagewise/vreg-kin/seed$seed" src
+  if [ "$task" = ring ]; then
+    [ -f "$R/refs.h5" ] || $OCP references generate --scenes "$R/scenes" --out "$R/refs.h5" --workers 1 > /dev/null
+    $OCP rl regress --task ring --refs "$R/refs.h5" --scenes "$R/scenes" --steps "$steps" --seed "$seed" \
+        --snapshots "$snaps" --set learner.val_every=100 --set learner.checkpoint_every=500 --out "$out"
+    for k in ${snaps//,/ }; do
+      $OCP evaluate --split train --n 10 --pairs 2 --seed 99 --methods vreg-kin --workers 1 \
+          --checkpoint "$out/snapshots/model_$k.zip" --out "$out/val/$k" > /dev/null
+    done
+    for sp in test-id test-ood; do
+      $OCP evaluate --split "$sp" --n 20 --pairs 5 --methods vreg-kin --workers 1 --checkpoint "$out" \
+          --out "$out/eval/$sp" > /dev/null
+    done
+  else
+    # the dungeon's stage references (paper/dungeon_runs.sh makes the same ones)
+    src=runs/dungeon_refs.h5
+    [ -f "$src" ] || { mkdir -p runs/dungeon_train200
+      for k in $(seq 1 200); do ln -sf "$(realpath "$MAPS/train/$k.png")" "runs/dungeon_train200/$k.png"; done
+      [ -d runs/dungeon_stages ] || $OCP scenes dungeon --maps runs/dungeon_train200 --per-map 4 --seed 0 \
+          --out runs/dungeon_stages
+      $OCP references generate --scenes runs/dungeon_stages --out "$src" --workers 1 --set references.C=32 \
+          --set references.per_scene=2 > /dev/null; }
+    $OCP rl regress --task dungeon --refs "$src" --maps "$MAPS/train" --steps "$steps" --seed "$seed" \
+        --snapshots "$snaps" --set learner.val_every=100 --set learner.checkpoint_every=500 --out "$out"
+    for k in ${snaps//,/ }; do
+      $OCP evaluate --task dungeon --maps "$R/val_maps" --methods vreg-kin --workers 1 \
+          --checkpoint "$out/snapshots/model_$k.zip" --out "$out/val/$k" > /dev/null
+    done
+    $OCP evaluate --task dungeon --maps "$MAPS/test" --methods vreg-kin --workers 1 --checkpoint "$out" \
+        --out "$out/eval/test" > /dev/null
+  fi
+  echo "done: $out"
+}
+
 budget() { if [ "$1" = sac ]; then echo 200000; else echo 1000000; fi; }
 
 part() {   # the runs of one part, one per line: TASK ALGO PARAM REGIME SEED STEPS
@@ -64,6 +102,9 @@ part() {   # the runs of one part, one per line: TASK ALGO PARAM REGIME SEED STE
       for seed in $seeds; do for algo in ppo sac trpo; do for param in kin coef dyn; do
         echo ring $algo $param stagewise $seed "$(budget $algo)"
       done; done; done ;;
+    vreg)
+      for seed in 0 1 2; do echo vreg ring $seed 5000; done
+      echo vreg dungeon 0 5000 ;;
     dungeon)
       for regime in stagewise full; do for algo in ppo sac trpo; do
         echo dungeon $algo kin $regime 0 "$(budget $algo)"
@@ -71,9 +112,10 @@ part() {   # the runs of one part, one per line: TASK ALGO PARAM REGIME SEED STE
   esac
 }
 
-if [ "${1:-}" = one ]; then
+if [ "${1:-}" = one ] || [ "${1:-}" = vreg ]; then
+  cmd=$1
   shift
-  one "$@"
+  "$cmd" "$@"
   exit 0
 fi
 
@@ -82,6 +124,10 @@ mkdir -p "$R"
 $OCP scenes generate --split train --n 200 --pairs 1 --seed 1 --out "$R/scenes" > /dev/null
 mkdir -p "$R/val_maps"
 for i in $(seq 1 20); do ln -sf "$(realpath "$MAPS/train/$i.png")" "$R/val_maps/$i.png"; done
-for p in ${ONLY:-ring-seed0 dungeon ring-seeds12}; do
-  part "$p" | xargs -P "${JOBS:-1}" -L 1 bash "$0" one
+for p in ${ONLY:-ring-seed0 vreg dungeon ring-seeds12}; do
+  if [ "$p" = vreg ]; then
+    part "$p" | xargs -P "${JOBS:-1}" -L 1 bash "$0"
+  else
+    part "$p" | xargs -P "${JOBS:-1}" -L 1 bash "$0" one
+  fi
 done
