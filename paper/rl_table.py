@@ -7,8 +7,10 @@ For every run folder ``RUNS/TASK/REGIME/ALGO-PARAM/seedK`` (``ocp-snam rl train`
 harness's evaluations in ``val/STEPS`` and ``eval/SPLIT``) it reads:
 
 * the training cost from stable-baselines3's ``progress.csv``: environment steps (``time/total_timesteps``), wall
-  time (``time/time_elapsed``, s) and the updates stable-baselines3 counts (``train/n_updates``: PPO counts
-  epochs over a rollout, SAC gradient steps, TRPO policy steps);
+  time (``time/time_elapsed``, s, summed over the resumed parts, since stable-baselines3 restarts its clock) and the
+  updates stable-baselines3 counts (``train/n_updates``: PPO counts epochs over a rollout, SAC gradient steps,
+  TRPO policy steps); for the velocity regression (``vreg-kin``) its gradient steps and ``wall_s``, with no
+  environment step, and its snapshots (the learning curve's points) are counted in gradient steps;
 * the learning curve: success and SPL on the validation episodes of each snapshot, and the first snapshot at which
   success >= 0.8 and SPL >= 0.7 (the issue's sample-efficiency threshold), or none within the budget;
 * the held-out results of the final model: success, SPL, path length, minimum clearance, collisions (episode rows).
@@ -57,16 +59,25 @@ def mean_se(rows: list[dict], k: str) -> tuple[float, float]:
 
 
 def training(run: Path) -> dict:
-    """Environment steps, wall time (s) and updates of the last line of ``progress.csv`` that has each."""
+    """Environment steps, wall time (s) and updates of the last line of ``progress.csv`` that has each. A velocity
+    regression (``ocp-snam rl regress``) takes no environment step: its updates are its gradient steps."""
     out = {"steps": math.nan, "wall_s": math.nan, "updates": math.nan}
     f = run / "progress.csv"
     if not f.is_file():
         return out
+    vreg = run.parent.name.startswith("vreg-")
+    cols = ((("updates", "step"), ("wall_s", "wall_s")) if vreg else
+            (("steps", "time/total_timesteps"), ("wall_s", "time/time_elapsed"), ("updates", "train/n_updates")))
+    if vreg:
+        out["steps"] = 0.0
+    done = 0.0      # wall time of the resumed parts before the current one (stable-baselines3's clock restarts)
     for r in csv.DictReader(open(f)):
-        for k, col in (("steps", "time/total_timesteps"), ("wall_s", "time/time_elapsed"),
-                       ("updates", "train/n_updates")):
+        for k, col in cols:
             if r.get(col):
-                out[k] = float(r[col])
+                v = float(r[col])
+                if k == "wall_s" and not vreg and math.isfinite(out[k]) and v < out[k] - done:
+                    done = out[k]
+                out[k] = done + v if k == "wall_s" and not vreg else v
     return out
 
 
@@ -142,6 +153,9 @@ def markdown(recs: list[dict], grl: dict, learner: Path | None) -> str:
                 cells += [fmt(*mean_se(rows, "success")), fmt(*mean_se(rows, "spl")),
                           fmt(*mean_se(rows, "min_clearance")), fmt(*mean_se(rows, "collisions"), 2)]
             lines.append("| " + " | ".join(cells) + " |")
+        if any(r["method"].startswith("vreg-") for r in mine):
+            lines += ["", "vreg-kin (the velocity regression) takes no environment step: its updates, snapshots and "
+                      "steps to the threshold are gradient steps on the reference pairs."]
         lines.append("")
         lines += [f"## {task}: learning curves (validation success / SPL at each snapshot)", ""]
         for r in mine:
@@ -174,12 +188,13 @@ def figure(recs: list[dict], path: Path) -> None:
             continue
         s = [p[0] for p in r["curve"]]
         label = f"{r['task'][0]}:{r['method']}:{r['regime'][0]}:{r['seed']}"
+        label += " (gradient steps)" if r["method"].startswith("vreg-") else ""
         axes[0].plot(s, [p[2] for p in r["curve"]], marker="o", label=label)
         axes[1].plot(s, [p[4] for p in r["curve"]], marker="o", label=label)
     for ax, name, line in ((axes[0], "validation success", THRESHOLD[0]), (axes[1], "validation SPL", THRESHOLD[1])):
         ax.set_xscale("log")
         ax.axhline(line, color="k", lw=0.8, ls="--")
-        ax.set_xlabel("environment steps")
+        ax.set_xlabel("environment steps (gradient steps for vreg)")
         ax.set_ylabel(name)
         ax.set_ylim(-0.02, 1.02)
     axes[1].legend(fontsize=6, ncol=2)

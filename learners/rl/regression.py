@@ -19,7 +19,8 @@ deviation and value network are not trained (a deterministic policy uses the mea
 
 **Run folder** (as ``rl train``'s, so that the harness runs it as the method ``vreg-kin`` with ``--checkpoint``):
 ``run.json`` (``algo`` ``vreg``), ``model.zip`` (a PPO model file), ``state.pt`` (the optimiser's state and the
-step, atomically with the model), ``progress.csv`` (step, train and validation MSE), ``curves.png``, and
+step, atomically with the model), ``progress.csv`` (step, train and validation MSE, and ``wall_s``, the seconds
+of gradient steps so far over every resumed part), ``curves.png``, and
 ``snapshots/model_K.zip`` after ``K`` gradient steps (the learning curve's points).
 """
 
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import csv
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -153,7 +155,7 @@ def train_regression(task: str, refs, source, out, steps: int, seed: int = 0, se
             torch.save({"opt": opt.state_dict(), "step": step}, tmp)
         with atomic_path(ppath) as tmp:
             with open(tmp, "w", newline="") as f:
-                wr = csv.DictWriter(f, ["step", "train_mse", "val_mse"])
+                wr = csv.DictWriter(f, ["step", "train_mse", "val_mse", "wall_s"])
                 wr.writeheader()
                 wr.writerows(rows)
 
@@ -168,6 +170,7 @@ def train_regression(task: str, refs, source, out, steps: int, seed: int = 0, se
                 tmp.with_suffix(".zip").replace(tmp)
 
     every = max(1, settings.learner.val_every)
+    wall0, t0 = float((rows[-1].get("wall_s") or 0.0) if rows else 0.0), time.perf_counter()
     bar = tqdm(total=steps, initial=min(done, steps), desc="velocity regression", disable=not progress)
     keep(done)
     policy.train()
@@ -180,7 +183,8 @@ def train_regression(task: str, refs, source, out, steps: int, seed: int = 0, se
         opt.step()
         k = step + 1
         if k % every == 0 or k == steps:
-            rows.append({"step": k, "train_mse": float(loss.detach()), "val_mse": val_mse()})
+            rows.append({"step": k, "train_mse": float(loss.detach()), "val_mse": val_mse(),
+                         "wall_s": wall0 + time.perf_counter() - t0})
             bar.set_postfix(val_mse=f"{rows[-1]['val_mse']:.4f}")
         if k % settings.learner.checkpoint_every == 0 or k == steps or (pending and k >= pending[0]):
             save(k)
