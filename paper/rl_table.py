@@ -70,14 +70,18 @@ def training(run: Path) -> dict:
             (("steps", "time/total_timesteps"), ("wall_s", "time/time_elapsed"), ("updates", "train/n_updates")))
     if vreg:
         out["steps"] = 0.0
-    done = 0.0      # wall time of the resumed parts before the current one (stable-baselines3's clock restarts)
+    base, last = 0.0, math.nan    # stable-baselines3 restarts its clock at each learn call: add the ended parts
     for r in csv.DictReader(open(f)):
         for k, col in cols:
-            if r.get(col):
-                v = float(r[col])
-                if k == "wall_s" and not vreg and math.isfinite(out[k]) and v < out[k] - done:
-                    done = out[k]
-                out[k] = done + v if k == "wall_s" and not vreg else v
+            if not r.get(col):
+                continue
+            v = float(r[col])
+            if k == "wall_s" and not vreg:
+                if v < last:
+                    base += last
+                last = v
+                v += base
+            out[k] = v
     return out
 
 
