@@ -112,6 +112,14 @@ part() {   # the runs of one part, one per line: TASK ALGO PARAM REGIME SEED STE
   esac
 }
 
+prepare() {   # the ring's train scenes (the learner's: train split, seed 1, 200 x 1), 20 validation maps (train 1-20)
+  mkdir -p "$R" "$R/val_maps"
+  [ -f "$R/scenes/train_env0199_pair00.json" ] ||
+    $OCP scenes generate --split train --n 200 --pairs 1 --seed 1 --out "$R/scenes" > /dev/null
+  for i in $(seq 1 20); do ln -sf "$(realpath "$MAPS/train/$i.png")" "$R/val_maps/$i.png"; done
+}
+
+prepare
 if [ "${1:-}" = one ] || [ "${1:-}" = vreg ]; then
   cmd=$1
   shift
@@ -119,11 +127,6 @@ if [ "${1:-}" = one ] || [ "${1:-}" = vreg ]; then
   exit 0
 fi
 
-mkdir -p "$R"
-# the ring's train scenes (the learner's: train split, seed 1, 200 x 1) and 20 validation maps (train maps 1-20)
-$OCP scenes generate --split train --n 200 --pairs 1 --seed 1 --out "$R/scenes" > /dev/null
-mkdir -p "$R/val_maps"
-for i in $(seq 1 20); do ln -sf "$(realpath "$MAPS/train/$i.png")" "$R/val_maps/$i.png"; done
 for p in ${ONLY:-ring-seed0 vreg dungeon ring-seeds12}; do
   if [ "$p" = vreg ]; then
     part "$p" | xargs -P "${JOBS:-1}" -L 1 bash "$0"
