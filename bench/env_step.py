@@ -55,8 +55,9 @@ def raw_episode(env: DungeonEnv, m, commands: np.ndarray) -> tuple[float, np.nda
     return (time.perf_counter() - t0) / (n + 1), run.x.copy()
 
 
-def env_episode(env: DungeonEnv, seed: int, actions: np.ndarray) -> tuple[float, np.ndarray]:
-    """The kin ``actions`` (float32) through the environment (reset excluded from the time)."""
+def env_episode(env, seed: int, actions: np.ndarray) -> float:
+    """Seconds per step of ``actions`` (float32) through either environment, reset with ``seed`` (excluded from the
+    time), until the episode ends; the final state stays in ``env``."""
     env.reset(seed=seed)
     t0 = time.perf_counter()
     n = 0
@@ -64,7 +65,7 @@ def env_episode(env: DungeonEnv, seed: int, actions: np.ndarray) -> tuple[float,
         _, _, term, trunc, _ = env.step(act)
         if term or trunc:
             break
-    return (time.perf_counter() - t0) / (n + 1), env.run.x.copy()
+    return (time.perf_counter() - t0) / (n + 1)
 
 
 def raw_ring_episode(env, sc, forces: np.ndarray) -> tuple[float, np.ndarray]:
@@ -123,14 +124,7 @@ def ring_lines(episodes: int, steps: int) -> int:
         actions = (0.5 * heading / np.linalg.norm(heading) + rng.normal(0.0, 0.2, (steps, 2))).astype(np.float32)
         forces = np.stack([env.weights(a).u_f for a in actions])        # dyn: the port force of each action
         tr, qr = raw_ring_episode(env, sc, forces)
-        env.reset(seed=k)
-        t0 = time.perf_counter()
-        n = 0
-        for n, act in enumerate(actions):
-            _, _, term, trunc, _ = env.step(act)
-            if term or trunc:
-                break
-        te = (time.perf_counter() - t0) / (n + 1)
+        te = env_episode(env, k, actions)
         if not np.array_equal(qr, env.q):
             print(f"ring episode {k}: the environment ends at {env.q}, the raw loop at {qr}", file=sys.stderr)
             return 1
@@ -159,7 +153,8 @@ def main(argv=None) -> int:
         vmax = env.settings.dungeon.action_max
         actions = (heading / np.linalg.norm(heading) + rng.normal(0.0, 0.3, (a.steps, 2))).astype(np.float32)
         tr, xr = raw_episode(env, m, np.clip(actions.astype(float), -1.0, 1.0) * vmax)   # the kin command
-        te, xe = env_episode(env, k, actions)
+        te = env_episode(env, k, actions)
+        xe = env.run.x.copy()
         if not np.array_equal(xr, xe):
             print(f"episode {k}: the environment ends at {xe}, the raw loop at {xr}", file=sys.stderr)
             return 1
