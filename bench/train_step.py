@@ -4,7 +4,9 @@ The step is what ``ocp-snam train`` does per step: the navigator's forward pass 
 batched rollouts of every window and of its multi-starts with the hand-written batched forces
 (:func:`learners.loss.batch_terms`, :mod:`learners.forces`), the loss, the backward pass, clipping and Adam.
 Beside it, in the same process on the same windows and the same multi-starts, the same step with the forces from
-autograd of the robot's energy, one window at a time (:func:`learners.loss.window_terms`, the previous code path).
+autograd of the robot's energy, one window at a time (:func:`learners.loss.window_terms`, the first code path), and
+the batched step with every selected pair in the autograd graph (:func:`learners.forces.active_pairs` off: the
+batched path before 2026-12-25, which gives the same loss to the last bit).
 
 Checks first (exit 1 with a message before any timing): on a small batch in float64 both steps give the same
 loss (rtol 1e-9) and the same gradient of every network parameter (rtol 1e-6 of the largest entry).
@@ -50,6 +52,18 @@ def autograd_loss(net, windows, settings, rng):
         wb = TorchWeights(w.beta[b], w.lam[b], w.alpha[b, :n], w.mu[b], w.u_f[b])
         total = total + float(wts[b]) * weighted(window_terms(wb, win, settings, rng), settings)
     return total / float(wts.sum())
+
+
+def all_pairs_loss(net, windows, settings, rng):
+    """:func:`learners.train.batch_loss` with every selected pair in the autograd graph."""
+    from learners import forces
+
+    active = forces.active_pairs
+    forces.active_pairs = lambda pairs, *args: pairs
+    try:
+        return batch_loss(net, windows, settings, rng)
+    finally:
+        forces.active_pairs = active
 
 
 def step(net, opt, loss_fn, windows, settings, seed):
@@ -125,22 +139,27 @@ def main() -> int:
     batch = [windows[i] for i in rng.choice(len(windows), min(args.batch, len(windows)), replace=False)]
     print(f"{len(windows)} windows; batch {len(batch)}, H = {settings.learner.H}, M = {settings.learner.multi_starts}, "
           f"{args.precision}, 1 thread; checks passed (float64: same loss and gradients)")
-    res = {}
+    res, losses = {}, {}
     for name, fn, n in (("batched hand-written forces", batch_loss, args.repeat),
+                        ("batched, every selected pair", all_pairs_loss, args.repeat),
                         ("per-window autograd forces", autograd_loss, args.baseline_repeat)):
         torch.manual_seed(0)
         net = Navigator(settings.learner, prior_of(settings.weights))
         opt = torch.optim.Adam(net.parameters(), lr=settings.learner.lr)
-        if fn is batch_loss:                            # warm-up (the baseline's steps take minutes: none)
+        if fn is not autograd_loss:                     # warm-up (the baseline's steps take minutes: none)
             step(net, opt, fn, batch, settings, 0)
-        t = np.array([step(net, opt, fn, batch, settings, k + 1)[0] for k in range(n)])
+        runs = [step(net, opt, fn, batch, settings, k + 1) for k in range(n)]
+        t = np.array([r[0] for r in runs])
+        losses[name] = [r[1] for r in runs]
         res[name] = float(np.median(t))
         q1, q3 = np.percentile(t, [25, 75])
         print(f"{name:30s} median {res[name]:.3f} s/step (IQR {q1:.3f}-{q3:.3f}, n = {n}): "
               f"{1 / res[name]:.2f} steps/s")
-    a, b = res.values()
-    print(f"ratio of medians, autograd / batched: {b / a:.1f}x")
-    return 0
+    a, b, c = res.values()
+    same = losses["batched hand-written forces"] == losses["batched, every selected pair"]
+    print(f"ratio of medians, every selected pair / batched: {b / a:.2f}x (the same losses at every step: {same}); "
+          f"autograd / batched: {c / a:.1f}x")
+    return 0 if same else 1
 
 
 if __name__ == "__main__":

@@ -35,21 +35,54 @@ FAR = 1e6        # the minimum clearance of a trajectory without pairs (m): tanh
 
 @dataclass(frozen=True, eq=False)
 class Pairs:
-    """The (sample, obstacle) pairs of a batch of ``T`` trajectories, flat: ``owner`` (P,) the trajectory,
-    ``slot`` (P,) the obstacle's column in the batch's (T, C) obstacle arrays, ``x0`` (P, 2) the sample about the
-    centre at scale 1 (0 for the point agent), ``qw`` (P,) its arc-length weight (1 for the point agent),
-    ``centre`` (P, 2), ``rad`` (P,) the obstacle's radius (plus the agent's for the point agent), ``w`` (P,) its
-    weight; ``T`` trajectories, ``margin`` (T,) m the motion the selection allows each trajectory."""
+    """The (sample, obstacle) pairs of a batch of ``T`` trajectories, flat and packed: ``f`` (7, P) floats and
+    ``i`` (2, P) indices, one row per field (properties below), so that taking a subset is two index operations
+    and every field stays contiguous. ``T`` trajectories, ``margin`` (T,) m the motion the selection allows
+    each trajectory."""
 
-    owner: torch.Tensor
-    slot: torch.Tensor
-    x0: torch.Tensor
-    qw: torch.Tensor
-    centre: torch.Tensor
-    rad: torch.Tensor
-    w: torch.Tensor
+    f: torch.Tensor
+    i: torch.Tensor
     T: int
     margin: np.ndarray
+
+    @property
+    def owner(self) -> torch.Tensor:
+        """(P,) the pair's trajectory."""
+        return self.i[0]
+
+    @property
+    def slot(self) -> torch.Tensor:
+        """(P,) the obstacle's column in the batch's (T, C) obstacle arrays."""
+        return self.i[1]
+
+    @property
+    def x0(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(P,) twice: the sample about the centre at scale 1 by component (0 for the point agent)."""
+        return self.f[0], self.f[1]
+
+    @property
+    def qw(self) -> torch.Tensor:
+        """(P,) the sample's arc-length weight (1 for the point agent)."""
+        return self.f[2]
+
+    @property
+    def centre(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(P,) twice: the obstacle's centre by component (m)."""
+        return self.f[3], self.f[4]
+
+    @property
+    def rad(self) -> torch.Tensor:
+        """(P,) the obstacle's radius, plus the agent's for the point agent (m)."""
+        return self.f[5]
+
+    @property
+    def w(self) -> torch.Tensor:
+        """(P,) the obstacle's weight."""
+        return self.f[6]
+
+    def take(self, idx: torch.Tensor) -> "Pairs":
+        """The pairs at ``idx`` (n,), in that order."""
+        return Pairs(self.f.index_select(1, idx), self.i.index_select(1, idx), self.T, self.margin)
 
 
 def _samples(robot, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,12 +133,10 @@ def select_pairs(robot, radius, q0, obs, valid, margin, dtype) -> Pairs:
     bound = np.maximum(robot.barrier.dhat + margin, d_min + 2.0 * margin)          # (T,)
     c, j = np.nonzero(d2 <= ((bound[t] + rad[t, i]) ** 2)[:, None])   # d <= bound, both sides >= 0
     tc = t[c]
-    T = torch.as_tensor
-    scale = T(f[tc], dtype=dtype)[:, None]
-    row = np.stack([obs[t, i, 0], obs[t, i, 1], rad[t, i], obs[t, i, 3]], 1)[c]      # per pair, from the candidates
-    row = T(row, dtype=dtype)
-    return Pairs(T(tc), T(i[c]), T(unit[j], dtype=dtype) * scale, T(qw[j], dtype=dtype) * scale[:, 0],
-                 row[:, :2], row[:, 2], row[:, 3], len(q0), margin)
+    scale = f[tc]
+    row = np.stack([obs[t, i, 0], obs[t, i, 1], rad[t, i], obs[t, i, 3]])[:, c]      # per pair, from the candidates
+    packed = np.concatenate([unit[j].T * scale, (qw[j] * scale)[None], row])
+    return Pairs(torch.as_tensor(packed, dtype=dtype), torch.as_tensor(np.stack([tc, i[c]])), len(q0), margin)
 
 
 def sample_motion(robot, radius: torch.Tensor, q: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
@@ -116,17 +147,28 @@ def sample_motion(robot, radius: torch.Tensor, q: torch.Tensor, q0: torch.Tensor
     return move
 
 
+def _rows(pairs: Pairs, q: torch.Tensor) -> torch.Tensor:
+    """(nq, P): each pair's trajectory's state ``q`` (T, nq), by coordinate. One ``index_select`` of the
+    transposed states: advanced indexing of columns, forward and backward, is several times slower."""
+    return q.T.contiguous().index_select(1, pairs.owner)
+
+
+def _clearances(pairs: Pairs, g: torch.Tensor, ring: bool):
+    """:func:`pair_clearances` from the gathered states ``g`` (nq, P) (:func:`_rows`)."""
+    cx, cy = pairs.centre
+    ex, ey = g[0] - cx, g[1] - cy
+    if ring:
+        x0x, x0y = pairs.x0
+        ex, ey = torch.addcmul(ex, g[2], x0x), torch.addcmul(ey, g[2], x0y)
+    dist = torch.sqrt(ex * ex + ey * ey)
+    return ex, ey, dist, dist - pairs.rad
+
+
 def pair_clearances(pairs: Pairs, q: torch.Tensor, ring: bool):
     """``(ex, ey, dist, d)`` (P,) each at the states ``q`` (T, nq): the sample minus the obstacle centre by
     component, its norm and the clearance. Components apart, not (P, 2) rows: a sum over a trailing axis of 2 is
     the slowest op of the batched force."""
-    cx, cy = pairs.centre[:, 0], pairs.centre[:, 1]
-    ex, ey = q[:, 0][pairs.owner] - cx, q[:, 1][pairs.owner] - cy
-    if ring:
-        so = q[:, 2][pairs.owner]
-        ex, ey = ex + so * pairs.x0[:, 0], ey + so * pairs.x0[:, 1]
-    dist = torch.sqrt(ex * ex + ey * ey)
-    return ex, ey, dist, dist - pairs.rad
+    return _clearances(pairs, _rows(pairs, q), ring)
 
 
 def min_pair_clearance(pairs: Pairs, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -138,13 +180,30 @@ def min_pair_clearance(pairs: Pairs, d: torch.Tensor) -> tuple[torch.Tensor, tor
     dd = d.detach()
     least = torch.full((pairs.T,), FAR, dtype=d.dtype).scatter_reduce(0, own, dd, "amin", include_self=True)
     idx = torch.arange(P)
-    at = torch.where(dd == least[own], idx, torch.full_like(idx, P))
+    at = torch.where(dd == least.index_select(0, own), idx, torch.full_like(idx, P))
     first = torch.full((pairs.T,), P, dtype=idx.dtype).scatter_reduce(0, own, at, "amin", include_self=True)
     has = first < P
     if not P:
         return torch.full((pairs.T,), FAR, dtype=d.dtype), first, has
     first = first.clamp(max=P - 1)
     return torch.where(has, d[first], torch.full((pairs.T,), FAR, dtype=d.dtype)), first, has
+
+
+def active_pairs(pairs: Pairs, q: torch.Tensor, ring: bool, dhat: float) -> Pairs:
+    """The pairs of ``pairs`` that contribute to the force at the states ``q`` (T, nq): those within ``dhat``
+    (m) and each trajectory's least-clearance pair (:func:`min_pair_clearance`), in their order.
+
+    A pair at or beyond ``dhat`` adds exactly 0 to the barrier's value, slope and curvature (the IPC barrier is
+    C2 there), and only the least-clearance pair reaches the bulk energy, so the force and every derivative of
+    it equal those over all ``pairs``, to the last bit. The clearances are measured here without the autograd
+    graph, which then holds only the active pairs (about a quarter of those selected on the training windows)."""
+    with torch.no_grad():
+        d = pair_clearances(pairs, q, ring)[3]
+        least = torch.full((pairs.T,), FAR, dtype=d.dtype).scatter_reduce(0, pairs.owner, d, "amin")
+        # every pair at its trajectory's least clearance, so the first of them (the one that counts) too
+        keep = (d < dhat) | (d == least.index_select(0, pairs.owner))
+        idx = torch.from_numpy(np.flatnonzero(keep.numpy()))        # numpy's is several times faster here
+    return pairs if len(idx) == len(d) else pairs.take(idx)
 
 
 def goal_grad(c: torch.Tensor, goal: torch.Tensor, beta: torch.Tensor, saturation: float) -> torch.Tensor:
@@ -166,10 +225,12 @@ def energy_grad(robot, radius: torch.Tensor, q: torch.Tensor, pairs: Pairs, beta
     sensor term (the training windows have none)."""
     xp = TorchOps(q.dtype)
     ring = robot.kind == "ring"
+    pairs = active_pairs(pairs, q, ring, robot.barrier.dhat)
     T, own = pairs.T, pairs.owner
-    ex, ey, dist, d = pair_clearances(pairs, q, ring)
+    rows = _rows(pairs, q)
+    ex, ey, dist, d = _clearances(pairs, rows, ring)
     nx, ny = ex / dist, ey / dist
-    wa = pairs.w * alpha[own, pairs.slot]                                        # (P,)
+    wa = pairs.w * alpha.reshape(-1).index_select(0, own * alpha.shape[1] + pairs.slot)      # (P,)
     if not ring:                                                                  # the point agent: B_i = w_i b(d_i)
         coef = ipc_barrier_slope(d, robot.barrier, xp) * wa
         return goal_grad(q, goal, beta, goal_saturation) + torch.zeros(T, 2, dtype=q.dtype).index_add(
@@ -177,8 +238,9 @@ def energy_grad(robot, radius: torch.Tensor, q: torch.Tensor, pairs: Pairs, beta
     g, geo = robot.ring, robot.geom
     s = q[:, 2]
     bar, slope = ipc_barrier_value_slope(xp, d, robot.barrier)
-    coef = pairs.qw * slope * s[own] * wa                                       # d(barrier)/d(d_p)
-    proj = nx * pairs.x0[:, 0] + ny * pairs.x0[:, 1]                            # d(d_p)/ds
+    coef = pairs.qw * slope * rows[2] * wa                                      # d(barrier)/d(d_p)
+    x0x, x0y = pairs.x0
+    proj = nx * x0x + ny * x0y                                                  # d(d_p)/ds
     # the barrier energy s sum_p qw_p wa_p b(d_p), differentiated in c (columns 0, 1) and in s (column 2)
     acc = torch.zeros(T, 3, dtype=q.dtype).index_add(
         0, own, torch.stack([coef * nx, coef * ny, pairs.qw * bar * wa + coef * proj], 1))
