@@ -8,6 +8,13 @@ the same start, every step of the plain fixed-weight simulator (:func:`ocp_snam.
 policy, one energy evaluation and the integrator step, no sensing or modules) is timed the same way. The
 environment's bookkeeping (true-map clearance, termination) is timed apart: it is not part of a control step.
 
+The learned policy (``learned``): the adaptive loop driven by a navigator (``--checkpoint CKPT``, a ``train``
+folder or checkpoint file; default an untrained :class:`learners.navigator.Navigator` of the default settings,
+seed 0, whose forward pass costs the same). Beside it ``learned-prev``, the same loop with the navigator's
+encoder through its modules (the path before 2026-12-25; :meth:`~learners.navigator.SetEncoder._fast` off),
+which must give the same episode. The variants alternate, repeat by repeat, so that the machine's drift hits
+them alike.
+
 Checks first (exit status 1 and a message naming the variant when one fails, before any timing is printed):
 
 * each timed loop reproduces the package's own runner on the same scene: the adaptive and ``--no-adapt``
@@ -20,10 +27,11 @@ Checks first (exit status 1 and a message naming the variant when one fails, bef
   (:func:`~ocp_snam.sim.simulate.terminal_status`); the statuses are printed.
 
 Printed: per variant the median, mean and 90th percentile microseconds per step (pooled over the repeats of
-this run) and each phase's share of the total; ratios only of per-step medians (adaptive / no-adapt, adaptive /
-plain).
+this run) and each phase's share of the total; ratios of per-step medians (adaptive / no-adapt, adaptive /
+plain), learned-prev / learned (medians and means), and the issue's targets (fixed weights: median <= 200 us,
+mean <= 300 us; learned: mean <= 400 us).
 
-    python bench/online_step.py [--seed S] [--repeat R]
+    python bench/online_step.py [--seed S] [--repeat R] [--checkpoint CKPT]
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -59,11 +68,11 @@ def bench_scene(seed: int, n_obs: int = 20) -> Scene:
     return Scene(sc.workspace, sc.obstacles[keep], sc.start, sc.goal, sc.robot_kind, sc.robot_radius, sc.split, sc.seed)
 
 
-def run(scene: Scene, settings: Settings):
+def run(scene: Scene, settings: Settings, net=None):
     """The navigator's episode, each ``step`` timed: ``dict(steps (s per step), env (s per step), phases,
-    sensed, status, q (N+1, nq))``."""
+    sensed, status, q (N+1, nq))``; with ``net`` (a navigator) the learned policy, else the fixed weights."""
     model = robot_for(scene, settings)
-    nav = OnlineNavigator(model, scene.workspace, scene.goal, FixedWeights(settings.weights), settings,
+    nav = OnlineNavigator(model, scene.workspace, scene.goal, policy_of(net, model, settings), settings,
                           WindowSensor(scene.obstacles, settings.sim.window_half), timed=True)
     truth = PreparedObstacles.of(scene.obstacles)
     q, p = initial_state(scene, model)
@@ -82,6 +91,44 @@ def run(scene: Scene, settings: Settings):
         steps.append(time.perf_counter() - t1)
     return {"steps": np.array(steps), "env": np.array(env), "phases": dict(nav.timings),
             "sensed": len(nav.known.revealed), "status": status, "q": np.array(Q)}
+
+
+def policy_of(net, model, settings: Settings):
+    """The fixed weights (``net`` None), or a fresh learned policy of ``net`` for ``model`` (as the harness
+    builds one per episode)."""
+    if net is None:
+        return FixedWeights(settings.weights)
+    from learners.policy import LearnedPolicy
+
+    return LearnedPolicy(net, model, settings.barrier.dhat, settings.online)
+
+
+def navigator(checkpoint: str | None, settings: Settings):
+    """The navigator of ``checkpoint``, or an untrained one (seed 0) of ``settings``."""
+    import torch
+
+    from learners.navigator import Navigator, prior_of
+    from learners.policy import load_navigator
+
+    torch.set_num_threads(1)
+    if checkpoint:
+        return load_navigator(checkpoint)
+    torch.manual_seed(0)
+    return Navigator(settings.learner, prior_of(settings.weights))
+
+
+@contextmanager
+def modules_path(on: bool):
+    """With ``on``, the navigator's encoder through its modules (the learned step before 2026-12-25)."""
+    from learners.navigator import SetEncoder
+
+    fast = SetEncoder._fast
+    if on:
+        SetEncoder._fast = lambda self: False
+    try:
+        yield
+    finally:
+        SetEncoder._fast = fast
 
 
 def run_plain(scene: Scene, settings: Settings):
@@ -129,18 +176,27 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--repeat", type=int, default=3, help="episodes per variant")
+    ap.add_argument("--checkpoint", help="the learned variants' navigator (default: an untrained one)")
     args = ap.parse_args(argv)
     scene = bench_scene(args.seed)
     base = Settings()
-    variants = {"adaptive": replace(base, {"online.adapt": True}), "no-adapt": replace(base, {"online.adapt": False}),
-                "plain": base}
-    runs = {name: [(run_plain if name == "plain" else run)(scene, st) for _ in range(max(args.repeat, 1))]
-            for name, st in variants.items()}
+    adaptive = replace(base, {"online.adapt": True})
+    variants = {"adaptive": adaptive, "no-adapt": replace(base, {"online.adapt": False}), "plain": base,
+                "learned": adaptive, "learned-prev": adaptive}
+    net = navigator(args.checkpoint, base)
+    nets = {name: (net if name.startswith("learned") else None) for name in variants}
+    runs = {name: [] for name in variants}
+    for _ in range(max(args.repeat, 1)):
+        for name, st in variants.items():
+            with modules_path(name == "learned-prev"):
+                runs[name].append(run_plain(scene, st) if name == "plain" else run(scene, st, nets[name]))
 
     # checks: the timed loops are the package's runners, the repeats the same episode, the start the same
     errors = []
     for name, st in variants.items():
-        ref = simulate(scene, settings=st) if name == "plain" else navigate(scene, settings=st)
+        with modules_path(name == "learned-prev"):
+            ref = (simulate(scene, settings=st) if name == "plain" else
+                   navigate(scene, policy=policy_of(nets[name], robot_for(scene, st), st), settings=st))
         first = runs[name][0]
         d = same_path(first["q"], ref.q)
         if first["status"] != ref.status or d > TRAJ_ATOL:
@@ -152,6 +208,9 @@ def main(argv=None) -> int:
             if r["status"] != first["status"] or d > TRAJ_ATOL:
                 errors.append(f"{name}: repeat {i} differs from the first episode ('{r['status']}' vs "
                               f"'{first['status']}', max |dq| = {d:.2e})")
+    d = same_path(runs["learned"][0]["q"], runs["learned-prev"][0]["q"])
+    if d > TRAJ_ATOL:
+        errors.append(f"learned-prev's episode differs from learned's: max |dq| = {d:.2e}")
     q0 = {name: rs[0]["q"][0] for name, rs in runs.items()}
     if any(np.any(v != q0["adaptive"]) for v in q0.values()):
         errors.append(f"the variants start from different states: {q0}")
@@ -169,14 +228,15 @@ def main(argv=None) -> int:
           f"ring r = {scene.robot_radius:.2f} m, {len(runs['plain'])} episodes per variant, all from the same start")
     print("checked: each timed loop equals the package's runner (navigate / simulate) and every repeat the first "
           f"episode, max |dq| <= {TRAJ_ATOL:g}")
-    print(f"{'variant':10s} {'steps/ep':>8s} {'sensed':>6s} {'status':>8s} {'median us':>10s} {'mean us':>8s} {'p90 us':>7s}  "
+    print(f"learned: {'checkpoint ' + args.checkpoint if args.checkpoint else 'an untrained navigator (seed 0)'}")
+    print(f"{'variant':12s} {'steps/ep':>8s} {'sensed':>6s} {'status':>8s} {'median us':>10s} {'mean us':>8s} {'p90 us':>7s}  "
           + "  ".join(f"{k:>7s}" for k in PHASES))
     for name, r in res.items():
         tot = sum(r["phases"].values())
         shares = ("  ".join(f"{100 * r['phases'][k] / tot:6.1f}%" for k in PHASES) if tot > 0
                   else "(policy + energy + integrator step only)")
         steps = r["steps"]
-        print(f"{name:10s} {r['n']:8d} {r['sensed']:6d} {r['status']:>8s} {1e6 * np.median(steps):10.1f} "
+        print(f"{name:12s} {r['n']:8d} {r['sensed']:6d} {r['status']:>8s} {1e6 * np.median(steps):10.1f} "
               f"{1e6 * steps.mean():8.1f} {1e6 * np.percentile(steps, 90):7.1f}  " + shares)
     if len({r["status"] for r in res.values()}) > 1:
         print("note: the variants end differently (same termination rule); per-step times are still per step")
@@ -184,6 +244,13 @@ def main(argv=None) -> int:
           "with value_grad), median us per step: "
           + ", ".join(f"{name} {1e6 * np.median(r['env']):.1f}" for name, r in res.items()))
     med = {name: float(np.median(r["steps"])) for name, r in res.items()}
+    mean = {name: float(np.mean(r["steps"])) for name, r in res.items()}
+    print(f"learned-prev / learned (the same episode): median {med['learned-prev'] / med['learned']:.2f}x, mean "
+          f"{mean['learned-prev'] / mean['learned']:.2f}x")
+    print(f"targets: fixed weights (adaptive) median {1e6 * med['adaptive']:.0f} us <= 200 "
+          f"({'met' if med['adaptive'] <= 200e-6 else 'NOT met'}), mean {1e6 * mean['adaptive']:.0f} us <= 300 "
+          f"({'met' if mean['adaptive'] <= 300e-6 else 'NOT met'}); learned mean {1e6 * mean['learned']:.0f} us <= 400 "
+          f"({'met' if mean['learned'] <= 400e-6 else 'NOT met'})")
     print(f"ratios of median us per step: adaptive / no-adapt {med['adaptive'] / med['no-adapt']:.2f}; "
           f"adaptive / plain {med['adaptive'] / med['plain']:.2f}; no-adapt / plain {med['no-adapt'] / med['plain']:.2f}; "
           f"target: adaptive median <= 1000 us -> {'met' if med['adaptive'] <= 1e-3 else 'NOT met'}")

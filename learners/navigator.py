@@ -74,12 +74,43 @@ class SetEncoder(nn.Module):
         self.obstacle_in = nn.Linear(obstacle_features, width)
         layer = nn.TransformerEncoderLayer(width, s.heads, 2 * width, dropout=0.0, batch_first=True)
         self.encoder = nn.TransformerEncoder(layer, s.layers, enable_nested_tensor=False)
+        self._fused = s.heads % 2 == 0      # PyTorch fuses a layer only with an even number of heads
 
     def encode(self, robot: torch.Tensor, obstacles: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
         """``robot`` (B, 1, Fr), ``obstacles`` (B, C, Fo), ``pad`` (B, 1 + C) -> (B, 1 + C, width)."""
+        if self._fast():
+            return self._fast_encode(robot, obstacles, pad)
         # the robot row and the obstacle rows are different kinds of token: separate embeddings
         h = torch.cat([self.robot_in(robot), self.obstacle_in(obstacles)], dim=1)
         return self.encoder(h, src_key_padding_mask=pad)
+
+    def _fast(self) -> bool:
+        """Whether :meth:`encode` may take the inference path of :meth:`_fast_encode`: in eval mode without
+        gradients, with PyTorch's fused encoder-layer path enabled (the one the modules take then)."""
+        return (self._fused and not self.training and not torch.is_grad_enabled()
+                and torch.backends.mha.get_fastpath_enabled() and not torch.is_autocast_enabled())
+
+    def _fast_encode(self, robot: torch.Tensor, obstacles: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """:meth:`encode` in inference, bit for bit: the same fused kernel per layer
+        (``torch._transformer_encoder_layer_fwd``, PyTorch's fast path for an encoder layer in eval mode without
+        gradients) on the same arguments, without the modules' per-call checks of that path's conditions. Those
+        checks took about 3/4 of a batch-1 forward pass (about 0.4 ms of the online loop's step). The conditions
+        that depend on the modules hold by construction (batch first, ReLU, equal norm eps, projection biases)
+        or are checked (an even number of heads); forward hooks on the encoder's modules are not called here.
+        The tests compare the two paths bit for bit."""
+        lin = nn.functional.linear
+        h = torch.cat([lin(robot, self.robot_in.weight, self.robot_in.bias),
+                       lin(obstacles, self.obstacle_in.weight, self.obstacle_in.bias)], dim=1)
+        mask = nn.functional._canonical_mask(mask=pad, mask_name="src_key_padding_mask", other_type=None,
+                                             other_name="mask", target_type=h.dtype)
+        for layer in self.encoder.layers:
+            a = layer.self_attn
+            h = torch._transformer_encoder_layer_fwd(
+                h, a.embed_dim, a.num_heads, a.in_proj_weight, a.in_proj_bias, a.out_proj.weight, a.out_proj.bias,
+                layer.activation_relu_or_gelu == 2, layer.norm_first, layer.norm1.eps, layer.norm1.weight,
+                layer.norm1.bias, layer.norm2.weight, layer.norm2.bias, layer.linear1.weight, layer.linear1.bias,
+                layer.linear2.weight, layer.linear2.bias, mask, 1)
+        return h
 
 
 class Navigator(SetEncoder):
@@ -116,8 +147,10 @@ class Navigator(SetEncoder):
     def forward(self, X: torch.Tensor, pad: torch.Tensor) -> dict[str, torch.Tensor]:
         s = self.settings
         h = self.encode(X[:, :1], X[:, 1:], pad)
-        alpha = self._weight(self.alpha_head(h[:, 1:]).squeeze(-1), "alpha").masked_fill(pad[:, 1:], 0.0)
-        g = self.robot_head(h[:, 0])
+        lin = nn.functional.linear        # the heads' modules without their call overhead (the same op)
+        alpha = lin(h[:, 1:], self.alpha_head.weight, self.alpha_head.bias).squeeze(-1)
+        alpha = self._weight(alpha, "alpha").masked_fill(pad[:, 1:], 0.0)
+        g = lin(h[:, 0], self.robot_head.weight, self.robot_head.bias)
         return dict(alpha=alpha, beta=self._weight(g[:, 0], "beta"), lam=self._weight(g[:, 1], "lam"),
                     mu=self._weight(g[:, 2], "mu"), u_f=s.u_max * torch.tanh(g[:, 3:5]))
 

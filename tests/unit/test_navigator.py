@@ -105,3 +105,30 @@ def test_an_untrained_navigator_gives_the_fixed_weights_on_any_context():
             assert torch.allclose(out[k], torch.tensor(v if v > floor else floor + 1e-3))
         assert torch.allclose(out["alpha"][~pad[:, 1:]], torch.tensor(prior.alpha))
         assert (out["u_f"] == 0).all()
+
+
+def test_the_inference_path_equals_the_modules_bit_for_bit():
+    """encode's inference path (the fused layer kernel without the modules' checks) against the modules' own call
+    in eval mode without gradients, which takes PyTorch's fused path itself; padded batches and batch 1."""
+    net = generic(3).eval()
+    rng = np.random.default_rng(3)
+    for tokens in ([context(rng, 4), context(rng, 1), context(rng, 0)], [context(rng, 3)], [context(rng, 0)]):
+        X, pad = batch_tokens(tokens, S.clr_cap)
+        with torch.no_grad():
+            assert net._fast()
+            fast = net.encode(X[:, :1], X[:, 1:], pad)
+            h = torch.cat([net.robot_in(X[:, :1]), net.obstacle_in(X[:, 1:])], dim=1)
+            slow = net.encoder(h, src_key_padding_mask=pad)
+        assert torch.equal(fast, slow)
+        with torch.enable_grad():          # with gradients (training), the modules' path
+            assert not net._fast()
+
+
+def test_an_odd_number_of_heads_keeps_the_modules_path():
+    from dataclasses import replace
+
+    net = Navigator(replace(S, heads=3)).eval()
+    with torch.no_grad():
+        assert not net._fast()
+        out, _ = run(net, [context(np.random.default_rng(4), 2)])
+    assert torch.isfinite(out["beta"]).all()
