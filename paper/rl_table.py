@@ -1,7 +1,7 @@
 """Tables and learning curves of the deep-RL baselines' runs (issue 18; paper/rl_runs.sh writes the runs).
 
-    python paper/rl_table.py [--runs runs/rl] [--out paper/results/rl]
-                             [--exp1 paper/results/exp1/sensed] [--learner paper/results/learner/curve/curve.csv]
+    python paper/rl_table.py [--runs runs/rl] [--out paper/results/rl] [--exp1 paper/results/exp1/sensed]
+                             [--dungeon paper/results/dungeon] [--learner paper/results/learner/curve/curve.csv]
 
 For every run folder ``RUNS/TASK/REGIME/ALGO-PARAM/seedK`` (``ocp-snam rl train`` with ``--snapshots``, then the
 harness's evaluations in ``val/STEPS`` and ``eval/SPLIT``) it reads:
@@ -17,7 +17,7 @@ harness's evaluations in ``val/STEPS`` and ``eval/SPLIT``) it reads:
 
 Only runs whose evaluations are complete count; the others are listed as in progress with their steps so far.
 GRL-SNAM's rows on the same held-out scenes come from ``--exp1`` (the fixed-weight online loop, seed 0, 20 x 5) and
-its learning curve against gradient steps from ``--learner``. Writes ``results.md``, ``runs.csv`` and
+``--dungeon`` (the 200 test maps), and its learning curve against gradient steps from ``--learner``. Writes ``results.md``, ``runs.csv`` and
 ``curves.png`` under ``--out``.
 """
 
@@ -119,9 +119,12 @@ def fmt(m: float, se: float, digits: int = 3) -> str:
     return "-" if not math.isfinite(m) else f"{m:.{digits}f} ± {se:.{digits}f}"
 
 
-def grl_rows(exp1: Path) -> dict:
-    """GRL-SNAM's (fixed weights) held-out episode rows of ``exp1`` by split."""
-    return {sp: [r for r in rows_of(exp1 / sp) if r["method"] == "grl-snam"] for sp in SPLITS["ring"]}
+def grl_rows(exp1: Path, dungeon: Path) -> dict:
+    """GRL-SNAM's (fixed weights) held-out episode rows by split: the ring's of ``exp1``, the dungeon test maps'
+    of ``dungeon`` (paper/results/dungeon: every method on the 200 test maps, one episode each)."""
+    out = {sp: [r for r in rows_of(exp1 / sp) if r["method"] == "grl-snam"] for sp in SPLITS["ring"]}
+    out["test"] = [r for r in rows_of(dungeon) if r["method"] == "grl-snam"]
+    return out
 
 
 def markdown(recs: list[dict], grl: dict, learner: Path | None) -> str:
@@ -150,8 +153,9 @@ def markdown(recs: list[dict], grl: dict, learner: Path | None) -> str:
                 cells += [fmt(*mean_se(rows, "success")), fmt(*mean_se(rows, "spl")),
                           fmt(*mean_se(rows, "min_clearance")), fmt(*mean_se(rows, "collisions"), 2)]
             lines.append("| " + " | ".join(cells) + " |")
-        if task == "ring" and any(grl.values()):
-            cells = ["grl-snam (fixed weights, exp1)", "online", "-", "-", "-", "-", "-"]
+        if all(grl.get(sp) for sp in SPLITS[task]):
+            source = "exp1" if task == "ring" else "paper/results/dungeon"
+            cells = [f"grl-snam (fixed weights, {source})", "online", "-", "-", "-", "-", "-"]
             for sp in SPLITS[task]:
                 rows = grl[sp]
                 cells += [fmt(*mean_se(rows, "success")), fmt(*mean_se(rows, "spl")),
@@ -212,6 +216,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="paper/results/rl")
     ap.add_argument("--exp1", default="paper/results/exp1/sensed")
     ap.add_argument("--learner", default="paper/results/learner/curve/curve.csv")
+    ap.add_argument("--dungeon", default="paper/results/dungeon",
+                    help="the dungeon evaluation folder with GRL-SNAM's rows on the 200 test maps")
     a = ap.parse_args(argv)
     root = Path(a.runs)
     if not root.is_dir():
@@ -221,7 +227,7 @@ def main(argv=None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "results.md") as tmp:
-        tmp.write_text(markdown(recs, grl_rows(Path(a.exp1)), Path(a.learner)))
+        tmp.write_text(markdown(recs, grl_rows(Path(a.exp1), Path(a.dungeon)), Path(a.learner)))
     with atomic_path(out / "runs.csv") as tmp:
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)

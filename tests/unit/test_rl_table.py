@@ -48,3 +48,20 @@ def test_curve_threshold_and_completeness(tmp_path):
     assert not rec["done"]                      # test-ood is missing
     _episodes(run / "eval" / "test-ood", [("sac-coef", "False", 0.0, 5, 0.1, 1)] * 100)
     assert collect(tmp_path)[0]["done"]
+
+
+def test_dungeon_runs_sit_beside_grl_snam_on_the_test_maps(tmp_path):
+    from paper.rl_table import grl_rows, markdown
+
+    run = tmp_path / "runs" / "dungeon" / "stagewise" / "vreg-kin" / "seed0"
+    run.mkdir(parents=True)
+    (run / "progress.csv").write_text("step,train_mse,val_mse,wall_s\n100,0.1,0.2,3.5\n")
+    _episodes(run / "eval" / "test", [("vreg-kin", "False", 0.0, 5, 1.0, 1)] * 200)
+    _episodes(tmp_path / "dungeon", [("grl-snam", "True", 0.9, 5, 4.0, 0), ("pf", "True", 0.8, 5, 3.0, 0)] * 200)
+    grl = grl_rows(tmp_path / "exp1", tmp_path / "dungeon")
+    assert len(grl["test"]) == 200 and not grl["test-id"]
+    md = markdown(collect(tmp_path / "runs"), grl, None)
+    table = md.split("## dungeon: held-out results per run")[1].split("## dungeon: learning curves")[0]
+    rows = [line for line in table.splitlines() if line.startswith("| ")][1:]
+    assert rows[0].startswith("| vreg-kin | stagewise | 0 |") and "0.000 ± 0.000" in rows[0]
+    assert rows[1].startswith("| grl-snam (fixed weights, paper/results/dungeon) |") and "1.000 ± 0.000" in rows[1]
