@@ -11,9 +11,9 @@ batched path before 2026-12-25, which gives the same loss to the last bit).
 Checks first (exit 1 with a message before any timing): on a small batch in float64 both steps give the same
 loss (rtol 1e-9) and the same gradient of every network parameter (rtol 1e-6 of the largest entry).
 
-Printed: median and quartiles of seconds per step over ``--repeat`` steps of each path, steps per second, and the
-ratio of the medians. The autograd path at the full batch takes minutes per step, so it runs ``--baseline-repeat``
-steps and no warm-up.
+Printed: median and quartiles of CPU seconds per step over ``--repeat`` steps of each path (the paths alternate step by
+step, so that the machine's drift hits them alike), steps per second, and the ratio of the medians. The autograd
+path at the full batch takes minutes per step, so it runs ``--baseline-repeat`` steps and no warm-up.
 
     python bench/train_step.py [--refs REFS.h5] [--batch 256] [--precision float32] [--repeat 10]
 
@@ -67,8 +67,9 @@ def all_pairs_loss(net, windows, settings, rng):
 
 
 def step(net, opt, loss_fn, windows, settings, seed):
-    """One gradient step; returns its seconds and the loss."""
-    t0 = time.perf_counter()
+    """One gradient step; returns its seconds and the loss. The seconds are the process's CPU time: the step runs
+    on one thread, and on this shared machine wall time also counts the time the process waits for a core."""
+    t0 = time.process_time()
     loss = loss_fn(net, windows, settings, np.random.default_rng(seed))
     if isinstance(loss, tuple):
         loss = loss[0]
@@ -76,7 +77,7 @@ def step(net, opt, loss_fn, windows, settings, seed):
     loss.backward()
     torch.nn.utils.clip_grad_norm_(net.parameters(), settings.learner.clip)
     opt.step()
-    return time.perf_counter() - t0, float(loss.detach())
+    return time.process_time() - t0, float(loss.detach())
 
 
 def check(windows, settings) -> str | None:
@@ -139,18 +140,25 @@ def main() -> int:
     batch = [windows[i] for i in rng.choice(len(windows), min(args.batch, len(windows)), replace=False)]
     print(f"{len(windows)} windows; batch {len(batch)}, H = {settings.learner.H}, M = {settings.learner.multi_starts}, "
           f"{args.precision}, 1 thread; checks passed (float64: same loss and gradients)")
-    res, losses = {}, {}
-    for name, fn, n in (("batched hand-written forces", batch_loss, args.repeat),
-                        ("batched, every selected pair", all_pairs_loss, args.repeat),
-                        ("per-window autograd forces", autograd_loss, args.baseline_repeat)):
+    variants = (("batched hand-written forces", batch_loss, args.repeat),
+                ("batched, every selected pair", all_pairs_loss, args.repeat),
+                ("per-window autograd forces", autograd_loss, args.baseline_repeat))
+    state = {}
+    for name, fn, _ in variants:
         torch.manual_seed(0)
         net = Navigator(settings.learner, prior_of(settings.weights))
-        opt = torch.optim.Adam(net.parameters(), lr=settings.learner.lr)
+        state[name] = (net, torch.optim.Adam(net.parameters(), lr=settings.learner.lr))
         if fn is not autograd_loss:                     # warm-up (the baseline's steps take minutes: none)
-            step(net, opt, fn, batch, settings, 0)
-        runs = [step(net, opt, fn, batch, settings, k + 1) for k in range(n)]
-        t = np.array([r[0] for r in runs])
-        losses[name] = [r[1] for r in runs]
+            step(*state[name], fn, batch, settings, 0)
+    runs = {name: [] for name, _, _ in variants}
+    for k in range(max(n for _, _, n in variants)):     # the variants alternate step by step: the machine drifts
+        for name, fn, n in variants:
+            if k < n:
+                runs[name].append(step(*state[name], fn, batch, settings, k + 1))
+    res, losses = {}, {}
+    for name, _, n in variants:
+        t = np.array([r[0] for r in runs[name]])
+        losses[name] = [r[1] for r in runs[name]]
         res[name] = float(np.median(t))
         q1, q3 = np.percentile(t, [25, 75])
         print(f"{name:30s} median {res[name]:.3f} s/step (IQR {q1:.3f}-{q3:.3f}, n = {n}): "
