@@ -26,7 +26,7 @@ Checks first (exit status 1 and a message naming the variant when one fails, bef
 * every variant starts from the same state and ends by the same termination rule
   (:func:`~ocp_snam.sim.simulate.terminal_status`); the statuses are printed.
 
-Printed: per variant the median, mean and 90th percentile microseconds per step (pooled over the repeats of
+Printed: per variant the median, mean and 90th percentile CPU microseconds per step (:data:`CLOCK`) (pooled over the repeats of
 this run) and each phase's share of the total; ratios of per-step medians (adaptive / no-adapt, adaptive /
 plain), learned-prev / learned (medians and means), and the issue's targets (fixed weights: median <= 200 us,
 mean <= 300 us; learned: mean <= 400 us).
@@ -54,6 +54,9 @@ from ocp_snam.sim.policy import Context, FixedWeights
 from ocp_snam.sim.simulate import initial_state, simulate, terminal_status
 from ocp_snam.worlds.procedural import generate_scenes
 
+# CPU seconds of this process: the loop runs on one thread, and on this shared machine wall time also counts the
+# time the process waits for a core (the same steps moved by 2x within minutes on 2026-12-25)
+CLOCK = time.process_time
 TRAJ_ATOL = 1e-12     # max |q_bench - q_runner| and between repeats (the same computation: equal to round-off)
 
 
@@ -79,16 +82,16 @@ def run(scene: Scene, settings: Settings, net=None):
     Q, steps, env = [], [], []
     status = None
     for n in range(settings.sim.n_max + 1):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         clr = model.min_clearance(q, truth)
         Q.append(q)
         status = terminal_status(scene, model, settings.sim, Q, clr)
-        t1 = time.perf_counter()
+        t1 = CLOCK()
         env.append(t1 - t0)
         if status is not None:
             break
         q, p, _ = nav.step(n, q, p)
-        steps.append(time.perf_counter() - t1)
+        steps.append(CLOCK() - t1)
     return {"steps": np.array(steps), "env": np.array(env), "phases": dict(nav.timings),
             "sensed": len(nav.known.revealed), "status": status, "q": np.array(Q)}
 
@@ -146,14 +149,14 @@ def run_plain(scene: Scene, settings: Settings):
     Q, steps, env = [], [], []
     status, port, port_key = None, None, None
     for n in range(sim.n_max + 1):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         w = policy(Context(q, p, goal, scene.obstacles, n, n * sim.tau))
         kw = {"beta": w.beta, "lam": w.lam, "alpha": w.alpha, "goal": goal, "goal_saturation": ws.goal_saturation}
         _, g, clr = model.value_grad(q, prep, **kw)       # the true map: its clearance is the termination's
-        t1 = time.perf_counter()
+        t1 = CLOCK()
         Q.append(q)
         status = terminal_status(scene, model, sim, Q, clr)
-        t2 = time.perf_counter()
+        t2 = CLOCK()
         env.append(t2 - t1)
         if status is not None:
             break
@@ -162,7 +165,7 @@ def run_plain(scene: Scene, settings: Settings):
             port, port_key = model.port(w.mu, w.u_f), key
         grad = lambda qq, _g=g, _q=q, _kw=kw: _g if qq is _q else model.value_grad(qq, prep, **_kw)[1]
         q, p = step_fn(q, p, grad, m_inv, sim.tau, port)[:2]
-        steps.append((t1 - t0) + (time.perf_counter() - t2))
+        steps.append((t1 - t0) + (CLOCK() - t2))
     return {"steps": np.array(steps), "env": np.array(env), "phases": {}, "sensed": 0, "status": status,
             "q": np.array(Q)}
 
