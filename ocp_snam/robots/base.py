@@ -100,7 +100,9 @@ class Robot(ABC):
 
     def rest_state(self, centre) -> np.ndarray:
         """q (nq,) at rest with its centre at ``centre`` (2,); default: the shape coordinates at 1."""
-        return np.r_[np.asarray(centre, float), np.ones(self.nq - 2)]
+        q = np.ones(self.nq)
+        q[:2] = centre          # not np.r_: this runs per multi-start draw of the learner's training step
+        return q
 
     def scale(self, q) -> float:
         """Dimensionless size of the robot at q relative to rest: it fits in the disc of radius
