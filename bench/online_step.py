@@ -8,6 +8,10 @@ the same start, every step of the plain fixed-weight simulator (:func:`ocp_snam.
 policy, one energy evaluation and the integrator step, no sensing or modules) is timed the same way. The
 environment's bookkeeping (true-map clearance, termination) is timed apart: it is not part of a control step.
 
+``adaptive-prev`` is the adaptive loop as before 2026-12-25, the baseline of ``adaptive``: the fixed weights
+declaring that they read the context, so that the loop computes the frame module's rollout and the tokens
+(:class:`ReadingFixedWeights`); it must give the same episode.
+
 The learned policy (``learned``): the adaptive loop driven by a navigator (``--checkpoint CKPT``, a ``train``
 folder or checkpoint file; default an untrained :class:`learners.navigator.Navigator` of the default settings,
 seed 0, whose forward pass costs the same). Beside it ``learned-prev``, the same loop with the navigator's
@@ -40,6 +44,8 @@ import argparse
 import sys
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -71,11 +77,12 @@ def bench_scene(seed: int, n_obs: int = 20) -> Scene:
     return Scene(sc.workspace, sc.obstacles[keep], sc.start, sc.goal, sc.robot_kind, sc.robot_radius, sc.split, sc.seed)
 
 
-def run(scene: Scene, settings: Settings, net=None):
+def run(scene: Scene, settings: Settings, net=None, prev: bool = False):
     """The navigator's episode, each ``step`` timed: ``dict(steps (s per step), env (s per step), phases,
-    sensed, status, q (N+1, nq))``; with ``net`` (a navigator) the learned policy, else the fixed weights."""
+    sensed, status, q (N+1, nq))``; with ``net`` (a navigator) the learned policy, else the fixed weights
+    (:func:`policy_of`)."""
     model = robot_for(scene, settings)
-    nav = OnlineNavigator(model, scene.workspace, scene.goal, policy_of(net, model, settings), settings,
+    nav = OnlineNavigator(model, scene.workspace, scene.goal, policy_of(net, model, settings, prev), settings,
                           WindowSensor(scene.obstacles, settings.sim.window_half), timed=True)
     truth = PreparedObstacles.of(scene.obstacles)
     q, p = initial_state(scene, model)
@@ -96,11 +103,19 @@ def run(scene: Scene, settings: Settings, net=None):
             "sensed": len(nav.known.revealed), "status": status, "q": np.array(Q)}
 
 
-def policy_of(net, model, settings: Settings):
-    """The fixed weights (``net`` None), or a fresh learned policy of ``net`` for ``model`` (as the harness
-    builds one per episode)."""
+@dataclass(frozen=True)
+class ReadingFixedWeights(FixedWeights):
+    """The fixed weights declaring that they read the context: the online loop computes the frame module's
+    rollout and the tokens for them, as it did for every policy before 2026-12-25 (``adaptive-prev``)."""
+
+    reads_context: ClassVar[bool] = True
+
+
+def policy_of(net, model, settings: Settings, prev: bool = False):
+    """The fixed weights (``net`` None; ``prev``: :class:`ReadingFixedWeights`), or a fresh learned policy of
+    ``net`` for ``model`` (as the harness builds one per episode)."""
     if net is None:
-        return FixedWeights(settings.weights)
+        return (ReadingFixedWeights if prev else FixedWeights)(settings.weights)
     from learners.policy import LearnedPolicy
 
     return LearnedPolicy(net, model, settings.barrier.dhat, settings.online)
@@ -184,22 +199,24 @@ def main(argv=None) -> int:
     scene = bench_scene(args.seed)
     base = Settings()
     adaptive = replace(base, {"online.adapt": True})
-    variants = {"adaptive": adaptive, "no-adapt": replace(base, {"online.adapt": False}), "plain": base,
-                "learned": adaptive, "learned-prev": adaptive}
+    variants = {"adaptive": adaptive, "adaptive-prev": adaptive, "no-adapt": replace(base, {"online.adapt": False}),
+                "plain": base, "learned": adaptive, "learned-prev": adaptive}
     net = navigator(args.checkpoint, base)
     nets = {name: (net if name.startswith("learned") else None) for name in variants}
     runs = {name: [] for name in variants}
     for _ in range(max(args.repeat, 1)):
         for name, st in variants.items():
             with modules_path(name == "learned-prev"):
-                runs[name].append(run_plain(scene, st) if name == "plain" else run(scene, st, nets[name]))
+                runs[name].append(run_plain(scene, st) if name == "plain" else
+                                  run(scene, st, nets[name], prev=name == "adaptive-prev"))
 
     # checks: the timed loops are the package's runners, the repeats the same episode, the start the same
     errors = []
     for name, st in variants.items():
         with modules_path(name == "learned-prev"):
             ref = (simulate(scene, settings=st) if name == "plain" else
-                   navigate(scene, policy=policy_of(nets[name], robot_for(scene, st), st), settings=st))
+                   navigate(scene, policy=policy_of(nets[name], robot_for(scene, st), st, name == "adaptive-prev"),
+                            settings=st))
         first = runs[name][0]
         d = same_path(first["q"], ref.q)
         if first["status"] != ref.status or d > TRAJ_ATOL:
@@ -211,9 +228,10 @@ def main(argv=None) -> int:
             if r["status"] != first["status"] or d > TRAJ_ATOL:
                 errors.append(f"{name}: repeat {i} differs from the first episode ('{r['status']}' vs "
                               f"'{first['status']}', max |dq| = {d:.2e})")
-    d = same_path(runs["learned"][0]["q"], runs["learned-prev"][0]["q"])
-    if d > TRAJ_ATOL:
-        errors.append(f"learned-prev's episode differs from learned's: max |dq| = {d:.2e}")
+    for new, old in (("adaptive", "adaptive-prev"), ("learned", "learned-prev")):
+        d = same_path(runs[new][0]["q"], runs[old][0]["q"])
+        if d > TRAJ_ATOL:
+            errors.append(f"{old}'s episode differs from {new}'s: max |dq| = {d:.2e}")
     q0 = {name: rs[0]["q"][0] for name, rs in runs.items()}
     if any(np.any(v != q0["adaptive"]) for v in q0.values()):
         errors.append(f"the variants start from different states: {q0}")
@@ -248,8 +266,9 @@ def main(argv=None) -> int:
           + ", ".join(f"{name} {1e6 * np.median(r['env']):.1f}" for name, r in res.items()))
     med = {name: float(np.median(r["steps"])) for name, r in res.items()}
     mean = {name: float(np.mean(r["steps"])) for name, r in res.items()}
-    print(f"learned-prev / learned (the same episode): median {med['learned-prev'] / med['learned']:.2f}x, mean "
-          f"{mean['learned-prev'] / mean['learned']:.2f}x")
+    for new in ("adaptive", "learned"):
+        print(f"{new}-prev / {new} (the same episode): median {med[new + '-prev'] / med[new]:.2f}x, mean "
+              f"{mean[new + '-prev'] / mean[new]:.2f}x")
     print(f"targets: fixed weights (adaptive) median {1e6 * med['adaptive']:.0f} us <= 200 "
           f"({'met' if med['adaptive'] <= 200e-6 else 'NOT met'}), mean {1e6 * mean['adaptive']:.0f} us <= 300 "
           f"({'met' if mean['adaptive'] <= 300e-6 else 'NOT met'}); learned mean {1e6 * mean['learned']:.0f} us <= 400 "

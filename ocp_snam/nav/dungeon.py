@@ -29,6 +29,11 @@ class MetricPolicy:
     def __init__(self, inner: WeightPolicy, px_per_m: float):
         self.inner, self.k = inner, float(px_per_m)
 
+    @property
+    def reads_context(self) -> bool:
+        """The inner policy's (:class:`~ocp_snam.sim.policy.WeightPolicy`)."""
+        return getattr(self.inner, "reads_context", True)
+
     def metric(self, ctx: Context) -> Context:
         """``ctx`` (px) in metres."""
         k = 1.0 / self.k

@@ -41,7 +41,7 @@ from ocp_snam.robots import robot_for
 from ocp_snam.scene import Scene, Workspace
 from ocp_snam.settings import Settings, replace
 from ocp_snam.sim.episode import Episode, EpisodeRecorder
-from ocp_snam.sim.policy import Context, FixedWeights, WeightPolicy, Weights, build_tokens
+from ocp_snam.sim.policy import TOKEN_FEATURES, Context, FixedWeights, WeightPolicy, Weights, build_tokens
 from ocp_snam.sim.simulate import initial_state, terminal_status
 
 PHASES = ("sense", "modules", "policy", "step", "adapt")
@@ -60,7 +60,8 @@ class Sensed:
 class ModuleQuery:
     """Phase (B), with the committed weights ``weights`` (eta_n, padded to the sensed map): R(q_n), its gradient
     and d_min there, and the shape module's clearances along its rollout ``shape_clr`` (T_o + 1,) (only d_min for a
-    rigid robot). The frame module's velocities are kept in :attr:`OnlineNavigator.frame_v`."""
+    rigid robot). The frame module's velocities are kept in :attr:`OnlineNavigator.frame_v` (empty for a policy that
+    does not read the context)."""
 
     weights: Weights
     R: float
@@ -110,6 +111,8 @@ class OnlineNavigator:
         self.adapter: SecantAdapter | None = None
         self.d: np.ndarray | None = None          # d_i(q_n) per sensed obstacle
         self.frame_v = np.zeros((0, 2))
+        # a policy that does not read the tokens and module responses (fixed weights): skip what only they need
+        self.reads_context = getattr(policy, "reads_context", True)
         self.prev: Previous | None = None
         self._port, self._port_key = None, None
 
@@ -197,7 +200,7 @@ class OnlineNavigator:
             self.offset = dict(beta=0.0, lam=0.0, mu=0.0, alpha=np.zeros(len(self.known)), u_f=np.zeros(2))
         w_n = self._pad_alpha(self.committed)
         R, g, d_min = self._value_grad(q, w_n)
-        if n % s.T_f == 0 or len(self.frame_v) == 0:
+        if self.reads_context and (n % s.T_f == 0 or len(self.frame_v) == 0):
             _, Pf = self._rollout(q, p, w_n, s.T_f, slice(0, 2), w_n.beta, 0.0)
             self.frame_v = Pf[:, :2] * self.m_inv[:2]
         if model.has_shape:
@@ -211,8 +214,9 @@ class OnlineNavigator:
         """(C) Tokens and the weight policy's proposal; returns ``(proposal, weights)`` with the adapted offsets
         riding on top of the proposal."""
         sim = self.settings.sim
-        tokens = build_tokens(q, p * self.m_inv, self.exit, self.known.obstacles, self.d, sensed.active, self.frame_v,
-                              query.shape_clr, self.model.scale(q))
+        tokens = (build_tokens(q, p * self.m_inv, self.exit, self.known.obstacles, self.d, sensed.active,
+                               self.frame_v, query.shape_clr, self.model.scale(q))
+                  if self.reads_context else np.zeros((0, TOKEN_FEATURES)))
         ctx = Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, sensed.active, tokens, self.stage,
                       {"y": sensed.delta, "f": self.frame_v, "o": query.shape_clr})
         self._ctx = ctx

@@ -7,7 +7,7 @@ through :class:`WeightPolicy`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 
@@ -98,7 +98,11 @@ def checkpoint_policy(path: str, robot, settings) -> "WeightPolicy":
 class WeightPolicy(Protocol):
     """Anything that maps a :class:`Context` to :class:`Weights`. A policy that learns online may also have
     ``observe(ctx, committed)``: the online loop calls it after each adaptation step with the step's context and
-    the weights the adaptation committed (the trained navigator's test-time head adaptation uses it)."""
+    the weights the adaptation committed (the trained navigator's test-time head adaptation uses it).
+
+    ``reads_context`` (an optional attribute, True when absent): False for a policy whose weights do not depend on
+    the context's ``tokens`` and ``responses``. Nothing else reads the frame module's rollout and the tokens, so
+    the online loop then skips them (the same episode, exactly)."""
 
     def __call__(self, ctx: Context) -> Weights: ...
 
@@ -108,6 +112,7 @@ class FixedWeights:
     """The same weights at every step; every known obstacle gets the barrier weight ``alpha``."""
 
     settings: WeightSettings = field(default_factory=WeightSettings)
+    reads_context: ClassVar[bool] = False       # only the number of known obstacles
 
     def __call__(self, ctx: Context) -> Weights:
         s = self.settings

@@ -229,3 +229,31 @@ def test_the_loop_accepts_exact_zero_weights(zero, adapt):
     if not adapt:
         for k in ("beta", "lam", "mu"):
             np.testing.assert_array_equal(getattr(ep, k), vals[k])
+
+
+def test_a_policy_that_does_not_read_the_context_skips_only_what_it_would_read(scene, episode):
+    """Fixed weights declare ``reads_context = False``: the loop then skips the frame module's rollout and the
+    tokens, and the episode equals, bit for bit, the one of the same weights declaring that they read them."""
+    from dataclasses import dataclass
+    from typing import ClassVar
+
+    from ocp_snam.nav.online import OnlineNavigator
+    from ocp_snam.robots import robot_for
+    from ocp_snam.sim.policy import FixedWeights
+    from ocp_snam.sim.simulate import initial_state
+
+    @dataclass(frozen=True)
+    class Reading(FixedWeights):
+        reads_context: ClassVar[bool] = True
+
+    assert FixedWeights.reads_context is False
+    assert_same_episode(navigate(scene, policy=Reading(SET.weights)), episode)
+    frames = {}
+    for policy in (FixedWeights(SET.weights), Reading(SET.weights)):
+        model = robot_for(scene, SET)
+        nav = OnlineNavigator(model, scene.workspace, scene.goal, policy, SET, WindowSensor(scene.obstacles, HALF))
+        q, p = initial_state(scene, model)
+        for n in range(12):
+            q, p, _ = nav.step(n, q, p)
+        frames[policy.reads_context] = (len(nav.frame_v), len(nav._ctx.tokens))
+    assert frames[False] == (0, 0) and frames[True][0] == SET.online.T_f + 1 and frames[True][1] >= 1
