@@ -26,6 +26,11 @@ import numpy as np
 
 from ocp_snam.settings import OnlineSettings
 
+try:    # numpy's own LAPACK kernel behind np.linalg.solve
+    from numpy.linalg._umath_linalg import solve1 as _solve1
+except ImportError:       # pragma: no cover (a numpy without it)
+    _solve1 = None
+
 # rows (-clr, dist, -speed), columns (beta, lambda, alpha..., mu): the sign of each sensitivity, 0 where the
 # entry is held at zero (a barrier weight is not a progress or speed actuator; lambda only shapes the ring)
 _SIGN_FIXED = np.array([[+1.0, +1.0, -1.0], [-1.0, 0.0, +1.0], [-1.0, 0.0, +1.0]])   # beta, lambda, mu
@@ -56,6 +61,16 @@ def desired_increment(clr: float, progress: float, speed: float, s: OnlineSettin
     ])
 
 
+def spd_solve(G: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(G, r)`` for a symmetric positive definite float64 ``G`` (m, m) and ``r`` (m,), bit for bit:
+    numpy's own kernel without np.linalg.solve's per-call checks and error state, which cost more than the solve
+    on these 2 x 2 to 5 x 5 systems (two per online step). ``G`` is never singular here (a Gram matrix plus a
+    positive multiple of I)."""
+    if _solve1 is None:    # pragma: no cover
+        return np.linalg.solve(G, r)
+    return _solve1(G, r, signature="dd->d")
+
+
 def tikhonov(A: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
     """``argmin |A x - b|^2 + lam |x|^2 = (A^T A + lam I)^-1 A^T b``, for ``lam > 0``.
 
@@ -63,14 +78,14 @@ def tikhonov(A: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
     m < n (the push-through identity); the online systems have m = 3 and n <= 5."""
     m, n = A.shape
     if m < n:
-        return A.T @ np.linalg.solve(A @ A.T + lam * np.eye(m), b)
-    return np.linalg.solve(A.T @ A + lam * np.eye(n), A.T @ b)
+        return A.T @ spd_solve(A @ A.T + lam * np.eye(m), b)
+    return spd_solve(A.T @ A + lam * np.eye(n), A.T @ b)
 
 
 def proximal_tikhonov(A: np.ndarray, b: np.ndarray, lam: float, anchor: np.ndarray, lam_prox: float) -> np.ndarray:
     """``argmin |A x - b|^2 + lam |x|^2 + lam_prox |x - anchor|^2 = (A^T A + (lam + lam_prox) I)^-1 (A^T b + lam_prox anchor)``."""
     n = A.shape[1]
-    return np.linalg.solve(A.T @ A + (lam + lam_prox) * np.eye(n), A.T @ b + lam_prox * anchor)
+    return spd_solve(A.T @ A + (lam + lam_prox) * np.eye(n), A.T @ b + lam_prox * anchor)
 
 
 @dataclass

@@ -299,9 +299,13 @@ class OnlineNavigator:
         return bool(dy_des[0] < 0.0 or dy_des[1] < -0.5 * self.s.eps_prog or dy_des[2] < 0.0)
 
     def _cols(self, n_ids: int) -> np.ndarray:
-        """Bool mask of the zeta slots in use with ``n_ids`` adapted obstacles."""
-        k = self.s.k_alpha
-        return np.array([True, True] + [i < n_ids for i in range(k)] + [True])
+        """Bool mask of the zeta slots in use with ``n_ids`` adapted obstacles (read-only; one per count)."""
+        cache = self.__dict__.setdefault("_cols_of", {})
+        if n_ids not in cache:
+            k = self.s.k_alpha
+            cache[n_ids] = np.array([True, True] + [i < n_ids for i in range(k)] + [True])
+            cache[n_ids].flags.writeable = False
+        return cache[n_ids]
 
     def _pad_alpha(self, w: Weights) -> Weights:
         """Weights whose alpha covers every sensed obstacle (new ones get the last proposal's default)."""

@@ -292,3 +292,15 @@ def test_the_damping_stays_at_or_below_the_explicit_steps_deadbeat_value():
         res = ad.step(np.array([-1.0, 1.0, -speed]), dy, zeta, prev, _cols(2), np.zeros(2), P_bar)
         prev, zeta = zeta, res.zeta
     assert zeta[-1] == pytest.approx(m / tau, rel=1e-12) and zeta[-1] <= m / tau
+
+
+def test_spd_solve_is_numpys_solve_bit_for_bit():
+    from ocp_snam.nav.adaptation import spd_solve
+
+    rng = np.random.default_rng(7)
+    for m in (2, 3, 4, 5):
+        for _ in range(50):
+            A = rng.normal(size=(3, m)) * rng.uniform(0.01, 10.0)
+            G = A.T @ A + rng.uniform(1e-6, 1.0) * np.eye(m)
+            r = rng.normal(size=m)
+            assert np.array_equal(spd_solve(G, r), np.linalg.solve(G, r))
