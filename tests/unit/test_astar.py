@@ -412,3 +412,17 @@ def test_lower_clearance_equals_the_full_field_minimum():
         want = np.minimum(field, clearance_on(grid, ws, more, inflate))
         lower_clearance(field, grid, more, inflate)
         assert np.array_equal(field, want)
+
+
+def test_reweighted_is_the_trapezoid_rule_bit_for_bit():
+    """reweighted's in-place costs equal ``(l / 2) (f_u + f_v)`` written out, on a random grid and cell cost."""
+    from ocp_snam.geometry.astar import move_graph, move_sources, reweighted
+
+    rng = np.random.default_rng(3)
+    free = rng.random((40, 57)) > 0.2
+    f = 1.0 + 3.0 * rng.random((40, 57))
+    G = move_graph(free)
+    src = move_sources(G)
+    H = reweighted(G, f, src)
+    assert np.array_equal(H.data, G.data * 0.5 * (f.ravel()[src] + f.ravel()[G.indices]))
+    assert np.shares_memory(H.indices, G.indices) and np.shares_memory(H.indptr, G.indptr)
