@@ -215,7 +215,7 @@ def _same(a, b) -> bool:
 
 
 def main(argv=None) -> int:
-    from ocp_snam.evaluation.methods import available
+    from ocp_snam.evaluation.methods import RUNNERS
     from ocp_snam.settings import Settings
     from ocp_snam.worlds.procedural import generate_scenes
 
@@ -223,7 +223,8 @@ def main(argv=None) -> int:
     ap.add_argument("--split", default="test-id")
     ap.add_argument("--envs", type=int, default=2)
     ap.add_argument("--pairs", type=int, default=6)
-    ap.add_argument("--methods", default=",".join(available()))
+    # the package's own methods: a plugin's (the RL policies) needs a checkpoint to run
+    ap.add_argument("--methods", default=",".join(RUNNERS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=2, help="runs of each variant, alternated")
@@ -235,7 +236,7 @@ def main(argv=None) -> int:
         from ocp_snam.baselines.dungeon import METHODS
         from ocp_snam.worlds.dungeon import dungeon_files
 
-        methods = a.methods.split(",") if a.methods != ",".join(available()) else list(METHODS)
+        methods = a.methods.split(",") if a.methods != ",".join(RUNNERS) else list(METHODS)
         files = [str(f) for f in dungeon_files(a.maps)[: a.count]]
         tasks = [(m, f, settings) for m in methods for f in files]
     else:
