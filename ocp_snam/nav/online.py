@@ -113,6 +113,7 @@ class OnlineNavigator:
         self.frame_v = np.zeros((0, 2))
         # a policy that does not read the tokens and module responses (fixed weights): skip what only they need
         self.reads_context = getattr(policy, "reads_context", True)
+        self._cols_of: dict[int, np.ndarray] = {}     # the zeta slot masks by adapted count (:meth:`_cols`)
         self.prev: Previous | None = None
         self._port, self._port_key = None, None
 
@@ -300,7 +301,7 @@ class OnlineNavigator:
 
     def _cols(self, n_ids: int) -> np.ndarray:
         """Bool mask of the zeta slots in use with ``n_ids`` adapted obstacles (read-only; one per count)."""
-        cache = self.__dict__.setdefault("_cols_of", {})
+        cache = self._cols_of
         if n_ids not in cache:
             k = self.s.k_alpha
             cache[n_ids] = np.array([True, True] + [i < n_ids for i in range(k)] + [True])
