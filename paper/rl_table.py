@@ -17,8 +17,8 @@ harness's evaluations in ``val/STEPS`` and ``eval/SPLIT``) it reads:
 
 Only runs whose evaluations are complete count; the others are listed as in progress with their steps so far.
 GRL-SNAM's rows on the same held-out scenes come from ``--exp1`` (the fixed-weight online loop, seed 0, 20 x 5) and
-``--dungeon`` (the 200 test maps), and its learning curve against gradient steps from ``--learner``. Writes ``results.md``, ``runs.csv`` and
-``curves.png`` under ``--out``.
+``--dungeon`` (the 200 test maps), and its learning curve against gradient steps from ``--learner``. Writes
+``results.md``, ``runs.csv`` and ``curves.png`` under ``--out``.
 """
 
 from __future__ import annotations
@@ -127,6 +127,14 @@ def grl_rows(exp1: Path, dungeon: Path) -> dict:
     return out
 
 
+def held_out_cells(by_split: dict, task: str) -> list[str]:
+    """Success, SPL, least clearance and collisions (mean ± standard error) of the episode rows ``by_split`` for
+    each held-out split of ``task``: one table row's cells."""
+    return [cell for sp in SPLITS[task] for cell in
+            (fmt(*mean_se(by_split[sp], "success")), fmt(*mean_se(by_split[sp], "spl")),
+             fmt(*mean_se(by_split[sp], "min_clearance")), fmt(*mean_se(by_split[sp], "collisions"), 2))]
+
+
 def markdown(recs: list[dict], grl: dict, learner: Path | None) -> str:
     lines = ["# Deep-RL baselines (issue 18): results of `paper/rl_runs.sh`", "",
              "Written by `python paper/rl_table.py`. ± one standard error over the episodes (per run) or over the "
@@ -148,19 +156,11 @@ def markdown(recs: list[dict], grl: dict, learner: Path | None) -> str:
             cells = [r["method"], r["regime"], str(r["seed"]), f"{r['steps']:.0f}", f"{r['updates']:.0f}",
                      f"{r['wall_s'] / 60:.1f}",
                      "not reached" if not math.isfinite(r["to_threshold"]) else f"{r['to_threshold']:.0f}"]
-            for sp in SPLITS[task]:
-                rows = r["held_out"][sp]
-                cells += [fmt(*mean_se(rows, "success")), fmt(*mean_se(rows, "spl")),
-                          fmt(*mean_se(rows, "min_clearance")), fmt(*mean_se(rows, "collisions"), 2)]
-            lines.append("| " + " | ".join(cells) + " |")
+            lines.append("| " + " | ".join(cells + held_out_cells(r["held_out"], task)) + " |")
         if all(grl.get(sp) for sp in SPLITS[task]):
             source = "exp1" if task == "ring" else "paper/results/dungeon"
             cells = [f"grl-snam (fixed weights, {source})", "online", "-", "-", "-", "-", "-"]
-            for sp in SPLITS[task]:
-                rows = grl[sp]
-                cells += [fmt(*mean_se(rows, "success")), fmt(*mean_se(rows, "spl")),
-                          fmt(*mean_se(rows, "min_clearance")), fmt(*mean_se(rows, "collisions"), 2)]
-            lines.append("| " + " | ".join(cells) + " |")
+            lines.append("| " + " | ".join(cells + held_out_cells(grl, task)) + " |")
         if any(r["method"].startswith("vreg-") for r in mine):
             lines += ["", "vreg-kin (the velocity regression) takes no environment step: its updates, snapshots and "
                       "steps to the threshold are gradient steps on the reference pairs."]
