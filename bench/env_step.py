@@ -7,7 +7,7 @@ stage manager). The environment adds its observation, reward and termination boo
 parameterisation. Both run the same seeded episodes with the same velocity commands (kin actions drawn once from a
 seeded generator; the raw loop gets the command the environment makes of each, ``action * action_max``); the script first checks that
 both end every episode in the same state, bit for bit, and exits with status 1 otherwise. It prints the median
-microseconds per step of each over the episodes (full regime, at most ``--steps`` steps each) and the ratio
+CPU microseconds (``CLOCK``) per step of each over the episodes (full regime, at most ``--steps`` steps each) and the ratio
 (target: the environment costs at most 1.3x the raw loop), then the same for the stagewise regime's 6-step
 episodes with their resets. Then the ring: ``Ring-v0`` in the full regime under ``dyn`` actions beside the loop
 ``simulate`` runs for a staged method with the same frame port forces (the bulk term on the sensed discs, the true
@@ -32,6 +32,7 @@ from ocp_snam.nav.sensing import PixelSensor, SensedMap
 from ocp_snam.nav.stages import navigator_stages, sense_due
 from ocp_snam.worlds.dungeon import DungeonRun
 
+CLOCK = time.process_time   # CPU seconds: one thread each, and on this shared machine wall time counts waits too
 DEFAULT_MAPS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dungeon_maps" / "train"
 
 
@@ -44,7 +45,7 @@ def raw_episode(env: DungeonEnv, m, commands: np.ndarray) -> tuple[float, np.nda
     known = SensedMap.initial(run.scene.workspace, st.sim)
     stages = navigator_stages(run.model, run.scene.workspace, m.target, st)
     exit_ = m.target.copy()
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     n = 0
     for n, v in enumerate(commands):
         if sense_due(run.n, run.x, exit_, st):
@@ -52,20 +53,20 @@ def raw_episode(env: DungeonEnv, m, commands: np.ndarray) -> tuple[float, np.nda
             exit_ = stages.update(run.x, known.revealed, known.version).exit
         if run.step(v) is not None:
             break
-    return (time.perf_counter() - t0) / (n + 1), run.x.copy()
+    return (CLOCK() - t0) / (n + 1), run.x.copy()
 
 
 def env_episode(env, seed: int, actions: np.ndarray) -> float:
     """Seconds per step of ``actions`` (float32) through either environment, reset with ``seed`` (excluded from the
     time), until the episode ends; the final state stays in ``env``."""
     env.reset(seed=seed)
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     n = 0
     for n, act in enumerate(actions):
         _, _, term, trunc, _ = env.step(act)
         if term or trunc:
             break
-    return (time.perf_counter() - t0) / (n + 1)
+    return (CLOCK() - t0) / (n + 1)
 
 
 def raw_ring_episode(env, sc, forces: np.ndarray) -> tuple[float, np.ndarray]:
@@ -90,7 +91,7 @@ def raw_ring_episode(env, sc, forces: np.ndarray) -> tuple[float, np.ndarray]:
     exit_ = np.asarray(sc.goal, float).copy()
     step = integrator(st.sim.integrator)
     Q = [q.copy()]
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     n = 0
     for n, u in enumerate(forces):
         if sense_due(n, q, exit_, st):
@@ -105,7 +106,7 @@ def raw_ring_episode(env, sc, forces: np.ndarray) -> tuple[float, np.ndarray]:
         Q.append(q.copy())
         if terminal_status(sc, robot, st.sim, Q, robot.min_clearance(q, truth)) is not None:
             break
-    return (time.perf_counter() - t0) / (n + 1), q
+    return (CLOCK() - t0) / (n + 1), q
 
 
 def ring_lines(episodes: int, steps: int) -> int:
@@ -167,13 +168,13 @@ def main(argv=None) -> int:
     stage = DungeonEnv(maps=a.maps, regime="stagewise", param="kin")
     t = []
     for k in range(a.episodes * 4):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         stage.reset(seed=k)
         n, done = 0, False
         while not done:
             _, _, term, trunc, _ = stage.step(np.zeros(2, np.float32))
             n, done = n + 1, term or trunc
-        t.append((time.perf_counter() - t0) / n)
+        t.append((CLOCK() - t0) / n)
     print(f"  stagewise episodes ({stage.horizon} steps, reset included): median {statistics.median(t) * 1e6:10.1f} "
           "us/step")
     return ring_lines(a.episodes, a.steps)

@@ -19,6 +19,11 @@ REGIMES = ("stagewise", "full")
 PARAMS = ("kin", "dyn", "coef")
 
 
+def clip1(x: float) -> float:
+    """``x`` clipped to [-1, 1] (a float; NaN stays NaN), as ``np.clip(x, -1, 1)``."""
+    return -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
+
+
 class TaskEnv(gym.Env):
     """The shared half of a task environment (module docstring). ``extra`` observation entries come after the
     velocity (the ring's scale); ``length`` (the window's half side) scales offsets, radii and clearances."""
@@ -55,9 +60,9 @@ class TaskEnv(gym.Env):
             self.known.update(self.sensor.sense(self.q[:2]))
             self.exit = self.stages.update(self.q[:2], self.known.revealed, self.known.version).exit
 
-    def extra_features(self, robot, q) -> np.ndarray:
-        """The task's own observation entries in [-1, 1] (``extra`` of them) of ``robot`` at ``q``."""
-        return np.zeros(0)
+    def extra_features(self, robot, q) -> tuple:
+        """The task's own observation entries in [-1, 1] (``extra`` floats) of ``robot`` at ``q``."""
+        return ()
 
     def observation(self) -> np.ndarray:
         """The observation of the environment's state (:meth:`observation_at`)."""
@@ -69,18 +74,25 @@ class TaskEnv(gym.Env):
         velocity over ``v_max``, the extra entries, then the ``rl.slots`` nearest obstacles ``(dx, dy, r, d) /
         length`` (clipped) with a mask, zero-padded. A state need not be the environment's own (the velocity
         regression observes reference knots, :mod:`learners.rl.regression`)."""
-        c = np.asarray(q[:2], float)
-        g = np.asarray(goal, float) - c
+        # scalars and in-place ufuncs: the same numbers as np.clip on arrays, in a fraction of its call overhead
+        # (the observation is most of the wrapper's cost over the raw step, bench/env_step.py)
+        c0, c1 = float(q[0]), float(q[1])
+        gx, gy = float(goal[0]) - c0, float(goal[1]) - c1
+        den = max(math.hypot(gx, gy), 2.0 * self.length)
         out = np.zeros(self.observation_space.shape, np.float32)
-        out[:2] = g / max(math.hypot(*g), 2.0 * self.length)
-        out[2:4] = np.clip(np.asarray(v, float) / self.v_max, -1.0, 1.0)
+        out[0], out[1] = gx / den, gy / den
+        out[2], out[3] = clip1(float(v[0]) / self.v_max), clip1(float(v[1]) / self.v_max)
         out[4:4 + self.extra] = self.extra_features(robot, q)
         if len(obs):
             near, d = self.nearest(robot, q, obs)
             slots = np.empty((len(near), 5))
-            slots[:, :2] = obs[near, :2] - c
-            slots[:, 2], slots[:, 3] = obs[near, 2], d
-            np.clip(slots[:, :4] / self.length, -1.0, 1.0, out=slots[:, :4])
+            o = obs[near]
+            np.subtract(o[:, 0], c0, out=slots[:, 0])
+            np.subtract(o[:, 1], c1, out=slots[:, 1])
+            slots[:, 2], slots[:, 3] = o[:, 2], d
+            lin = slots[:, :4]
+            np.divide(lin, self.length, out=lin)
+            np.minimum(np.maximum(lin, -1.0, out=lin), 1.0, out=lin)
             slots[:, 4] = 1.0
             out[4 + self.extra:4 + self.extra + 5 * len(near)] = slots.ravel()
         return out

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from learners.rl.base import TaskEnv
+from learners.rl.base import TaskEnv, clip1
 
 
 class RingEnv(TaskEnv):
@@ -52,9 +52,8 @@ class RingEnv(TaskEnv):
         if not self.scenes:
             raise ValueError("RingEnv: no scenes")
 
-    def extra_features(self, robot, q) -> np.ndarray:
-        s = float(robot.scale(q))
-        return np.array([np.clip(2.0 * (s - self.s_min) / (1.0 - self.s_min) - 1.0, -1.0, 1.0)])
+    def extra_features(self, robot, q) -> tuple:
+        return (clip1(2.0 * (float(robot.scale(q)) - self.s_min) / (1.0 - self.s_min) - 1.0),)
 
     @property
     def v(self) -> np.ndarray:

@@ -175,6 +175,22 @@ class Ring(Robot):
         dy = xp.outer_sub(Xy, xp.const(obs[:, 1]))
         return xp.sub_row(xp.sqrt(dx * dx + dy * dy), obs[:, 2])
 
+    def obstacle_clearances(self, q, obs) -> np.ndarray:
+        """Per-obstacle clearance ``d_i(q) = min_j d_ji`` (C,) in metres: the base class's minimum of
+        :meth:`clearances` over the samples, bit for bit, with one square root per obstacle instead of one per
+        pair (``sqrt`` and subtracting ``r_i`` are monotone and correctly rounded, so the least ``sqrt(dx^2 +
+        dy^2) - r_i`` is ``sqrt(min(dx^2 + dy^2)) - r_i``). The deep-RL observation's hot path."""
+        obs = obs.raw if isinstance(obs, PreparedObstacles) else np.asarray(obs, float).reshape(-1, 4)
+        if not len(obs):
+            return np.zeros(0)
+        X0 = self.geom.X0
+        dx = (q[0] + q[2] * X0[:, 0])[:, None] - obs[:, 0]
+        dy = (q[1] + q[2] * X0[:, 1])[:, None] - obs[:, 1]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        return np.sqrt(dx.min(axis=0)) - obs[:, 2]
+
     def terms(self, xp, q, obs, beta, lam, alpha, goal, anchor=None, sensor_S=0.0, goal_saturation=math.inf) -> Terms:
         """Weighted terms of R(q; eta) on backend ``xp``; ``alpha`` (C,) may be symbolic."""
         g = self.ring

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings as hsettings, strategies as st
 
 from ocp_snam.settings import build
 from ocp_snam.sim.policy import Context, Weights
@@ -84,3 +85,21 @@ def test_obstacle_clearances_are_the_per_obstacle_minimum_over_samples():
     np.testing.assert_array_equal(d, full.min(axis=0))
     assert d[0] == pytest.approx(1.5 - 0.3 - 0.4, abs=1e-12)  # a sample lies exactly on the x-axis
     assert model.min_clearance(q, scene.obstacles) == d.min()
+
+
+@given(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.floats(0.3, 1.2), st.integers(0, 2**32 - 1),
+       st.integers(1, 30))
+@hsettings(max_examples=60, deadline=None)
+def test_ring_obstacle_clearances_equal_the_generic_minimum_bit_for_bit(cx, cy, s, seed, n):
+    """The ring's one-sqrt-per-obstacle clearances are the base class's min over every pair's clearance, to the
+    last bit, also for obstacles that overlap the ring (negative clearances) or cover its centre."""
+    from ocp_snam.physics.energy import PreparedObstacles
+    from ocp_snam.robots.base import Robot
+
+    rng = np.random.default_rng(seed)
+    model = robot_for(open_scene([(3.0, 2.0, 0.3)]), build())
+    obs = np.c_[rng.uniform(-4.0, 4.0, (n, 2)), rng.uniform(0.05, 1.0, n), rng.uniform(0.5, 2.0, n)]
+    q = np.array([cx, cy, s])
+    want = Robot.obstacle_clearances(model, q, obs)
+    np.testing.assert_array_equal(model.obstacle_clearances(q, obs), want)
+    np.testing.assert_array_equal(model.obstacle_clearances(list(q), PreparedObstacles.of(obs)), want)
