@@ -173,7 +173,8 @@ def _any_ended(procs: list) -> bool:
 
 def _pool(fn, tasks, workers, on_result) -> None:
     import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    import queue
+    from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
@@ -191,23 +192,34 @@ def _pool(fn, tasks, workers, on_result) -> None:
         return exc
 
     try:
-        futs = {ex.submit(_call, fn, args): key for key, args in tasks.items()}
+        # each future reports itself on a queue when done: waiting on the set of pending futures instead costs
+        # O(pending) per wake-up (concurrent.futures.wait installs a waiter on every one), which for the 8 000
+        # episodes of an evaluation took a tenth of the machine in this process
+        finished_q: queue.SimpleQueue = queue.SimpleQueue()
+        futs = {}
+        for key, args in tasks.items():
+            f = ex.submit(_call, fn, args)
+            futs[f] = key
+            f.add_done_callback(finished_q.put)
         procs = list(getattr(ex, "_processes", {}).values())     # spawned by now; the pool forgets them when broken
-        pending = set(futs)
-        while pending:
-            done, pending = wait(pending, timeout=PARENT_POLL_S, return_when=FIRST_COMPLETED)
-            if not done and _any_ended(procs):
-                # a worker has ended and the pool has not noticed: it watches the workers it knew when it last
-                # woke up, and a worker spawned after that (they come up one per submit) is not among them
-                raise died(None)
-            for f in done:
+        for _ in range(len(futs)):
+            while True:
                 try:
-                    result = f.result()
-                except BrokenProcessPool as exc:
-                    if exc.__cause__ is not None:          # a result that does not unpickle: its own message
-                        raise
-                    raise died(exc) from exc
-                on_result(futs[f], result)
+                    f = finished_q.get(timeout=PARENT_POLL_S)
+                    break
+                except queue.Empty:
+                    if _any_ended(procs):
+                        # a worker has ended and the pool has not noticed: it watches the workers it knew when it
+                        # last woke up, and a worker spawned after that (they come up one per submit) is not
+                        # among them
+                        raise died(None) from None
+            try:
+                result = f.result()
+            except BrokenProcessPool as exc:
+                if exc.__cause__ is not None:          # a result that does not unpickle: its own message
+                    raise
+                raise died(exc) from exc
+            on_result(futs[f], result)
         finished = True
     finally:
         if not finished:
