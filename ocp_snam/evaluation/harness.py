@@ -113,7 +113,8 @@ def _evaluate(split, n_envs, methods, out, seed, workers, executor, settings, pr
     from ocp_snam.worlds.procedural import generate_scenes
 
     pairs, d_thr = settings.evaluation.pairs, settings.evaluation.d_thr
-    scenes = generate_scenes(split, n_envs * pairs, seed, pairs_per_env=pairs, settings=settings)
+    # the environments in the episodes' workers too: an environment depends only on (split, seed, index)
+    scenes = generate_scenes(split, n_envs * pairs, seed, pairs_per_env=pairs, settings=settings, workers=workers)
     write_json(manifest_path(out), man)
     for tmp in (out / "episodes").glob("*/.*.json.*.tmp"):     # left by a killed run (atomic_path)
         tmp.unlink(missing_ok=True)

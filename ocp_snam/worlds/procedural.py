@@ -373,31 +373,40 @@ def _plain(obj: Any) -> Any:
 
 
 def generate_scenes(split: str, n: int, seed: int, pairs_per_env: int = 1,
-                    settings: Settings | None = None) -> list[Scene]:
+                    settings: Settings | None = None, workers: int = 1) -> list[Scene]:
     """``n`` certified ring scenes of ``split``: environments 0, 1, ... with ``pairs_per_env`` pairs each.
 
-    Environment ``i`` and its pairs depend only on ``(split, seed, i)``, so a shorter call returns a prefix of a
-    longer one. An environment that yields fewer than ``pairs_per_env`` certified pairs is redrawn (next attempt,
-    at most ``max_env_attempts``; then RuntimeError).
+    Environment ``i`` and its pairs depend only on ``(split, seed, i)`` (:func:`environment_scenes`), so a shorter
+    call returns a prefix of a longer one, and ``workers`` > 1 generates the environments in that many spawn
+    processes (:func:`ocp_snam.parallel.run_tasks`) with the same result.
     """
     if n < 0 or pairs_per_env < 1:
         raise ValueError(f"need n >= 0 and pairs_per_env >= 1, got n={n}, pairs_per_env={pairs_per_env}")
     settings = settings or Settings()
+    n_envs = -(-n // pairs_per_env)
+    tasks = {i: (split, seed, i, pairs_per_env, settings) for i in range(n_envs)}
+    envs: dict[int, list[Scene]] = {}
+    if workers > 1 and n_envs > 1:
+        from ocp_snam.parallel import run_tasks
+
+        run_tasks(environment_scenes, tasks, min(int(workers), n_envs), "process", envs.__setitem__)
+    else:
+        for i, args in tasks.items():
+            envs[i] = environment_scenes(*args)
+    return [sc for i in range(n_envs) for sc in envs[i]][:n]
+
+
+def environment_scenes(split: str, seed: int, i: int, pairs_per_env: int, settings: Settings) -> list[Scene]:
+    """The ``pairs_per_env`` certified scenes of environment ``i`` of ``split`` and ``seed``. An environment that
+    yields fewer certified pairs is redrawn (next attempt, at most ``max_env_attempts``; then RuntimeError)."""
     s = split_settings(split, settings)
-    scenes: list[Scene] = []
-    i = 0
-    while len(scenes) < n:
-        for attempt in range(s.max_env_attempts):
-            env = generate_environment(split, seed, settings, env_index=i, attempt=attempt)
-            got = sample_pairs(env, pairs_per_env, _rng(seed, split, i, attempt, _STREAM_PAIRS))
-            if len(got) == pairs_per_env:
-                break
-        else:
-            raise RuntimeError(f"{split} seed {seed}: environment {i} found no certified pairs in "
-                               f"{s.max_env_attempts} attempts")
-        scenes += got[: n - len(scenes)]
-        i += 1
-    return scenes
+    for attempt in range(s.max_env_attempts):
+        env = generate_environment(split, seed, settings, env_index=i, attempt=attempt)
+        got = sample_pairs(env, pairs_per_env, _rng(seed, split, i, attempt, _STREAM_PAIRS))
+        if len(got) == pairs_per_env:
+            return got
+    raise RuntimeError(f"{split} seed {seed}: environment {i} found no certified pairs in "
+                       f"{s.max_env_attempts} attempts")
 
 
 # -------------------------------------------------------------------------------------------------------- statistics

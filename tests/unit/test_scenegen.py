@@ -74,6 +74,15 @@ def test_determinism_and_streams(scenes):
     assert not np.array_equal(scenes["train"][0].obstacles, scenes["train"][2].obstacles)
 
 
+def test_environments_in_worker_processes_give_the_same_scenes():
+    """generate_scenes(workers=2) runs each environment in a spawn worker: the same scenes, in the same order, also
+    when the last environment contributes only some of its pairs."""
+    one = generate_scenes("test-id", 5, 4, pairs_per_env=2)
+    two = generate_scenes("test-id", 5, 4, pairs_per_env=2, workers=2)
+    assert [_js(s) for s in two] == [_js(s) for s in one]
+    assert [(s.meta["env_index"], s.meta["pair_index"]) for s in two] == [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0)]
+
+
 def test_every_scene_certified(scenes):
     for split, sc in scenes.items():
         s = split_settings(split)
