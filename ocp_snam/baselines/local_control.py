@@ -276,9 +276,15 @@ class DynamicWindow(StagewiseController):
         else:
             o = obs
         if len(o):
+            now = np.hypot(c[0] - o[:, 0], c[1] - o[:, 1]) - o[:, 2]
+            gap_now = now.min()
+            # a rollout point lies within `reach` of the centre, so an obstacle whose gap to the centre exceeds
+            # gap_now + reach stays above gap_now along every rollout and cannot change min(., gap_now): only
+            # the others are measured, with the same numbers (the 1e-9 covers rounding)
+            reach = float(np.hypot(V[:, 0], V[:, 1]).max()) * float(self._t[-1])
+            o = o[now - reach <= gap_now + 1e-9]
             gap = np.hypot(X[..., None, 0] - o[:, 0], X[..., None, 1] - o[:, 1]) - o[:, 2]   # (n, T, m)
-            gap = np.minimum(gap.min(axis=2).min(axis=1),
-                             (np.hypot(c[0] - o[:, 0], c[1] - o[:, 1]) - o[:, 2]).min())
+            gap = np.minimum(gap.min(axis=2).min(axis=1), gap_now)
         else:
             gap = np.full(len(V), np.inf)
         clr_now, clr_min = gap - r_now, gap - r_min
