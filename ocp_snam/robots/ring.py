@@ -289,7 +289,13 @@ class Ring(Robot):
             return math.inf
         if isinstance(obs, PreparedObstacles):
             return float(self._near(float(q[0]), float(q[1]), float(q[2]), obs, -math.inf)[3].min())
-        return float(self.obstacle_clearances(q, obs).min())
+        # the same culling, bit for bit the unculled minimum of obstacle_clearances: an obstacle whose lower
+        # bound exceeds the least upper bound (plus 1e-9 for rounding) is strictly farther than the nearest
+        obs = np.asarray(obs, float).reshape(-1, 4)
+        s, geo = float(q[2]), self.geom
+        gap = np.hypot(obs[:, 0] - float(q[0]), obs[:, 1] - float(q[1])) - obs[:, 2]
+        near = gap - s * geo.rho_max <= float((gap - s * geo.rho_near).min()) + 1e-9
+        return float(self.obstacle_clearances(q, obs[near]).min())
 
     # ---- the stage OCP
     def ocp_body_radius(self, x, r):

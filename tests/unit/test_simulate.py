@@ -103,3 +103,5 @@ def test_ring_obstacle_clearances_equal_the_generic_minimum_bit_for_bit(cx, cy, 
     want = Robot.obstacle_clearances(model, q, obs)
     np.testing.assert_array_equal(model.obstacle_clearances(q, obs), want)
     np.testing.assert_array_equal(model.obstacle_clearances(list(q), PreparedObstacles.of(obs)), want)
+    # the culled minimum over an obstacle array is the unculled one, bit for bit
+    assert model.min_clearance(q, obs) == Robot.min_clearance(model, q, obs) == want.min()
