@@ -11,12 +11,16 @@ run instead, through :func:`ocp_snam.evaluation.dungeon.run_map`.
   (:func:`old_astar`: it builds and lists the whole grid's move graph, and a failed search expands the start's
   whole component); in the stage manager the move graph through scipy's COO conversion (:func:`old_move_graph`),
   the move sources found at every reweighting, each sensing's new obstacles measured on the whole grid, and
-  every route search unbounded;
+  every route search unbounded; DWA's rollout clearances over every obstacle in the window's reach
+  (:func:`old_rollout_gap`), and the ring's true clearance over every obstacle of the scene
+  (:func:`old_min_clearance`);
 * **current**: the per-process field cache (the pairs of one environment share its fields), no mapping ratio for
   the full-map methods, the A* that generates moves as it expands and answers an unreachable goal from the
   mask's 4-connected components; the directly built move graph, its sources kept with it, new obstacles
   measured where they can lower the field (:func:`ocp_snam.geometry.gridmap.lower_clearance`), and route
-  searches bounded first (:func:`ocp_snam.geometry.astar.search_to`).
+  searches bounded first (:func:`ocp_snam.geometry.astar.search_to`); DWA measures only the obstacles that can
+  change a rollout's clearance, and the ring's minimum clearance over an obstacle array culls the far ones
+  (2026-12-25).
 
 The variants run ``--repeats`` times each, alternated (baseline, current, baseline, ...), so that a drift of this
 shared machine hits both alike. Every episode row must be equal across all runs (every column but
@@ -176,6 +180,33 @@ def _old_stage_planning() -> None:
                                                                       return_predecessors=True)
 
 
+def old_rollout_gap(self, c, V, X, obs, r_now):
+    """The previous ``DynamicWindow.rollout_gap``: every obstacle within the window's reach measured along every
+    rollout."""
+    P = self.params
+    if not len(obs):
+        return np.full(len(V), np.inf)
+    dc = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
+    o = obs[dc <= self.v_max * P.horizon + r_now + self.settings.sim.window_half]
+    if not len(o):
+        return np.full(len(V), np.inf)
+    gap = np.hypot(X[..., None, 0] - o[:, 0], X[..., None, 1] - o[:, 1]) - o[:, 2]   # (n, T, m)
+    return np.minimum(gap.min(axis=2).min(axis=1), (np.hypot(c[0] - o[:, 0], c[1] - o[:, 1]) - o[:, 2]).min())
+
+
+def old_min_clearance(self, q, obs) -> float:
+    """The previous ``Ring.min_clearance``: over an obstacle array, every obstacle measured at every sample (the
+    base class's per-pair clearances)."""
+    from ocp_snam.physics.energy import PreparedObstacles
+    from ocp_snam.robots.base import Robot
+
+    if not len(obs):
+        return math.inf
+    if isinstance(obs, PreparedObstacles):
+        return float(self._near(float(q[0]), float(q[1]), float(q[2]), obs, -math.inf)[3].min())
+    return float(Robot.obstacle_clearances(self, q, obs).min())
+
+
 def run_one(args) -> tuple[dict, float]:
     """One episode of ``(variant, method, scene dict or dungeon map path, settings)``: its row and its seconds in
     this worker."""
@@ -190,6 +221,10 @@ def run_one(args) -> tuple[dict, float]:
         metrics.episode_metrics = _old_metrics(metrics._current)
         A.astar = old_astar
         _old_stage_planning()
+        from ocp_snam.baselines.local_control import DynamicWindow
+        from ocp_snam.robots.ring import Ring
+
+        DynamicWindow.rollout_gap, Ring.min_clearance = old_rollout_gap, old_min_clearance
     set_field_cache(0 if variant == "baseline" else 8)
     t = time.perf_counter()
     row = run_map(scene, method, settings)[0] if isinstance(scene, str) else episode_task(method, scene, settings)

@@ -261,6 +261,28 @@ class DynamicWindow(StagewiseController):
         brake = _clip_norm(-v0, P.a_max * P.window_T) + v0
         return np.vstack([V, brake[None]])
 
+    def rollout_gap(self, c: np.ndarray, V: np.ndarray, X: np.ndarray, obs: np.ndarray, r_now: float) -> np.ndarray:
+        """(n,) for each candidate velocity ``V`` (n, 2): the least gap (m, centre distance minus radius) of the
+        sensed obstacles ``obs`` (C, >= 3) to the centre ``c`` (2,) and to its rollout points ``X`` (n, T, 2);
+        +inf without obstacles. ``r_now`` (m) the ring's current radius (the obstacles beyond the window's
+        reach are left out)."""
+        P = self.params
+        if not len(obs):
+            return np.full(len(V), np.inf)
+        dc = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
+        o = obs[dc <= self.v_max * P.horizon + r_now + self.settings.sim.window_half]
+        if not len(o):
+            return np.full(len(V), np.inf)
+        now = np.hypot(c[0] - o[:, 0], c[1] - o[:, 1]) - o[:, 2]
+        gap_now = now.min()
+        # a rollout point lies within `reach` of the centre, so an obstacle whose gap to the centre exceeds
+        # gap_now + reach stays above gap_now along every rollout and cannot change min(., gap_now): only the
+        # others are measured, with the same numbers (the 1e-9 covers rounding)
+        reach = float(np.hypot(V[:, 0], V[:, 1]).max()) * float(self._t[-1])
+        o = o[now - reach <= gap_now + 1e-9]
+        gap = np.hypot(X[..., None, 0] - o[:, 0], X[..., None, 1] - o[:, 1]) - o[:, 2]   # (n, T, m)
+        return np.minimum(gap.min(axis=2).min(axis=1), gap_now)
+
     def desired_velocity(self, ctx: Context, v: np.ndarray, rec: dict) -> np.ndarray:
         P = self.params
         q = ctx.q
@@ -269,24 +291,7 @@ class DynamicWindow(StagewiseController):
         X = c[None, None, :] + V[:, None, :] * self._t[None, :, None]               # (n, T, 2)
         r_now = self.model.scale(q) * self.stages.r_rest
         r_min = self.stages.r_pass
-        obs = ctx.obstacles
-        if len(obs):
-            dc = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
-            o = obs[dc <= self.v_max * P.horizon + r_now + self.settings.sim.window_half]
-        else:
-            o = obs
-        if len(o):
-            now = np.hypot(c[0] - o[:, 0], c[1] - o[:, 1]) - o[:, 2]
-            gap_now = now.min()
-            # a rollout point lies within `reach` of the centre, so an obstacle whose gap to the centre exceeds
-            # gap_now + reach stays above gap_now along every rollout and cannot change min(., gap_now): only
-            # the others are measured, with the same numbers (the 1e-9 covers rounding)
-            reach = float(np.hypot(V[:, 0], V[:, 1]).max()) * float(self._t[-1])
-            o = o[now - reach <= gap_now + 1e-9]
-            gap = np.hypot(X[..., None, 0] - o[:, 0], X[..., None, 1] - o[:, 1]) - o[:, 2]   # (n, T, m)
-            gap = np.minimum(gap.min(axis=2).min(axis=1), gap_now)
-        else:
-            gap = np.full(len(V), np.inf)
+        gap = self.rollout_gap(c, V, X, ctx.obstacles, r_now)
         clr_now, clr_min = gap - r_now, gap - r_min
         speed = np.hypot(V[:, 0], V[:, 1])
         ok = (clr_min >= self.settings.sim.d_safe) & (speed <= np.sqrt(2.0 * P.a_max * np.maximum(clr_min - self.settings.sim.d_safe, 0.0)) + 1e-9)
