@@ -383,6 +383,7 @@ def generate_scenes(split: str, n: int, seed: int, pairs_per_env: int = 1,
     if n < 0 or pairs_per_env < 1:
         raise ValueError(f"need n >= 0 and pairs_per_env >= 1, got n={n}, pairs_per_env={pairs_per_env}")
     settings = settings or Settings()
+    split_settings(split, settings)             # an unknown split fails here, before any worker starts
     n_envs = -(-n // pairs_per_env)
     tasks = {i: (split, seed, i, pairs_per_env, settings) for i in range(n_envs)}
     envs: dict[int, list[Scene]] = {}
