@@ -12,7 +12,7 @@ run instead, through :func:`ocp_snam.evaluation.dungeon.run_map`.
   whole component); in the stage manager the move graph through scipy's COO conversion (:func:`old_move_graph`),
   the move sources found at every reweighting, each sensing's new obstacles measured on the whole grid, and
   every route search unbounded; DWA's rollout clearances over every obstacle in the window's reach
-  (:func:`old_rollout_gap`), and the ring's true clearance over every obstacle of the scene
+  (``DynamicWindow._can_lower`` keeping them all), and the ring's true clearance over every obstacle of the scene
   (:func:`old_min_clearance`);
 * **current**: the per-process field cache (the pairs of one environment share its fields), no mapping ratio for
   the full-map methods, the A* that generates moves as it expands and answers an unreachable goal from the
@@ -180,20 +180,6 @@ def _old_stage_planning() -> None:
                                                                       return_predecessors=True)
 
 
-def old_rollout_gap(self, c, V, X, obs, r_now):
-    """The previous ``DynamicWindow.rollout_gap``: every obstacle within the window's reach measured along every
-    rollout."""
-    P = self.params
-    if not len(obs):
-        return np.full(len(V), np.inf)
-    dc = np.hypot(obs[:, 0] - c[0], obs[:, 1] - c[1]) - obs[:, 2]
-    o = obs[dc <= self.v_max * P.horizon + r_now + self.settings.sim.window_half]
-    if not len(o):
-        return np.full(len(V), np.inf)
-    gap = np.hypot(X[..., None, 0] - o[:, 0], X[..., None, 1] - o[:, 1]) - o[:, 2]   # (n, T, m)
-    return np.minimum(gap.min(axis=2).min(axis=1), (np.hypot(c[0] - o[:, 0], c[1] - o[:, 1]) - o[:, 2]).min())
-
-
 def old_min_clearance(self, q, obs) -> float:
     """The previous ``Ring.min_clearance``: over an obstacle array, every obstacle measured at every sample (the
     base class's per-pair clearances)."""
@@ -224,7 +210,9 @@ def run_one(args) -> tuple[dict, float]:
         from ocp_snam.baselines.local_control import DynamicWindow
         from ocp_snam.robots.ring import Ring
 
-        DynamicWindow.rollout_gap, Ring.min_clearance = old_rollout_gap, old_min_clearance
+        # DWA measures every obstacle within the window's reach; the ring's minimum clearance every obstacle
+        DynamicWindow._can_lower = lambda self, o, now, gap_now, V: o
+        Ring.min_clearance = old_min_clearance
     set_field_cache(0 if variant == "baseline" else 8)
     t = time.perf_counter()
     row = run_map(scene, method, settings)[0] if isinstance(scene, str) else episode_task(method, scene, settings)

@@ -275,13 +275,17 @@ class DynamicWindow(StagewiseController):
             return np.full(len(V), np.inf)
         now = np.hypot(c[0] - o[:, 0], c[1] - o[:, 1]) - o[:, 2]
         gap_now = now.min()
-        # a rollout point lies within `reach` of the centre, so an obstacle whose gap to the centre exceeds
-        # gap_now + reach stays above gap_now along every rollout and cannot change min(., gap_now): only the
-        # others are measured, with the same numbers (the 1e-9 covers rounding)
-        reach = float(np.hypot(V[:, 0], V[:, 1]).max()) * float(self._t[-1])
-        o = o[now - reach <= gap_now + 1e-9]
+        o = self._can_lower(o, now, gap_now, V)
         gap = np.hypot(X[..., None, 0] - o[:, 0], X[..., None, 1] - o[:, 1]) - o[:, 2]   # (n, T, m)
         return np.minimum(gap.min(axis=2).min(axis=1), gap_now)
+
+    def _can_lower(self, o: np.ndarray, now: np.ndarray, gap_now: float, V: np.ndarray) -> np.ndarray:
+        """The rows of ``o`` (gaps ``now`` to the centre) that can bring a rollout of the velocities ``V`` below
+        ``gap_now``. A rollout point lies within ``reach`` of the centre, so an obstacle whose gap exceeds
+        ``gap_now + reach`` stays above ``gap_now`` along every rollout: leaving it out leaves
+        :meth:`rollout_gap` the same, bit for bit (the 1e-9 covers rounding)."""
+        reach = float(np.hypot(V[:, 0], V[:, 1]).max()) * float(self._t[-1])
+        return o[now - reach <= gap_now + 1e-9]
 
     def desired_velocity(self, ctx: Context, v: np.ndarray, rec: dict) -> np.ndarray:
         P = self.params
