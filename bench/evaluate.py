@@ -174,7 +174,7 @@ def _old_stage_planning() -> None:
         return dijkstra(*args, **kw)
 
     A.move_graph = S.move_graph = old_move_graph
-    S.reweighted, S.move_sources, S.lower_clearance = old_reweighted, (lambda G: None), lower
+    S.reweighted, S.move_ends, S.lower_clearance = old_reweighted, (lambda G: None), lower
     S.dijkstra = unbounded
     S.search_to = lambda G, source, target, bound=math.inf: dijkstra(G, directed=True, indices=source,
                                                                       return_predecessors=True)

@@ -208,22 +208,24 @@ def weighted_move_graph(free: np.ndarray, cell_cost: np.ndarray) -> csr_matrix:
     return reweighted(move_graph(free), cell_cost)
 
 
-def move_sources(G: csr_matrix) -> np.ndarray:
-    """(nnz,) source node of each move of the CSR graph ``G``, in ``G.data``'s order."""
-    return np.repeat(np.arange(G.shape[0], dtype=G.indices.dtype), np.diff(G.indptr))
+def move_ends(G: csr_matrix) -> tuple[np.ndarray, np.ndarray]:
+    """``(sources, targets)`` (nnz,) of the moves of the CSR graph ``G``, in ``G.data``'s order, as intp: numpy
+    converts scipy's int32 indices to intp at every gather, which made a gather by them 10x slower (1.0 against
+    0.1 ms on a 160 x 160 grid's 106 000 moves)."""
+    return (np.repeat(np.arange(G.shape[0], dtype=np.intp), np.diff(G.indptr)), G.indices.astype(np.intp))
 
 
-def reweighted(G: csr_matrix, cell_cost: np.ndarray, sources: np.ndarray | None = None) -> csr_matrix:
+def reweighted(G: csr_matrix, cell_cost: np.ndarray, ends: tuple[np.ndarray, np.ndarray] | None = None) -> csr_matrix:
     """The move graph ``G`` (:func:`move_graph`) with moves costing ``l (f_u + f_v) / 2`` under the per-cell cost
     ``cell_cost`` (H, W), as :func:`weighted_move_graph`; lets a caller keep ``G`` while only the costs change. It
-    shares ``G``'s index arrays. ``sources``: :func:`move_sources` of ``G``, for a caller that reweights one graph
+    shares ``G``'s index arrays. ``ends``: :func:`move_ends` of ``G``, for a caller that reweights one graph
     often."""
     f = np.asarray(cell_cost, float).ravel()
-    src = move_sources(G) if sources is None else sources
+    src, dst = move_ends(G) if ends is None else ends
     # (l / 2) (f_u + f_v) in place, by np.take: the same floats as the expression written out, without its
     # three move-sized temporaries (1.3x on a 160 x 160 grid; the stage manager reweights at every re-plan)
     w = np.take(f, src)
-    w += np.take(f, G.indices)
+    w += np.take(f, dst)
     w *= G.data * 0.5
     return csr_matrix((w, G.indices, G.indptr), shape=G.shape)
 

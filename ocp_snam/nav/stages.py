@@ -49,7 +49,7 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from ocp_snam.geometry.astar import (chain_moves, grid_distances, move_graph, move_sources, predecessor_cells,
+from ocp_snam.geometry.astar import (chain_moves, grid_distances, move_ends, move_graph, predecessor_cells,
                                     reweighted, search_to, squeeze_penalty)
 from ocp_snam.settings import StageSettings
 from ocp_snam.geometry.gridmap import (HALF_DIAG, clearance_on, lower_clearance, segment_disc_clearance, wall_clearance,
@@ -329,14 +329,14 @@ class StageManager:
         return clr, start, goal
 
     def _moves(self, free: np.ndarray, start) -> tuple[csr_matrix, np.ndarray | None]:
-        """The move graph of ``free`` (the robot's cell ``start`` forced open) and its moves' sources (or None).
+        """The move graph of ``free`` (the robot's cell ``start`` forced open) and its moves' ends (or None).
         When that cell is free anyway the graph is the map's own, which is kept until the mask changes (new
         obstacles), not rebuilt as the robot moves; a robot squeezed below the floor gets one built for it."""
         if not (self._field[start] >= self.floor and not self.closed[start]):
             return move_graph(free), None
         if self._graph is None or not np.array_equal(self._graph[0], free):
             G = move_graph(free)
-            self._graph = (free.copy(), G, move_sources(G))
+            self._graph = (free.copy(), G, move_ends(G))
         return self._graph[1:]
 
     def _plan(self, c, force: bool, grew: bool = False, why: str = "first", close_pinch: bool = False) -> bool:
@@ -358,8 +358,8 @@ class StageManager:
         free = clr >= self.floor
         f = 1.0 + s.squeeze_weight * squeeze_penalty(clr, self.r_rest, self.floor) ** s.squeeze_power \
             + s.unknown_weight * ~self.seen
-        moves, sources = self._moves(free, start)
-        G = reweighted(moves, f, sources)
+        moves, ends = self._moves(free, start)
+        G = reweighted(moves, f, ends)
         W = self.grid.nx
         si, gi = start[0] * W + start[1], goal[0] * W + goal[1]
         # from the goal (the moves' costs are symmetric), first within a bound on the new cost to go: the last

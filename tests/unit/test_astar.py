@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ocp_snam.geometry.astar import (SQRT2, astar, grid_distances, move_graph, move_sources, octile_heuristic,
+from ocp_snam.geometry.astar import (SQRT2, astar, grid_distances, move_ends, move_graph, octile_heuristic,
                                     polyline_length, predecessor_cells, reweighted, search_to, shortest_path)
 from ocp_snam.geometry.gridmap import clearance_field, free_mask, segment_clearance
 from ocp_snam.geometry.movingai import read_map, read_scenarios
@@ -347,12 +347,12 @@ def test_move_graph_is_the_sorted_csr_of_every_allowed_move():
 
 
 def test_reweighted_with_cached_sources_equals_plain():
-    """Passing :func:`move_sources` changes nothing; the moves cost ``l (f_u + f_v) / 2``."""
+    """Passing :func:`move_ends` changes nothing; the moves cost ``l (f_u + f_v) / 2``."""
     rng = np.random.default_rng(5)
     free = rng.random((30, 40)) >= 0.2
     G = move_graph(free)
     f = 1.0 + rng.random(free.shape)
-    a, b = reweighted(G, f), reweighted(G, f, move_sources(G))
+    a, b = reweighted(G, f), reweighted(G, f, move_ends(G))
     assert np.array_equal(a.data, b.data) and np.array_equal(a.indices, G.indices)
     coo = a.tocoo()
     ff = f.ravel()
@@ -416,13 +416,14 @@ def test_lower_clearance_equals_the_full_field_minimum():
 
 def test_reweighted_is_the_trapezoid_rule_bit_for_bit():
     """reweighted's in-place costs equal ``(l / 2) (f_u + f_v)`` written out, on a random grid and cell cost."""
-    from ocp_snam.geometry.astar import move_graph, move_sources, reweighted
+    from ocp_snam.geometry.astar import move_ends, move_graph, reweighted
 
     rng = np.random.default_rng(3)
     free = rng.random((40, 57)) > 0.2
     f = 1.0 + 3.0 * rng.random((40, 57))
     G = move_graph(free)
-    src = move_sources(G)
-    H = reweighted(G, f, src)
+    src, dst = move_ends(G)
+    assert np.array_equal(dst, G.indices) and src.dtype == dst.dtype == np.intp
+    H = reweighted(G, f, (src, dst))
     assert np.array_equal(H.data, G.data * 0.5 * (f.ravel()[src] + f.ravel()[G.indices]))
     assert np.shares_memory(H.indices, G.indices) and np.shares_memory(H.indptr, G.indptr)
