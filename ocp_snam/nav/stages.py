@@ -328,7 +328,7 @@ class StageManager:
         clr[start] = clr[goal] = np.inf   # the robot and the goal are where they are
         return clr, start, goal
 
-    def _moves(self, free: np.ndarray, start) -> tuple[csr_matrix, np.ndarray | None]:
+    def _moves(self, free: np.ndarray, start) -> tuple[csr_matrix, tuple[np.ndarray, np.ndarray] | None]:
         """The move graph of ``free`` (the robot's cell ``start`` forced open) and its moves' ends (or None).
         When that cell is free anyway the graph is the map's own, which is kept until the mask changes (new
         obstacles), not rebuilt as the robot moves; a robot squeezed below the floor gets one built for it."""
