@@ -15,7 +15,7 @@ from dataclasses import replace as dc_replace
 import numpy as np
 
 from ocp_snam.sim.episode import Episode
-from ocp_snam.sim.policy import Context, WeightPolicy, Weights
+from ocp_snam.sim.policy import Context, WeightPolicy, Weights, reads_context
 
 
 class MetricPolicy:
@@ -32,7 +32,7 @@ class MetricPolicy:
     @property
     def reads_context(self) -> bool:
         """The inner policy's (:class:`~ocp_snam.sim.policy.WeightPolicy`)."""
-        return getattr(self.inner, "reads_context", True)
+        return reads_context(self.inner)
 
     def metric(self, ctx: Context) -> Context:
         """``ctx`` (px) in metres."""

@@ -41,7 +41,8 @@ from ocp_snam.robots import robot_for
 from ocp_snam.scene import Scene, Workspace
 from ocp_snam.settings import Settings, replace
 from ocp_snam.sim.episode import Episode, EpisodeRecorder
-from ocp_snam.sim.policy import TOKEN_FEATURES, Context, FixedWeights, WeightPolicy, Weights, build_tokens
+from ocp_snam.sim.policy import (TOKEN_FEATURES, Context, FixedWeights, WeightPolicy, Weights, build_tokens,
+                                 reads_context)
 from ocp_snam.sim.simulate import initial_state, terminal_status
 
 PHASES = ("sense", "modules", "policy", "step", "adapt")
@@ -112,7 +113,7 @@ class OnlineNavigator:
         self.d: np.ndarray | None = None          # d_i(q_n) per sensed obstacle
         self.frame_v = np.zeros((0, 2))
         # a policy that does not read the tokens and module responses (fixed weights): skip what only they need
-        self.reads_context = getattr(policy, "reads_context", True)
+        self.reads_context = reads_context(policy)
         self._cols_of: dict[int, np.ndarray] = {}     # the zeta slot masks by adapted count (:meth:`_cols`)
         self.prev: Previous | None = None
         self._port, self._port_key = None, None

@@ -264,12 +264,17 @@ class Ring(Robot):
         ``(cand (m,), diff (K, m) sample minus centre, |diff|, d = |diff| - r)``."""
         geo = self.geom
         cz = complex(cx, cy)
-        gap_c = np.abs(ob.z - cz) - ob.r
-        lower = gap_c - s * geo.rho_max                 # no sample is closer than this
-        cand = np.flatnonzero(lower <= max(reach, float((gap_c - s * geo.rho_near).min())))
+        cand = np.flatnonzero(self._may_reach(np.abs(ob.z - cz) - ob.r, s, reach))
         diff = (cz + s * geo.Z0)[:, None] - ob.z[cand]
         dist = np.abs(diff)
         return cand, diff, dist, dist - ob.r[cand]
+
+    def _may_reach(self, gap: np.ndarray, s: float, reach: float, slack: float = 0.0) -> np.ndarray:
+        """Bool (C,): the obstacles whose centre gaps ``gap`` (C,) (m, centre distance minus radius) at scale ``s``
+        let them come within ``reach`` (m) of a sample or hold the minimum clearance: no sample is nearer than
+        ``gap - s rho_max``, and the minimum is at most ``min(gap - s rho_near)`` (plus ``slack``)."""
+        geo = self.geom
+        return gap - s * geo.rho_max <= max(reach, float((gap - s * geo.rho_near).min())) + slack
 
     def near_clearances(self, q, ob: PreparedObstacles, reach: float) -> np.ndarray:
         """(C,) per-obstacle clearances (m): exact ``d_i(q)`` for every obstacle that may come within ``reach``
@@ -289,13 +294,11 @@ class Ring(Robot):
             return math.inf
         if isinstance(obs, PreparedObstacles):
             return float(self._near(float(q[0]), float(q[1]), float(q[2]), obs, -math.inf)[3].min())
-        # the same culling, bit for bit the unculled minimum of obstacle_clearances: an obstacle whose lower
-        # bound exceeds the least upper bound (plus 1e-9 for rounding) is strictly farther than the nearest
+        # the same culling, bit for bit the unculled minimum of obstacle_clearances (1e-9 for the rounding between
+        # the bound's distances and the clearances')
         obs = np.asarray(obs, float).reshape(-1, 4)
-        s, geo = float(q[2]), self.geom
         gap = np.hypot(obs[:, 0] - float(q[0]), obs[:, 1] - float(q[1])) - obs[:, 2]
-        near = gap - s * geo.rho_max <= float((gap - s * geo.rho_near).min()) + 1e-9
-        return float(self.obstacle_clearances(q, obs[near]).min())
+        return float(self.obstacle_clearances(q, obs[self._may_reach(gap, float(q[2]), -math.inf, 1e-9)]).min())
 
     # ---- the stage OCP
     def ocp_body_radius(self, x, r):

@@ -107,6 +107,12 @@ class WeightPolicy(Protocol):
     def __call__(self, ctx: Context) -> Weights: ...
 
 
+def reads_context(policy) -> bool:
+    """Whether ``policy`` reads the context's tokens and responses (:class:`WeightPolicy`; True unless it says
+    otherwise)."""
+    return getattr(policy, "reads_context", True)
+
+
 @dataclass(frozen=True)
 class FixedWeights:
     """The same weights at every step; every known obstacle gets the barrier weight ``alpha``."""
