@@ -264,17 +264,25 @@ class Ring(Robot):
         ``(cand (m,), diff (K, m) sample minus centre, |diff|, d = |diff| - r)``."""
         geo = self.geom
         cz = complex(cx, cy)
-        cand = np.flatnonzero(self._may_reach(np.abs(ob.z - cz) - ob.r, s, reach))
+        cand = np.flatnonzero(self._may_reach(np.abs(ob.z - cz), ob.r, s, reach))
         diff = (cz + s * geo.Z0)[:, None] - ob.z[cand]
         dist = np.abs(diff)
         return cand, diff, dist, dist - ob.r[cand]
 
-    def _may_reach(self, gap: np.ndarray, s: float, reach: float, slack: float = 0.0) -> np.ndarray:
-        """Bool (C,): the obstacles whose centre gaps ``gap`` (C,) (m, centre distance minus radius) at scale ``s``
-        let them come within ``reach`` (m) of a sample or hold the minimum clearance: no sample is nearer than
-        ``gap - s rho_max``, and the minimum is at most ``min(gap - s rho_near)`` (plus ``slack``)."""
+    def _may_reach(self, dist: np.ndarray, r: np.ndarray, s: float, reach: float, slack: float = 0.0) -> np.ndarray:
+        """Bool (C,): the obstacles at centre distances ``dist`` (C,) (m) with radii ``r`` (C,) that may come within
+        ``reach`` (m) of a sample of the ring at scale ``s`` or hold its minimum clearance. No sample is nearer to
+        an obstacle than ``dist - r - s rho_max``; every direction has a sample within ``s (rho_min - rho_near)``
+        of the inner circle's point ``s rho_min`` along it, so the clearance is at most ``|dist - s rho_min| - r +
+        s (rho_min - rho_near)``: ``dist - r - s rho_near`` for a centre outside the inner circle, and for one
+        inside it (deep in the ring) the nearest samples lie on the far side (plus ``slack``)."""
         geo = self.geom
-        return gap - s * geo.rho_max <= max(reach, float((gap - s * geo.rho_near).min())) + slack
+        gap = dist - r
+        upper = gap - s * geo.rho_near
+        inside = dist < s * geo.rho_min
+        if inside.any():
+            upper[inside] = (s * geo.rho_min - dist[inside]) - r[inside] + s * (geo.rho_min - geo.rho_near)
+        return gap - s * geo.rho_max <= max(reach, float(upper.min())) + slack
 
     def near_clearances(self, q, ob: PreparedObstacles, reach: float) -> np.ndarray:
         """(C,) per-obstacle clearances (m): exact ``d_i(q)`` for every obstacle that may come within ``reach``
@@ -297,8 +305,9 @@ class Ring(Robot):
         # the same culling, bit for bit the unculled minimum of obstacle_clearances (1e-9 for the rounding between
         # the bound's distances and the clearances')
         obs = np.asarray(obs, float).reshape(-1, 4)
-        gap = np.hypot(obs[:, 0] - float(q[0]), obs[:, 1] - float(q[1])) - obs[:, 2]
-        return float(self.obstacle_clearances(q, obs[self._may_reach(gap, float(q[2]), -math.inf, 1e-9)]).min())
+        dist = np.hypot(obs[:, 0] - float(q[0]), obs[:, 1] - float(q[1]))
+        near = self._may_reach(dist, obs[:, 2], float(q[2]), -math.inf, 1e-9)
+        return float(self.obstacle_clearances(q, obs[near]).min())
 
     # ---- the stage OCP
     def ocp_body_radius(self, x, r):
