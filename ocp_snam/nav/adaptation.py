@@ -20,7 +20,9 @@ Eqs. impl:observables .. impl:port_update of the paper, with the choices of docs
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -56,7 +58,7 @@ def desired_increment(clr: float, progress: float, speed: float, s: OnlineSettin
     v_lo = ease * s.v_min if safe else 0.0
     return np.array([
         min(0.0, clr - s.m_safe),
-        (progress - ease * s.eps_prog) if (safe and np.isfinite(progress)) else 0.0,
+        (progress - ease * s.eps_prog) if (safe and math.isfinite(progress)) else 0.0,
         speed - min(max(speed, v_lo), s.v_max),
     ])
 
@@ -71,6 +73,14 @@ def spd_solve(G: np.ndarray, r: np.ndarray) -> np.ndarray:
     return _solve1(G, r, signature="dd->d")
 
 
+@lru_cache(maxsize=16)
+def _eye(n: int) -> np.ndarray:
+    """The (n, n) identity, read-only: np.eye's allocation costs as much as the small solves it enters."""
+    out = np.eye(n)
+    out.flags.writeable = False
+    return out
+
+
 def tikhonov(A: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
     """``argmin |A x - b|^2 + lam |x|^2 = (A^T A + lam I)^-1 A^T b``, for ``lam > 0``.
 
@@ -78,14 +88,14 @@ def tikhonov(A: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray:
     m < n (the push-through identity); the online systems have m = 3 and n <= 5."""
     m, n = A.shape
     if m < n:
-        return A.T @ spd_solve(A @ A.T + lam * np.eye(m), b)
-    return spd_solve(A.T @ A + lam * np.eye(n), A.T @ b)
+        return A.T @ spd_solve(A @ A.T + lam * _eye(m), b)
+    return spd_solve(A.T @ A + lam * _eye(n), A.T @ b)
 
 
 def proximal_tikhonov(A: np.ndarray, b: np.ndarray, lam: float, anchor: np.ndarray, lam_prox: float) -> np.ndarray:
     """``argmin |A x - b|^2 + lam |x|^2 + lam_prox |x - anchor|^2 = (A^T A + (lam + lam_prox) I)^-1 (A^T b + lam_prox anchor)``."""
     n = A.shape[1]
-    return spd_solve(A.T @ A + (lam + lam_prox) * np.eye(n), A.T @ b + lam_prox * anchor)
+    return spd_solve(A.T @ A + (lam + lam_prox) * _eye(n), A.T @ b + lam_prox * anchor)
 
 
 @dataclass
@@ -167,10 +177,11 @@ class SecantAdapter:
                 dz *= s.max_step / m
         resid = dy_des - Jc @ dz[cols]
         dz = dz * self.scale                         # back to parameter units
-        upd = np.clip(zeta + self.kappa * dz, self.zeta_min, self.zeta_max)
+        # np.clip's own definition, minimum(maximum(.)), without its Python wrapper's checks (a few us a call)
+        upd = np.minimum(np.maximum(zeta + self.kappa * dz, self.zeta_min), self.zeta_max)
         u_new = np.zeros(2)
         if resid.any():
-            u_new = np.clip(tikhonov(self.P, resid, s.lam_u), -s.u_max, s.u_max)
+            u_new = np.minimum(np.maximum(tikhonov(self.P, resid, s.lam_u), -s.u_max), s.u_max)
         return AdaptStep(upd, u_new, resid, dz)
 
 

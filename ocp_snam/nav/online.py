@@ -48,6 +48,11 @@ from ocp_snam.sim.simulate import initial_state, terminal_status
 PHASES = ("sense", "modules", "policy", "step", "adapt")
 
 
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.array_equal(a, b)`` for two arrays, without its conversions (twice a step in the loop)."""
+    return a.shape == b.shape and bool((a == b).all())
+
+
 @dataclass(frozen=True)
 class Sensed:
     """Phase (A): ``delta`` (k, 4) the obstacles newly sensed at this step, ``active`` the indices of the active
@@ -115,6 +120,7 @@ class OnlineNavigator:
         # a policy that does not read the tokens and module responses (fixed weights): skip what only they need
         self.reads_context = reads_context(policy)
         self._cols_of: dict[int, np.ndarray] = {}     # the zeta slot masks by adapted count (:meth:`_cols`)
+        self._masks: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}   # module block masks (:meth:`_block_mask`)
         self.prev: Previous | None = None
         self._port, self._port_key = None, None
 
@@ -142,16 +148,27 @@ class OnlineNavigator:
         """Roll the module Hamiltonian (weights ``beta, lam`` and the barrier) out for T steps, moving only
         ``block`` of q and p; returns the (T+1, nq) configurations and momenta."""
         port = self._port_params(w.mu, w.u_f) if block.start == 0 else None
-        mask = np.zeros(self.model.nq)
-        mask[block] = 1.0
+        mask, m_inv = self._block_mask(block)
         Q, P = [q], [p * mask]
         qq, pp = q, p * mask
         for ell in range(T):
             g = g0 if (ell == 0 and g0 is not None) else self._value_grad(qq, w, beta, lam)[1]
-            qq, pp = symplectic_euler(qq, pp, lambda _q, _g=g * mask: _g, self.m_inv * mask, self.settings.sim.tau, port)
+            qq, pp = symplectic_euler(qq, pp, lambda _q, _g=g * mask: _g, m_inv, self.settings.sim.tau, port)
             pp = pp * mask
             Q.append(qq), P.append(pp)
         return np.array(Q), np.array(P)
+
+    def _block_mask(self, block: slice) -> tuple[np.ndarray, np.ndarray]:
+        """``(mask, m_inv * mask)`` (nq,) of a module's block of q (read-only, one pair per block)."""
+        key = (block.start, block.stop)
+        if key not in self._masks:
+            mask = np.zeros(self.model.nq)
+            mask[block] = 1.0
+            pair = (mask, self.m_inv * mask)
+            for a in pair:
+                a.flags.writeable = False
+            self._masks[key] = pair
+        return self._masks[key]
 
     def _zeta(self, w: Weights, ids: np.ndarray) -> np.ndarray:
         """zeta = [beta, lambda, alpha_ids (k_alpha slots, zero-padded), mu] of ``w``."""
@@ -190,7 +207,7 @@ class OnlineNavigator:
             rec["replanned"] = sig.replanned
         if self.d is None or len(self.d) != len(self.known):
             self.d = self.model.near_clearances(q, self.known.prepared, self.settings.barrier.dhat)
-        return Sensed(delta, np.flatnonzero(self.d <= self.settings.barrier.dhat))
+        return Sensed(delta, (self.d <= self.settings.barrier.dhat).nonzero()[0])
 
     def query_modules(self, n: int, q: np.ndarray, p: np.ndarray, sensed: Sensed) -> ModuleQuery:
         """(B) With the committed weights eta_n: the frame module's rollout (every T_f steps) and the shape
@@ -235,7 +252,7 @@ class OnlineNavigator:
         """(D, E) Assemble R(q; eta, E_n) and take one port-Hamiltonian step; returns ``(q_{n+1}, p_{n+1})``."""
         w_n = query.weights
         R, g = query.R, query.grad
-        if not (w.beta == w_n.beta and w.lam == w_n.lam and np.array_equal(w.alpha, w_n.alpha)):
+        if not (w.beta == w_n.beta and w.lam == w_n.lam and _same(w.alpha, w_n.alpha)):
             R, g, _ = self._value_grad(q, w)
         port = self._port_params(w.mu, w.u_f)
         grad = lambda qq, _g=g, _q=q: _g if qq is _q else self._value_grad(qq, w)[1]
@@ -256,7 +273,7 @@ class OnlineNavigator:
         speed = float(np.hypot(*v1))
         y = np.array([-min(clr, 10.0), dist, -speed])
         prev = self.prev
-        prev_dist = prev.dist if (prev is not None and np.array_equal(prev.exit, self.exit)) else math.nan
+        prev_dist = prev.dist if (prev is not None and _same(prev.exit, self.exit)) else math.nan
         final = self.exit[0] == self.goal[0] and self.exit[1] == self.goal[1]
         ease = min(1.0, dist / s.approach) if final else 1.0
         dy_des = desired_increment(clr, prev_dist - dist, speed, s, ease)

@@ -73,7 +73,7 @@ class Weights:
 
     def __post_init__(self):
         a = self.alpha
-        if self.beta < 0 or self.lam < 0 or self.mu < 0 or (len(a) and min(a) < 0):
+        if self.beta < 0 or self.lam < 0 or self.mu < 0 or (len(a) and np.min(a) < 0):
             raise ValueError("weights must be nonnegative (eta lies in R_+)")
 
 
