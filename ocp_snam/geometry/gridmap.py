@@ -280,8 +280,11 @@ def segment_disc_clearance(a, b, discs: np.ndarray) -> np.ndarray:
     (C, >= 3) rows ``(x, y, r, ...)``: the point-segment distance from each centre minus its radius."""
     a, b = np.atleast_2d(np.asarray(a, float)), np.atleast_2d(np.asarray(b, float))
     obs = np.asarray(discs, float)
-    d = b - a                                                        # (n, 2)
-    dd = (d * d).sum(axis=1)
-    rel = obs[None, :, :2] - a[:, None, :]                           # (n, C, 2)
-    t = np.clip((rel * d[:, None, :]).sum(axis=2) / np.where(dd > 0, dd, 1.0)[:, None], 0.0, 1.0)   # a point: t = 0
-    return (np.linalg.norm(rel - t[..., None] * d[:, None, :], axis=2) - obs[None, :, 2]).min(axis=1)
+    # x and y apart: the sums over a length-2 axis (``(v * w).sum(axis=-1)``, ``norm(axis=-1)``) are these two-term
+    # sums in the same order, so the floats are the same, without numpy's slow reductions over a tiny inner axis
+    dx, dy = (b[:, 0] - a[:, 0])[:, None], (b[:, 1] - a[:, 1])[:, None]          # (n, 1)
+    dd = dx * dx + dy * dy
+    rx, ry = obs[None, :, 0] - a[:, 0, None], obs[None, :, 1] - a[:, 1, None]  # (n, C)
+    t = np.minimum(np.maximum((rx * dx + ry * dy) / np.where(dd > 0, dd, 1.0), 0.0), 1.0)   # a point: t = 0
+    ex, ey = rx - t * dx, ry - t * dy
+    return (np.sqrt(ex * ex + ey * ey) - obs[None, :, 2]).min(axis=1)
