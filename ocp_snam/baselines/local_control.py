@@ -277,7 +277,9 @@ class DynamicWindow(StagewiseController):
         gap_now = now.min()
         o = self._can_lower(o, now, gap_now, V)
         gap = np.hypot(X[..., None, 0] - o[:, 0], X[..., None, 1] - o[:, 1]) - o[:, 2]   # (n, T, m)
-        return np.minimum(gap.min(axis=2).min(axis=1), gap_now)
+        # one reduction over each candidate's T m gaps (a minimum in any order is the same): numpy's reductions
+        # over a short last axis, as in min(axis=2), are several times slower
+        return np.minimum(gap.reshape(len(V), -1).min(axis=1), gap_now)
 
     def _can_lower(self, o: np.ndarray, now: np.ndarray, gap_now: float, V: np.ndarray) -> np.ndarray:
         """The rows of ``o`` (gaps ``now`` to the centre) that can bring a rollout of the velocities ``V`` below

@@ -216,7 +216,7 @@ class PathTracker:
         """Path point (2,) at arc length ``sigma`` (m), clipped to the ends."""
         if sigma >= self.total or len(self.seg_len) == 0:
             return self.xy[-1].copy()
-        k = int(np.clip(np.searchsorted(self.arc, sigma, side="right") - 1, 0, len(self.seg_len) - 1))
+        k = min(max(int(np.searchsorted(self.arc, sigma, side="right")) - 1, 0), len(self.seg_len) - 1)
         t = (sigma - self.arc[k]) / self.seg_len[k] if self.seg_len[k] > 0 else 0.0
         return self.a[k] + t * self.d[k]
 
@@ -227,8 +227,13 @@ class PathTracker:
         if len(idx) == 0:
             return self.sigma
         a, d, L = self.a[idx], self.d[idx], self.seg_len[idx]
-        t = np.clip(((c - a) * d).sum(axis=1) / np.where(L > 0, L * L, 1.0), 0.0, 1.0)
-        dist = np.linalg.norm(a + t[:, None] * d - c, axis=1)
+        ax, ay, dx, dy = a[:, 0], a[:, 1], d[:, 0], d[:, 1]
+        cx, cy = c[0], c[1]
+        # x and y apart: the same two-term sums as ``((c - a) * d).sum(axis=1)`` and ``norm(axis=1)``, in the same
+        # order (the same floats), without numpy's reductions over a length-2 axis; clip as minimum(maximum(.))
+        t = np.minimum(np.maximum(((cx - ax) * dx + (cy - ay) * dy) / np.where(L > 0, L * L, 1.0), 0.0), 1.0)
+        ex, ey = (ax + t * dx) - cx, (ay + t * dy) - cy
+        dist = np.sqrt(ex * ex + ey * ey)
         k = int(np.argmin(dist))
         return float(self.arc[idx[k]] + t[k] * L[k])
 
