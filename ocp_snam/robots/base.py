@@ -197,12 +197,13 @@ class Robot(ABC):
         if len(idx) == 0:
             return ClearanceRows(idx, np.zeros(0), np.zeros((0, 2)), np.zeros((0, k)))
         X = self.boundary(np.asarray(q, float))                                  # (K, 2)
-        diff = X[:, None, :] - obs[idx, None, :2].transpose(1, 0, 2)             # (K, m, 2)
-        dist = np.hypot(diff[..., 0], diff[..., 1])
+        # x and y apart, (K, m) each: the same differences as a (K, m, 2) array, without its strided halves
+        dx, dy = X[:, 0, None] - obs[idx, 0], X[:, 1, None] - obs[idx, 1]
+        dist = np.hypot(dx, dy)
         j = dist.argmin(axis=0)
         cols = np.arange(len(idx))
         dj = dist[j, cols]
-        n = diff[j, cols] / np.maximum(dj, 1e-12)[:, None]
+        n = np.stack([dx[j, cols], dy[j, cols]], axis=1) / np.maximum(dj, 1e-12)[:, None]
         d = dj - obs[idx, 2]
         g = np.einsum("ij,ijk->ik", n, self.boundary_shape_derivative(q)[j])
         order = np.argsort(d, kind="stable")
