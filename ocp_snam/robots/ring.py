@@ -264,7 +264,7 @@ class Ring(Robot):
         ``(cand (m,), diff (K, m) sample minus centre, |diff|, d = |diff| - r)``."""
         geo = self.geom
         cz = complex(cx, cy)
-        cand = np.flatnonzero(self._may_reach(np.abs(ob.z - cz), ob.r, s, reach))
+        cand = self._may_reach(np.abs(ob.z - cz), ob.r, s, reach).nonzero()[0]    # np.flatnonzero, without its ravel
         diff = (cz + s * geo.Z0)[:, None] - ob.z[cand]
         dist = np.abs(diff)
         return cand, diff, dist, dist - ob.r[cand]
@@ -278,11 +278,14 @@ class Ring(Robot):
         inside it (deep in the ring) the nearest samples lie on the far side (plus ``slack``)."""
         geo = self.geom
         gap = dist - r
-        upper = gap - s * geo.rho_near
-        inside = dist < s * geo.rho_min
-        if inside.any():
+        if dist.min() < s * geo.rho_min:     # a centre inside the inner circle
+            upper = gap - s * geo.rho_near
+            inside = dist < s * geo.rho_min
             upper[inside] = (s * geo.rho_min - dist[inside]) - r[inside] + s * (geo.rho_min - geo.rho_near)
-        return gap - s * geo.rho_max <= max(reach, float(upper.min())) + slack
+            least = float(upper.min())
+        else:   # min(gap - c) is min(gap) - c exactly (rounding is monotone): no array for the bounds
+            least = float(gap.min()) - s * geo.rho_near
+        return gap - s * geo.rho_max <= max(reach, least) + slack
 
     def near_clearances(self, q, ob: PreparedObstacles, reach: float) -> np.ndarray:
         """(C,) per-obstacle clearances (m): exact ``d_i(q)`` for every obstacle that may come within ``reach``
