@@ -427,3 +427,26 @@ def test_reweighted_is_the_trapezoid_rule_bit_for_bit():
     H = reweighted(G, f, (src, dst))
     assert np.array_equal(H.data, G.data * 0.5 * (f.ravel()[src] + f.ravel()[G.indices]))
     assert np.shares_memory(H.indices, G.indices) and np.shares_memory(H.indptr, G.indptr)
+
+
+def test_segment_disc_clearance_is_the_exact_point_segment_distance():
+    """Each entry against the distance to the nearest of 20 001 points along its segment (the exact minimum lies
+    at most half a spacing from one of them) and, for a degenerate segment, the point-disc clearance bit for bit;
+    one start against many segments (broadcast) equals the row-by-row call."""
+    from ocp_snam.geometry.gridmap import segment_disc_clearance
+
+    rng = np.random.default_rng(7)
+    discs = np.c_[rng.uniform(-3, 3, (12, 2)), rng.uniform(0.1, 0.8, 12), np.ones(12)]
+    a, b = rng.uniform(-4, 4, (40, 2)), rng.uniform(-4, 4, (40, 2))
+    b[::9] = a[::9]                                          # points
+    got = segment_disc_clearance(a, b, discs)
+    t = np.linspace(0.0, 1.0, 20001)
+    for k in range(len(a)):
+        pts = a[k] + t[:, None] * (b[k] - a[k])
+        dense = (np.hypot(pts[:, None, 0] - discs[:, 0], pts[:, None, 1] - discs[:, 1]) - discs[:, 2]).min()
+        spacing = float(np.hypot(*(b[k] - a[k]))) / 20000
+        assert dense - spacing / 2 - 1e-12 <= got[k] <= dense + 1e-12
+    pt = (np.sqrt((discs[:, 0] - a[0, 0]) ** 2 + (discs[:, 1] - a[0, 1]) ** 2) - discs[:, 2]).min()
+    assert got[0] == pt
+    fan = segment_disc_clearance(a[3], b, discs)
+    assert np.array_equal(fan, [segment_disc_clearance(a[3], b[k], discs)[0] for k in range(len(b))])
