@@ -36,6 +36,7 @@ from ocp_snam.io import atomic_path
 SPLITS = {"ring": ("test-id", "test-ood"), "dungeon": ("test",)}
 METRICS = ("success", "spl", "path_length", "min_clearance", "collisions")
 THRESHOLD = (0.8, 0.7)          # success, SPL
+PARTIAL_LOG = 20480             # a log whose first row is past the first checkpoint (20 000 steps) lacks a part
 
 
 def rows_of(path: Path) -> list[dict]:
@@ -59,9 +60,11 @@ def mean_se(rows: list[dict], k: str) -> tuple[float, float]:
 
 
 def training(run: Path) -> dict:
-    """Environment steps, wall time (s) and updates of the last line of ``progress.csv`` that has each. A velocity
-    regression (``ocp-snam rl regress``) takes no environment step: its updates are its gradient steps."""
-    out = {"steps": math.nan, "wall_s": math.nan, "updates": math.nan}
+    """Environment steps, wall time (s) and updates of the last line of ``progress.csv`` that has each, and the steps
+    of its first line (``logged_from``: a run resumed before 2026-12-25 kept only its log from its last resume, so
+    its wall time covers that part). A velocity regression (``ocp-snam rl regress``) takes no environment step:
+    its updates are its gradient steps."""
+    out = {"steps": math.nan, "wall_s": math.nan, "updates": math.nan, "logged_from": 0.0}
     f = run / "progress.csv"
     if not f.is_file():
         return out
@@ -76,6 +79,8 @@ def training(run: Path) -> dict:
             if not r.get(col):
                 continue
             v = float(r[col])
+            if k == "steps" and math.isnan(out["steps"]):
+                out["logged_from"] = v
             if k == "wall_s" and not vreg:
                 if v < last:
                     base += last
@@ -83,6 +88,13 @@ def training(run: Path) -> dict:
                 v += base
             out[k] = v
     return out
+
+
+def wall_cell(r: dict) -> str:
+    """The wall-time cell (min) of a run's row; a lower bound, with the step its log starts at, when the log lacks
+    the run's first part (:func:`training`'s ``logged_from`` beyond the first checkpoint)."""
+    wall = f"{r['wall_s'] / 60:.1f}"
+    return wall if r.get("logged_from", 0.0) <= PARTIAL_LOG else f"≥ {wall} (log from {r['logged_from']:,.0f} steps)"
 
 
 def curve(run: Path) -> list[tuple[int, int, float, float, float, float]]:
@@ -154,7 +166,7 @@ def markdown(recs: list[dict], grl: dict, learner: Path | None) -> str:
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for r in mine:
             cells = [r["method"], r["regime"], str(r["seed"]), f"{r['steps']:.0f}", f"{r['updates']:.0f}",
-                     f"{r['wall_s'] / 60:.1f}",
+                     wall_cell(r),
                      "not reached" if not math.isfinite(r["to_threshold"]) else f"{r['to_threshold']:.0f}"]
             lines.append("| " + " | ".join(cells + held_out_cells(r["held_out"], task)) + " |")
         if all(grl.get(sp) for sp in SPLITS[task]):
@@ -231,13 +243,13 @@ def main(argv=None) -> int:
     with atomic_path(out / "runs.csv") as tmp:
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["task", "regime", "method", "seed", "env_steps", "updates", "wall_s", "steps_to_threshold",
-                        "done"] + [f"{sp}_{k}" for sp in ("test-id", "test-ood", "test") for k in METRICS])
+            w.writerow(["task", "regime", "method", "seed", "env_steps", "updates", "wall_s", "logged_from",
+                        "steps_to_threshold", "done"] + [f"{sp}_{k}" for sp in ("test-id", "test-ood", "test") for k in METRICS])
             for r in recs:
                 vals = [mean_se(r["held_out"].get(sp, []), k)[0] for sp in ("test-id", "test-ood", "test")
                         for k in METRICS]
                 w.writerow([r["task"], r["regime"], r["method"], r["seed"], r["steps"], r["updates"], r["wall_s"],
-                            r["to_threshold"], r["done"]] + vals)
+                            r["logged_from"], r["to_threshold"], r["done"]] + vals)
     figure(recs, out / "curves.png")
     print(f"{len(recs)} runs ({sum(r['done'] for r in recs)} complete); wrote {out}/results.md, runs.csv, curves.png")
     return 0

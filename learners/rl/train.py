@@ -78,7 +78,6 @@ def train_rl(task: str, algo: str, param: str, regime: str, source: str, out, st
     baselines) or ``mlp`` (:func:`policy_kwargs`). ValueError for an unknown name, or for an ``out`` that holds a
     run of another configuration."""
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from ocp_snam.io import atomic_path, write_json
@@ -107,7 +106,7 @@ def train_rl(task: str, algo: str, param: str, regime: str, source: str, out, st
     else:
         model = cls("MlpPolicy", vec, seed=seed, device="cpu", verbose=0,
                     policy_kwargs=policy_kwargs(encoder, settings))
-    model.set_logger(configure(str(out), ["csv"]))
+    model.set_logger(run_logger(out, model.num_timesteps))
 
     def save() -> None:
         with atomic_path(mpath) as tmp:
@@ -153,6 +152,36 @@ def _has_rich() -> bool:
     from importlib.util import find_spec
 
     return find_spec("rich") is not None
+
+
+def run_logger(out: Path, done: int):
+    """stable-baselines3's CSV logger on ``out/progress.csv``, keeping the rows an earlier part of the run wrote up
+    to ``done`` environment steps (the checkpoint it resumes from; later rows were work the resume repeats).
+    Its CSV writer truncates the file it opens, so a resumed run lost its log before the resume (the runs
+    resumed before 2026-12-25 have logs from their last resume on). A partial last line (a killed write) is
+    dropped."""
+    from stable_baselines3.common.logger import CSVOutputFormat, Logger
+
+    path = Path(out) / "progress.csv"
+    old = path.read_text() if path.is_file() else ""
+
+    class KeepingCSV(CSVOutputFormat):
+        def __init__(self, filename: str):
+            super().__init__(filename)
+            lines = old.split("\n")[:-1]          # the complete lines only
+            if len(lines) > 1:
+                self.keys = lines[0].split(self.separator)
+                col = self.keys.index("time/total_timesteps") if "time/total_timesteps" in self.keys else None
+                kept = [ln for ln in lines[1:] if col is None or _steps(ln.split(self.separator)[col]) <= done]
+                self.file.write("\n".join([lines[0], *kept]) + "\n")
+                self.file.flush()
+
+    return Logger(str(out), [KeepingCSV(str(path))])
+
+
+def _steps(cell: str) -> float:
+    """An environment-step count of a CSV cell (0 when empty: such a row is kept)."""
+    return float(cell) if cell else 0.0
 
 
 def plot_curves(out) -> None:

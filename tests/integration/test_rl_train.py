@@ -32,3 +32,24 @@ def test_rl_train_writes_resumes_and_refuses(tmp_path, capsys):
     assert main(args[:5] + ["ppo"] + args[6:] + ["--steps", "10"]) == 2
     assert "another configuration" in capsys.readouterr().err
     assert sorted((p.name, p.stat().st_mtime_ns) for p in out.iterdir()) == before
+
+
+def test_a_resumed_runs_log_keeps_the_earlier_part(tmp_path):
+    """stable-baselines3's CSV writer truncates progress.csv; the run's logger keeps the rows an earlier part wrote
+    up to the checkpoint it resumes from (the later ones are repeated work), drops a partial last line, and
+    appends the resumed part's rows under the same header (a new key widens every row)."""
+    import csv
+
+    from learners.rl.train import run_logger
+
+    (tmp_path / "progress.csv").write_text("time/total_timesteps,time/time_elapsed\n2048,10\n4096,20\n6144,30\n81")
+    log = run_logger(tmp_path, 4096)                 # the checkpoint was saved at 4 096 steps
+    log.record("time/total_timesteps", 6144)
+    log.record("time/time_elapsed", 7)
+    log.record("train/n_updates", 30)
+    log.dump(6144)
+    log.close()
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    assert [(r["time/total_timesteps"], r["time/time_elapsed"]) for r in rows] == \
+        [("2048", "10"), ("4096", "20"), ("6144", "7")]
+    assert [r["train/n_updates"] for r in rows] == ["", "", "30"]

@@ -4,7 +4,7 @@ curve's first snapshot past the issue's threshold, and the completeness of the h
 
 import csv
 
-from paper.rl_table import collect, reached, training
+from paper.rl_table import collect, reached, training, wall_cell
 
 FIELDS = ["method", "success", "spl", "path_length", "min_clearance", "collisions"]
 
@@ -23,14 +23,27 @@ def test_wall_time_sums_the_resumed_parts(tmp_path):
     # two parts: 0-20 s, then a resumed part whose clock restarts at 5 s and ends at 15 s
     (run / "progress.csv").write_text("time/total_timesteps,time/time_elapsed,train/n_updates\n"
                                       "2048,10,\n4096,20,10\n6144,5,20\n8192,15,30\n")
-    assert training(run) == {"steps": 8192.0, "wall_s": 35.0, "updates": 30.0}
+    assert training(run) == {"steps": 8192.0, "wall_s": 35.0, "updates": 30.0, "logged_from": 2048.0}
+    assert wall_cell(training(run)) == "0.6"
+
+
+def test_a_log_without_its_first_part_gives_a_lower_bound(tmp_path):
+    """A run resumed before its log was kept across resumes: its log starts at the last resume, so the wall time is
+    that part's, marked as a lower bound with the step the log starts at."""
+    run = tmp_path / "ring" / "stagewise" / "ppo-kin" / "seed1"
+    run.mkdir(parents=True)
+    (run / "progress.csv").write_text("time/total_timesteps,time/time_elapsed,train/n_updates\n"
+                                      "702048,12,3400\n1001472,1200,4880\n")
+    r = training(run)
+    assert r["logged_from"] == 702048.0 and r["wall_s"] == 1200.0
+    assert wall_cell(r) == "≥ 20.0 (log from 702,048 steps)"
 
 
 def test_regression_counts_gradient_steps(tmp_path):
     run = tmp_path / "ring" / "stagewise" / "vreg-kin" / "seed1"
     run.mkdir(parents=True)
     (run / "progress.csv").write_text("step,train_mse,val_mse,wall_s\n100,0.1,0.2,3.5\n200,0.05,0.1,7.25\n")
-    assert training(run) == {"steps": 0.0, "wall_s": 7.25, "updates": 200.0}
+    assert training(run) == {"steps": 0.0, "wall_s": 7.25, "updates": 200.0, "logged_from": 0.0}
 
 
 def test_curve_threshold_and_completeness(tmp_path):
