@@ -72,8 +72,13 @@ class Weights:
     u_f: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def __post_init__(self):
+        # arrays of floats: a policy may hand sequences (or another float type); a float64 array is kept as is
+        for name in ("alpha", "u_f"):
+            v = getattr(self, name)
+            if not (isinstance(v, np.ndarray) and v.dtype == np.float64):
+                object.__setattr__(self, name, np.asarray(v, float))
         a = self.alpha
-        if self.beta < 0 or self.lam < 0 or self.mu < 0 or (len(a) and np.min(a) < 0):
+        if self.beta < 0 or self.lam < 0 or self.mu < 0 or (len(a) and a.min() < 0):
             raise ValueError("weights must be nonnegative (eta lies in R_+)")
 
 

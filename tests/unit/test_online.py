@@ -257,3 +257,26 @@ def test_a_policy_that_does_not_read_the_context_skips_only_what_it_would_read(s
             q, p, _ = nav.step(n, q, p)
         frames[policy.reads_context] = (len(nav.frame_v), len(nav._ctx.tokens))
     assert frames[False] == (0, 0) and frames[True][0] == SET.online.T_f + 1 and frames[True][1] >= 1
+
+
+def test_a_policy_may_hand_its_weights_as_sequences(scene, episode):
+    """Weights takes ``alpha`` and ``u_f`` as any float sequences (lists, float32 arrays) and keeps them as float64
+    arrays, so a policy that builds them as lists drives the loop to the same episode, bit for bit, as the fixed
+    weights (a list ``alpha`` failed in the ring energy's indexing before 2026-12-25)."""
+    from ocp_snam.sim.policy import Weights
+
+    w = SET.weights
+
+    def as_lists(ctx):
+        return Weights(w.beta, w.lam, [w.alpha] * len(ctx.obstacles), w.mu, [0.0, 0.0])
+
+    def as_float32(ctx):
+        return Weights(w.beta, w.lam, np.full(len(ctx.obstacles), w.alpha, np.float32), w.mu, np.zeros(2, np.float32))
+
+    made = as_lists(type("C", (), {"obstacles": np.zeros((3, 4))})())
+    assert isinstance(made.alpha, np.ndarray) and made.alpha.dtype == np.float64 and made.u_f.dtype == np.float64
+    kept = np.full(3, w.alpha)
+    assert Weights(w.beta, w.lam, kept, w.mu).alpha is kept          # a float64 array is not copied
+    assert np.float32(w.alpha) == w.alpha          # so that the float32 policy's weights are the fixed ones
+    for policy in (as_lists, as_float32):
+        assert_same_episode(navigate(scene, policy=policy), episode)
