@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import re
 import shutil
@@ -31,8 +30,9 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from protocol import differences      # (importing it also keeps this folder, whose scripts shadow packages, off the path)
+
 ROOT = Path(__file__).resolve().parents[1]
-TIMING = ("compute_time_s",)          # columns that may differ between variants
 
 
 def child(method: str, split: str, seed: int, n_scenes: int, episodes: int, rows_out: str) -> None:
@@ -63,14 +63,6 @@ def count(variant: Path, method: str, a: argparse.Namespace, episodes: int, work
     return int(m.group(1).replace(",", "")), json.loads(rows_out.read_text())
 
 
-def same_rows(a: list, b: list) -> bool:
-    """Whether two variants' rows agree, timing columns aside (NaN equal to NaN)."""
-    def eq(x, y):
-        return x == y or (isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y))
-    return len(a) == len(b) and all(k in rb and (k in TIMING or eq(ra[k], rb[k])) for ra, rb in zip(a, b)
-                                    for k in ra)
-
-
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--child":
@@ -95,9 +87,12 @@ def main(argv=None) -> int:
         jobs = [(v, m, n) for m in methods for v in (base, ROOT) for n in (0, a.episodes)]
         with ThreadPoolExecutor(2) as pool:
             got = dict(zip(jobs, pool.map(lambda j: count(j[0], j[1], a, j[2], work), jobs)))
-        bad = [m for m in methods if not same_rows(got[(base, m, a.episodes)][1], got[(ROOT, m, a.episodes)][1])]
+        # the rows as evaluate writes them (text, NaN as "nan"), compared as bench/protocol.py compares two runs
+        text = lambda rows: [{k: str(v) for k, v in r.items()} for r in rows]  # noqa: E731
+        bad = [f"{m}: {d}" for m in methods
+               for d in differences(text(got[(ROOT, m, a.episodes)][1]), text(got[(base, m, a.episodes)][1]))]
         if bad:
-            print(f"episode rows differ from {a.base}'s: {', '.join(bad)}", file=sys.stderr)
+            print(f"episode rows differ from {a.base}'s:\n  " + "\n  ".join(bad), file=sys.stderr)
             return 1
         print(f"{a.split} seed {a.seed}, {a.episodes} episodes per method (after a warm-up), rows equal to "
               f"{a.base}'s; millions of instructions per episode (callgrind):")

@@ -48,10 +48,9 @@ from ocp_snam.sim.simulate import initial_state, terminal_status
 PHASES = ("sense", "modules", "policy", "step", "adapt")
 
 
-def _same(a, b) -> bool:
-    """``np.array_equal(a, b)`` (arrays or sequences, such as a policy's ``alpha`` list) without its other
-    checks, which cost more than the comparison here (twice a step in the loop)."""
-    a, b = np.asarray(a), np.asarray(b)
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.array_equal(a, b)`` for two arrays (``Weights`` keeps its alphas as arrays), without its conversions,
+    which cost more than the comparison here (twice a step in the loop)."""
     return a.shape == b.shape and bool((a == b).all())
 
 
