@@ -13,13 +13,15 @@ solves and each level's logged row):
 * **compiled, 3 levels**: the same, over mu = 1e-1, 1e-3, 1e-5 (a factor 100 per level);
 * **compiled, 2 levels**: over mu = 1e-3, 1e-5.
 
-The variants are run in turn, ``--repeat`` times, alternated. A variant *solves* a problem when IPOPT succeeds
+The variants are run in turn, ``--repeat`` times, alternated. Times are the process's CPU time (:data:`CLOCK`:
+IPOPT and MUMPS run on one thread here, and on this shared machine wall time also counts the waits for the
+other processes' turns); the wall time is printed beside it. A variant *solves* a problem when IPOPT succeeds
 at every level. Checks first (exit status 1 naming the problem): a variant solves every problem the baseline
 solves, and on the problems every variant solves, each final solution (mu = 1e-5, the same NLP) agrees with the
 baseline's to ``X_ATOL`` = 1e-6 in the states, so the final distance to the hard solution (``dist = max |x_mu -
 x_hard|``, the hard problem solved cold with the default options) is the same. Printed: per variant the problems
 it solves, and on the problems all solve the median milliseconds per stage, the median IPOPT iterations, the
-median and largest final distance, and the ratios of medians against the baseline.
+median and largest final distance, and the ratios of medians (CPU) against the baseline.
 
     python bench/homotopy.py [--scenes 8] [--repeat 3] [--compile O1]
 """
@@ -39,6 +41,7 @@ import numpy as np  # noqa: E402
 MUS = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5)
 MUS3 = (1e-1, 1e-3, 1e-5)
 MUS2 = (1e-3, 1e-5)
+CLOCK = time.process_time
 X_ATOL = 1e-6      # final states of two variants of one NLP solved to IPOPT's tolerance (1e-10 by default)
 
 
@@ -83,15 +86,17 @@ def main(argv=None) -> int:
                     "compiled, 2 levels": (comp, MUS2)}
         print(f"{relax}: solvers built (compiled on a cache miss) in {time.perf_counter() - t0:.1f} s")
         ms = {k: {} for k in variants}
+        wall = {k: {} for k in variants}
         out = {k: {} for k in variants}
         for _ in range(a.repeat):
             for name, (solver, mus) in variants.items():
                 for i in keep:
                     p = probs[i]
-                    t = time.perf_counter()
+                    t, tw = CLOCK(), time.perf_counter()
                     steps = barrier_homotopy(solver, p.params, p.x_guess, p.u_guess, mus=mus, alpha=alpha, dhat=dhat,
                                              reference=refs[i])
-                    ms[name].setdefault(i, []).append(1e3 * (time.perf_counter() - t))
+                    ms[name].setdefault(i, []).append(1e3 * (CLOCK() - t))
+                    wall[name].setdefault(i, []).append(1e3 * (time.perf_counter() - tw))
                     out[name][i] = steps
         ok = {name: {i for i, steps in res.items() if all(s.solution.success for s in steps)}
               for name, res in out.items()}
@@ -108,19 +113,20 @@ def main(argv=None) -> int:
         if failed:
             break
         base = float(np.median([t for i in common for t in ms["baseline"][i]]))
-        print(f"  {'variant':20s} {'solved':>7s} {'ms/stage':>9s} {'iterations':>10s} {'final dist median':>18s} "
-              f"{'max':>9s} {'ratio':>6s}")
+        print(f"  {'variant':20s} {'solved':>7s} {'CPU ms/stage':>12s} {'wall ms':>8s} {'iterations':>10s} "
+              f"{'final dist median':>18s} {'max':>9s} {'ratio':>6s}")
         for name, res in out.items():
             dist = [res[i][-1].row["dist"] for i in common]
             its = [sum(s.row["iterations"] for s in res[i]) for i in common]
             med = float(np.median([t for i in common for t in ms[name][i]]))
-            print(f"  {name:20s} {len(ok[name]):3d}/{len(keep):<3d} {med:9.1f} {np.median(its):10.1f} "
+            med_wall = float(np.median([t for i in common for t in wall[name][i]]))
+            print(f"  {name:20s} {len(ok[name]):3d}/{len(keep):<3d} {med:12.1f} {med_wall:8.1f} {np.median(its):10.1f} "
                   f"{np.median(dist):18.2e} {max(dist):9.2e} {base / med:5.2f}x")
         print(f"  (times, iterations and distances on the {len(common)} problems every variant solves)")
     if failed:
         print("FAIL: not reporting times:\n  " + "\n  ".join(failed), file=sys.stderr)
         return 1
-    print("target: <= 20 ms per stage at the same final distance to the hard solution")
+    print("target: <= 20 ms per stage (CPU) at the same final distance to the hard solution")
     return 0
 
 
