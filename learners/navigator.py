@@ -44,6 +44,7 @@ def batch_tokens(tokens: list[np.ndarray], clr_cap: float, dtype=torch.float32) 
 
 
 PRIOR_KEYS = ("beta", "lam", "alpha", "mu")
+LOG2 = math.log(2.0)     # softplus(0) / LOG2 = 1: a head at 0 gives its prior
 SPAN_MIN = 1e-3          # the least (w0 - floor) of a head: a prior at its floor still gives the head a slope
 LOG_EPS = 1e-3           # the offset of log_gap: a weight of exactly 0 has a finite log
 
@@ -97,20 +98,40 @@ class SetEncoder(nn.Module):
         checks took about 3/4 of a batch-1 forward pass (about 0.4 ms of the online loop's step). The conditions
         that depend on the modules hold by construction (batch first, ReLU, equal norm eps, projection biases)
         or are checked (an even number of heads); forward hooks on the encoder's modules are not called here.
-        The tests compare the two paths bit for bit."""
+        The kernel's arguments come from :meth:`_kernel_args`. The tests compare the two paths bit for bit."""
+        (rw, rb, ow, ob), layers = self._kernel_args()
         lin = nn.functional.linear
-        h = torch.cat([lin(robot, self.robot_in.weight, self.robot_in.bias),
-                       lin(obstacles, self.obstacle_in.weight, self.obstacle_in.bias)], dim=1)
+        h = torch.cat([lin(robot, rw, rb), lin(obstacles, ow, ob)], dim=1)
         mask = nn.functional._canonical_mask(mask=pad, mask_name="src_key_padding_mask", other_type=None,
                                              other_name="mask", target_type=h.dtype)
-        for layer in self.encoder.layers:
-            a = layer.self_attn
-            h = torch._transformer_encoder_layer_fwd(
-                h, a.embed_dim, a.num_heads, a.in_proj_weight, a.in_proj_bias, a.out_proj.weight, a.out_proj.bias,
-                layer.activation_relu_or_gelu == 2, layer.norm_first, layer.norm1.eps, layer.norm1.weight,
-                layer.norm1.bias, layer.norm2.weight, layer.norm2.bias, layer.linear1.weight, layer.linear1.bias,
-                layer.linear2.weight, layer.linear2.bias, mask, 1)
+        for args in layers:
+            h = torch._transformer_encoder_layer_fwd(h, *args, mask, 1)
         return h
+
+    def _kernel_args(self) -> tuple:
+        """``((robot_in weight, bias, obstacle_in weight, bias), [per layer: the fused kernel's arguments before
+        the mask])``, gathered once and kept: looking them up through the modules' ``__getattr__`` (about 60
+        lookups) took a third of :meth:`_fast_encode`. They are the parameter objects themselves, so an in-place
+        change (an optimiser step, ``load_state_dict``) is seen; :meth:`_apply` (``.to``, ``.double``), which may
+        replace them, drops the kept ones."""
+        kept = self.__dict__.get("_kept_kernel_args")
+        if kept is None:
+            layers = []
+            for layer in self.encoder.layers:
+                a = layer.self_attn
+                layers.append((a.embed_dim, a.num_heads, a.in_proj_weight, a.in_proj_bias, a.out_proj.weight,
+                               a.out_proj.bias, layer.activation_relu_or_gelu == 2, layer.norm_first, layer.norm1.eps,
+                               layer.norm1.weight, layer.norm1.bias, layer.norm2.weight, layer.norm2.bias,
+                               layer.linear1.weight, layer.linear1.bias, layer.linear2.weight, layer.linear2.bias))
+            kept = self.__dict__["_kept_kernel_args"] = (
+                (self.robot_in.weight, self.robot_in.bias, self.obstacle_in.weight, self.obstacle_in.bias), layers)
+        return kept
+
+    def _apply(self, fn, *args, **kwargs):
+        # a conversion may put new parameter objects in place of the kept ones
+        for k in [k for k in self.__dict__ if k.startswith("_kept_")]:
+            del self.__dict__[k]
+        return super()._apply(fn, *args, **kwargs)
 
 
 class Navigator(SetEncoder):
@@ -141,18 +162,30 @@ class Navigator(SetEncoder):
         """``w0 - floor`` of head ``name``, at least SPAN_MIN (a prior at the floor: start just above it)."""
         return max(self.prior[name] - getattr(self.settings, f"{name}_floor"), SPAN_MIN)
 
-    def _weight(self, g: torch.Tensor, name: str) -> torch.Tensor:
-        return getattr(self.settings, f"{name}_floor") + self._span(name) * nn.functional.softplus(g) / math.log(2.0)
+    def _head_args(self, dtype: torch.dtype) -> tuple:
+        """``(alpha_head weight, bias, robot_head weight, bias, alpha floor, alpha span, floors (3,), spans (3,))``
+        of the heads, the last two of ``beta, lam, mu`` in ``dtype``: kept per dtype like :meth:`_kernel_args`
+        (the floors and spans are fixed by the settings and the prior)."""
+        kept = self.__dict__.setdefault("_kept_head_args", {})
+        if dtype not in kept:
+            names = ("beta", "lam", "mu")
+            kept[dtype] = (self.alpha_head.weight, self.alpha_head.bias, self.robot_head.weight, self.robot_head.bias,
+                           float(self.settings.alpha_floor), self._span("alpha"),
+                           torch.tensor([getattr(self.settings, f"{k}_floor") for k in names], dtype=dtype),
+                           torch.tensor([self._span(k) for k in names], dtype=dtype))
+        return kept[dtype]
 
     def forward(self, X: torch.Tensor, pad: torch.Tensor) -> dict[str, torch.Tensor]:
-        s = self.settings
         h = self.encode(X[:, :1], X[:, 1:], pad)
+        aw, ab, rw, rb, a_floor, a_span, floors, spans = self._head_args(h.dtype)
         lin = nn.functional.linear        # the heads' modules without their call overhead (the same op)
-        alpha = lin(h[:, 1:], self.alpha_head.weight, self.alpha_head.bias).squeeze(-1)
-        alpha = self._weight(alpha, "alpha").masked_fill(pad[:, 1:], 0.0)
-        g = lin(h[:, 0], self.robot_head.weight, self.robot_head.bias)
-        return dict(alpha=alpha, beta=self._weight(g[:, 0], "beta"), lam=self._weight(g[:, 1], "lam"),
-                    mu=self._weight(g[:, 2], "mu"), u_f=s.u_max * torch.tanh(g[:, 3:5]))
+        # w = floor + span softplus(g) / log 2 (module doc); beta, lam and mu in one expression: elementwise the
+        # same operations on the same float values as three scalar ones, so the same bits
+        alpha = lin(h[:, 1:], aw, ab).squeeze(-1)
+        alpha = (a_floor + a_span * nn.functional.softplus(alpha) / LOG2).masked_fill(pad[:, 1:], 0.0)
+        g = lin(h[:, 0], rw, rb)
+        w = floors + spans * nn.functional.softplus(g[:, :3]) / LOG2
+        return dict(alpha=alpha, beta=w[:, 0], lam=w[:, 1], mu=w[:, 2], u_f=self.settings.u_max * torch.tanh(g[:, 3:5]))
 
 
 def obstacle_alpha(alpha_rows: torch.Tensor, active, n: int, rest: float) -> torch.Tensor:

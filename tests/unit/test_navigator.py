@@ -124,6 +124,54 @@ def test_the_inference_path_equals_the_modules_bit_for_bit():
             assert not net._fast()
 
 
+def test_the_kept_kernel_arguments_follow_the_parameters():
+    """The inference path keeps the fused kernel's arguments: an in-place change of a parameter (what an optimiser
+    step or load_state_dict does) is seen, and a conversion (.double()) drops them; either way the path still
+    equals the modules' own call bit for bit."""
+    net = generic(5).eval()
+    X, pad = batch_tokens([context(np.random.default_rng(5), 3), context(np.random.default_rng(6), 1)], S.clr_cap)
+
+    def both(x):
+        with torch.no_grad():
+            fast = net.encode(x[:, :1], x[:, 1:], pad)
+            h = torch.cat([net.robot_in(x[:, :1]), net.obstacle_in(x[:, 1:])], dim=1)
+            return fast, net.encoder(h, src_key_padding_mask=pad)
+
+    before, _ = both(X)
+    with torch.no_grad():
+        net.encoder.layers[1].linear1.weight.mul_(1.5)
+        net.robot_in.bias.add_(0.25)
+    fast, slow = both(X)
+    assert torch.equal(fast, slow) and not torch.equal(fast, before)
+    net.double()
+    fast, slow = both(X.double())
+    assert fast.dtype == torch.float64 and torch.equal(fast, slow)
+
+
+def test_the_heads_are_the_per_weight_formula_bit_for_bit():
+    """forward's heads against w = floor + (w0 - floor) softplus(g) / log 2 written out weight by weight (the
+    module doc), float32 and float64, away from the prior."""
+    import math
+
+    for dtype in (torch.float32, torch.float64):
+        net = generic(7).to(dtype).eval()
+        X, pad = batch_tokens([context(np.random.default_rng(7), 4), context(np.random.default_rng(8), 0)],
+                              S.clr_cap, dtype=dtype)
+        with torch.no_grad():
+            out = net(X, pad)
+            h = net.encode(X[:, :1], X[:, 1:], pad)
+            g = net.robot_head(h[:, 0])
+            a = net.alpha_head(h[:, 1:]).squeeze(-1)
+
+        def w(v, name):
+            return getattr(S, f"{name}_floor") + net._span(name) * torch.nn.functional.softplus(v) / math.log(2.0)
+
+        for i, name in enumerate(("beta", "lam", "mu")):
+            assert torch.equal(out[name], w(g[:, i], name))
+        assert torch.equal(out["alpha"], w(a, "alpha").masked_fill(pad[:, 1:], 0.0))
+        assert torch.equal(out["u_f"], S.u_max * torch.tanh(g[:, 3:5]))
+
+
 def test_an_odd_number_of_heads_keeps_the_modules_path():
     from dataclasses import replace
 
