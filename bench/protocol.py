@@ -12,7 +12,8 @@ every column but ``compute_time_s`` (an exact change leaves them so); exit 1 nam
 
     python bench/protocol.py --out runs/protocol [--n 20] [--pairs 50] [--workers 2] [--compare OLD]
 
-About 35 minutes at the full size on this 2-core machine (2026-12-25); ``--n 2 --pairs 2`` checks the script.
+About 21 to 35 minutes at the full size on this 2-core machine (2026-12-25, by the host's speed that hour);
+``--n 2 --pairs 2`` checks the script.
 """
 
 from __future__ import annotations
