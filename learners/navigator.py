@@ -179,13 +179,18 @@ class Navigator(SetEncoder):
         h = self.encode(X[:, :1], X[:, 1:], pad)
         aw, ab, rw, rb, a_floor, a_span, floors, spans = self._head_args(h.dtype)
         lin = nn.functional.linear        # the heads' modules without their call overhead (the same op)
-        # w = floor + span softplus(g) / log 2 (module doc); beta, lam and mu in one expression: elementwise the
-        # same operations on the same float values as three scalar ones, so the same bits
-        alpha = lin(h[:, 1:], aw, ab).squeeze(-1)
-        alpha = (a_floor + a_span * nn.functional.softplus(alpha) / LOG2).masked_fill(pad[:, 1:], 0.0)
+        alpha = head_weight(lin(h[:, 1:], aw, ab).squeeze(-1), a_floor, a_span).masked_fill(pad[:, 1:], 0.0)
         g = lin(h[:, 0], rw, rb)
-        w = floors + spans * nn.functional.softplus(g[:, :3]) / LOG2
+        # beta, lam and mu in one call: elementwise the same operations on the same float values as three scalar
+        # ones, so the same bits
+        w = head_weight(g[:, :3], floors, spans)
         return dict(alpha=alpha, beta=w[:, 0], lam=w[:, 1], mu=w[:, 2], u_f=self.settings.u_max * torch.tanh(g[:, 3:5]))
+
+
+def head_weight(g: torch.Tensor, floor, span) -> torch.Tensor:
+    """A head's weight ``floor + span softplus(g) / log 2`` (module doc): ``floor`` at g -> -inf, ``floor + span``
+    (the prior) at g = 0; ``floor`` and ``span`` numbers or tensors broadcasting against ``g``."""
+    return floor + span * nn.functional.softplus(g) / LOG2
 
 
 def obstacle_alpha(alpha_rows: torch.Tensor, active, n: int, rest: float) -> torch.Tensor:
