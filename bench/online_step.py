@@ -14,9 +14,11 @@ declaring that they read the context, so that the loop computes the frame module
 
 The learned policy (``learned``): the adaptive loop driven by a navigator (``--checkpoint CKPT``, a ``train``
 folder or checkpoint file; default an untrained :class:`learners.navigator.Navigator` of the default settings,
-seed 0, whose forward pass costs the same). Beside it ``learned-prev``, the same loop with the navigator's
-encoder through its modules (the path before 2026-12-25; :meth:`~learners.navigator.SetEncoder._fast` off),
-which must give the same episode. The variants alternate, repeat by repeat, so that the machine's drift hits
+seed 0, whose forward pass costs the same), queried at the sensor refreshes (``online.policy_query = sense``, the
+default since 2026-12-25). Its baseline ``learned-step`` queries it every step (the rule before; a different
+episode, each checked against its own runner). ``learned-prev`` is ``learned-step`` with the navigator's encoder
+through its modules (the path before 2026-12-25; :meth:`~learners.navigator.SetEncoder._fast` off), which must
+give the same episode as ``learned-step``. The variants alternate, repeat by repeat, so that the machine's drift hits
 them alike.
 
 Checks first (exit status 1 and a message naming the variant when one fails, before any timing is printed):
@@ -32,8 +34,9 @@ Checks first (exit status 1 and a message naming the variant when one fails, bef
 
 Printed: per variant the median, mean and 90th percentile CPU microseconds per step (:data:`CLOCK`) (pooled over the repeats of
 this run) and each phase's share of the total; ratios of per-step medians (adaptive / no-adapt, adaptive /
-plain), learned-prev / learned (medians and means), and the issue's targets (fixed weights: median <= 200 us,
-mean <= 300 us; learned: mean <= 400 us).
+plain), learned-step / learned and learned-prev / learned-step (medians and means), and the issue's targets
+(fixed weights: median <= 200 us, mean <= 300 us; learned: mean <= 400 us, printed for ``learned`` and, for
+reference, ``learned-step``).
 
     python bench/online_step.py [--seed S] [--repeat R] [--checkpoint CKPT]
 """
@@ -200,7 +203,9 @@ def main(argv=None) -> int:
     base = Settings()
     adaptive = replace(base, {"online.adapt": True})
     variants = {"adaptive": adaptive, "adaptive-prev": adaptive, "no-adapt": replace(base, {"online.adapt": False}),
-                "plain": base, "learned": adaptive, "learned-prev": adaptive}
+                "plain": base, "learned": adaptive}
+    step_rule = replace(adaptive, {"online.policy_query": "step"})
+    variants.update({"learned-step": step_rule, "learned-prev": step_rule})
     net = navigator(args.checkpoint, base)
     nets = {name: (net if name.startswith("learned") else None) for name in variants}
     runs = {name: [] for name in variants}
@@ -228,7 +233,7 @@ def main(argv=None) -> int:
             if r["status"] != first["status"] or d > TRAJ_ATOL:
                 errors.append(f"{name}: repeat {i} differs from the first episode ('{r['status']}' vs "
                               f"'{first['status']}', max |dq| = {d:.2e})")
-    for new, old in (("adaptive", "adaptive-prev"), ("learned", "learned-prev")):
+    for new, old in (("adaptive", "adaptive-prev"), ("learned-step", "learned-prev")):
         d = same_path(runs[new][0]["q"], runs[old][0]["q"])
         if d > TRAJ_ATOL:
             errors.append(f"{old}'s episode differs from {new}'s: max |dq| = {d:.2e}")
@@ -250,14 +255,14 @@ def main(argv=None) -> int:
     print("checked: each timed loop equals the package's runner (navigate / simulate) and every repeat the first "
           f"episode, max |dq| <= {TRAJ_ATOL:g}")
     print(f"learned: {'checkpoint ' + args.checkpoint if args.checkpoint else 'an untrained navigator (seed 0)'}")
-    print(f"{'variant':12s} {'steps/ep':>8s} {'sensed':>6s} {'status':>8s} {'median us':>10s} {'mean us':>8s} {'p90 us':>7s}  "
+    print(f"{'variant':13s} {'steps/ep':>8s} {'sensed':>6s} {'status':>8s} {'median us':>10s} {'mean us':>8s} {'p90 us':>7s}  "
           + "  ".join(f"{k:>7s}" for k in PHASES))
     for name, r in res.items():
         tot = sum(r["phases"].values())
         shares = ("  ".join(f"{100 * r['phases'][k] / tot:6.1f}%" for k in PHASES) if tot > 0
                   else "(policy + energy + integrator step only)")
         steps = r["steps"]
-        print(f"{name:12s} {r['n']:8d} {r['sensed']:6d} {r['status']:>8s} {1e6 * np.median(steps):10.1f} "
+        print(f"{name:13s} {r['n']:8d} {r['sensed']:6d} {r['status']:>8s} {1e6 * np.median(steps):10.1f} "
               f"{1e6 * steps.mean():8.1f} {1e6 * np.percentile(steps, 90):7.1f}  " + shares)
     if len({r["status"] for r in res.values()}) > 1:
         print("note: the variants end differently (same termination rule); per-step times are still per step")
@@ -266,13 +271,15 @@ def main(argv=None) -> int:
           + ", ".join(f"{name} {1e6 * np.median(r['env']):.1f}" for name, r in res.items()))
     med = {name: float(np.median(r["steps"])) for name, r in res.items()}
     mean = {name: float(np.mean(r["steps"])) for name, r in res.items()}
-    for new in ("adaptive", "learned"):
-        print(f"{new}-prev / {new} (the same episode): median {med[new + '-prev'] / med[new]:.2f}x, mean "
-              f"{mean[new + '-prev'] / mean[new]:.2f}x")
+    for old, new, what in (("adaptive-prev", "adaptive", "the same episode"),
+                           ("learned-step", "learned", "the policy every step / at the sensor refreshes"),
+                           ("learned-prev", "learned-step", "the same episode")):
+        print(f"{old} / {new} ({what}): median {med[old] / med[new]:.2f}x, mean {mean[old] / mean[new]:.2f}x")
     print(f"targets: fixed weights (adaptive) median {1e6 * med['adaptive']:.0f} us <= 200 "
           f"({'met' if med['adaptive'] <= 200e-6 else 'NOT met'}), mean {1e6 * mean['adaptive']:.0f} us <= 300 "
           f"({'met' if mean['adaptive'] <= 300e-6 else 'NOT met'}); learned mean {1e6 * mean['learned']:.0f} us <= 400 "
-          f"({'met' if mean['learned'] <= 400e-6 else 'NOT met'})")
+          f"({'met' if mean['learned'] <= 400e-6 else 'NOT met'}); (learned-step mean "
+          f"{1e6 * mean['learned-step']:.0f} us)")
     print(f"ratios of median us per step: adaptive / no-adapt {med['adaptive'] / med['no-adapt']:.2f}; "
           f"adaptive / plain {med['adaptive'] / med['plain']:.2f}; no-adapt / plain {med['no-adapt'] / med['plain']:.2f}; "
           f"target: adaptive median <= 1000 us -> {'met' if med['adaptive'] <= 1e-3 else 'NOT met'}")

@@ -180,6 +180,12 @@ class OnlineSettings:
     adapt: bool = setting(True, "online adaptation; False: the proposal is used as is (--no-adapt)")
     checkpoint: str = setting("", "a trained navigator g_xi (an `ocp-snam train` folder or its checkpoint.pt; "
                               "--checkpoint): it proposes the weights in place of the fixed ones ('': fixed)")
+    policy_query: str = setting("sense", "when a weight policy that reads the context (a trained navigator) is "
+                                "queried: 'sense', at each sensor refresh and stage exit and at the first step (the "
+                                "main text's Algorithm: H is reassembled from g_xi(E) when E changes), the proposal "
+                                "kept in between; 'step', every step (the appendix's Algorithm online_grl_snam, "
+                                "step C). The fixed weights give the same episode under both",
+                                choices=("step", "sense"))
     head_adapt: bool = setting(False, "test-time adaptation of a trained navigator's output heads: every "
                                "head_every steps one Adam step pulls the heads' proposals towards the weights the "
                                "online adaptation committed (docs/learner.md)")

@@ -129,3 +129,18 @@ done
 .venv/bin/python paper/learner_curve.py --run "$N" --n 10 --pairs 2 --seed 99 --workers 2 \
     --out paper/results/learner/before_prior/curve --cache "$R/curve"
 .venv/bin/python paper/learner_figures.py --checkpoint "$N" --out paper/results/learner/before_prior
+
+# ---- 2026-12-25: the query rule (online.policy_query), three training seeds under both rules
+# (paper/results/learner/policy_query/README.md; seed 0 is prior/w1, its step-rule rows regen_2026-12-25/nohead)
+for sd in 0 1 2; do
+  ck="$R/prior/w1"; [ $sd = 0 ] || ck="$R/prior/w1_seed$sd"
+  [ $sd = 0 ] || .venv/bin/ocp-snam train --refs "$R/refs.h5" --out "$ck" --steps 400 --seed $sd $O
+  for rule in step sense; do
+    for sp in test-id test-ood; do
+      .venv/bin/ocp-snam evaluate --split $sp --n 20 --pairs 5 --methods grl-snam --checkpoint "$ck" \
+          --set online.policy_query=$rule --workers 2 --out "$R/eval/query_${rule}_seed$sd/$sp"
+    done
+    .venv/bin/python paper/learner_table.py --learned "$R/eval/query_${rule}_seed$sd/test-id" \
+        "$R/eval/query_${rule}_seed$sd/test-ood" --out paper/results/learner/policy_query/seed${sd}_$rule.md
+  done
+done

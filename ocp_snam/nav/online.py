@@ -123,6 +123,10 @@ class OnlineNavigator:
         self._cols_of: dict[int, np.ndarray] = {}     # the zeta slot masks by adapted count (:meth:`_cols`)
         self._masks: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}   # module block masks (:meth:`_block_mask`)
         self.prev: Previous | None = None
+        # online.policy_query = 'sense': the proposal of the last query, kept until the next sensor refresh
+        self._proposal: Weights | None = None
+        self._sensed_now = False
+        self._ctx: Context | None = None
         self._port, self._port_key = None, None
 
     # ---------------------------------------------------------------- helpers
@@ -199,7 +203,8 @@ class OnlineNavigator:
         """(A) Every T_y steps, or at the exit: sense the window, grow E_n, update the stage signal and exit;
         then the active set."""
         delta = np.zeros((0, 4))
-        if sense_due(n, q, self.exit, self.settings):
+        self._sensed_now = sense_due(n, q, self.exit, self.settings)
+        if self._sensed_now:
             delta = self.sensor.sense(q[:2])
             self.anchor = q[:2].copy()            # E_sensor's anchor: the centre of the last window sensed
             self.known.update(delta)
@@ -220,7 +225,8 @@ class OnlineNavigator:
             self.offset = dict(beta=0.0, lam=0.0, mu=0.0, alpha=np.zeros(len(self.known)), u_f=np.zeros(2))
         w_n = self._pad_alpha(self.committed)
         R, g, d_min = self._value_grad(q, w_n)
-        if self.reads_context and (n % s.T_f == 0 or len(self.frame_v) == 0):
+        frame_due = self._query_due() if s.policy_query == "sense" else (n % s.T_f == 0 or len(self.frame_v) == 0)
+        if self.reads_context and frame_due:
             _, Pf = self._rollout(q, p, w_n, s.T_f, slice(0, 2), w_n.beta, 0.0)
             self.frame_v = Pf[:, :2] * self.m_inv[:2]
         if model.has_shape:
@@ -231,16 +237,20 @@ class OnlineNavigator:
         return ModuleQuery(w_n, R, g, d_min, shape_clr)
 
     def propose(self, n: int, q: np.ndarray, p: np.ndarray, sensed: Sensed, query: ModuleQuery):
-        """(C) Tokens and the weight policy's proposal; returns ``(proposal, weights)`` with the adapted offsets
-        riding on top of the proposal."""
+        """(C) Tokens and the weight policy's proposal (when :meth:`_query_due`; else the last one, whose known
+        obstacles have not changed since); returns ``(proposal, weights)`` with the adapted offsets riding on top
+        of the proposal."""
         sim = self.settings.sim
-        tokens = (build_tokens(q, p * self.m_inv, self.exit, self.known.obstacles, self.d, sensed.active,
-                               self.frame_v, query.shape_clr, self.model.scale(q))
-                  if self.reads_context else np.zeros((0, TOKEN_FEATURES)))
-        ctx = Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, sensed.active, tokens, self.stage,
-                      {"y": sensed.delta, "f": self.frame_v, "o": query.shape_clr})
-        self._ctx = ctx
-        prop = self._pad_alpha(self.policy(ctx))
+        if self._query_due():
+            tokens = (build_tokens(q, p * self.m_inv, self.exit, self.known.obstacles, self.d, sensed.active,
+                                   self.frame_v, query.shape_clr, self.model.scale(q))
+                      if self.reads_context else np.zeros((0, TOKEN_FEATURES)))
+            ctx = Context(q, p, self.exit, self.known.obstacles, n, n * sim.tau, sensed.active, tokens, self.stage,
+                          {"y": sensed.delta, "f": self.frame_v, "o": query.shape_clr})
+            self._ctx = ctx
+            prop = self._proposal = self._pad_alpha(self.policy(ctx))
+        else:   # self._ctx stays the query's: the context the kept proposal was made for
+            prop = self._proposal
         off = self.offset
         if len(off["alpha"]) < len(self.known):
             off["alpha"] = np.concatenate([off["alpha"], np.zeros(len(self.known) - len(off["alpha"]))])
@@ -248,6 +258,11 @@ class OnlineNavigator:
                     np.maximum(prop.alpha + off["alpha"], 0.0), max(prop.mu + off["mu"], 0.0),
                     np.asarray(prop.u_f, float) + off["u_f"])
         return prop, w
+
+    def _query_due(self) -> bool:
+        """Whether this step queries the weight policy: every step (``online.policy_query`` 'step'), or at a
+        sensor refresh (:meth:`sense` ran the sensor this step) and the first step ('sense')."""
+        return self.s.policy_query == "step" or self._sensed_now or self._proposal is None
 
     def take_step(self, q: np.ndarray, p: np.ndarray, w: Weights, query: ModuleQuery, sensed: Sensed, rec: dict):
         """(D, E) Assemble R(q; eta, E_n) and take one port-Hamiltonian step; returns ``(q_{n+1}, p_{n+1})``."""

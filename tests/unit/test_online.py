@@ -280,3 +280,44 @@ def test_a_policy_may_hand_its_weights_as_sequences(scene, episode):
     assert np.float32(w.alpha) == w.alpha          # so that the float32 policy's weights are the fixed ones
     for policy in (as_lists, as_float32):
         assert_same_episode(navigate(scene, policy=policy), episode)
+
+
+def test_policy_query_sense_asks_the_policy_at_the_sensor_refreshes_only(scene):
+    """``online.policy_query = sense`` (the main text's Algorithm): a context-reading policy is asked at the first
+    step and at every step that ran the sensor (``sense_due``), with the frame module's velocities and the tokens
+    of that step, and the weights between two refreshes are the last proposal's (no adaptation here, so the
+    weights used are the proposal's). 'step' (the appendix's Algorithm) asks it at every step. 'sense' is the default."""
+    from ocp_snam.nav.stages import sense_due
+    from ocp_snam.settings import replace
+    from ocp_snam.sim.policy import Weights
+
+    w0 = SET.weights
+
+    class Stepwise:
+        """Weights that move with the step, so a kept proposal shows in the history."""
+
+        reads_context = True
+
+        def __init__(self):
+            self.asked = []
+
+        def __call__(self, ctx):
+            if len(ctx.tokens):                  # the loop's queries (the Init call has no tokens)
+                self.asked.append((ctx.step, len(ctx.responses["f"])))
+            return Weights(w0.beta * (1 + 0.01 * ctx.step), w0.lam, np.full(len(ctx.obstacles), w0.alpha), w0.mu)
+
+    assert SET.online.policy_query == "sense"
+    runs = {}
+    for mode in ("step", "sense"):
+        st = replace(SET, {"online.policy_query": mode, "online.adapt": False, "sim.n_max": 120})
+        pol = Stepwise()
+        runs[mode] = (navigate(scene, policy=pol, settings=st), pol, st)
+    ep, pol, _ = runs["step"]
+    assert [n for n, _ in pol.asked] == list(range(ep.steps))
+    ep, pol, st = runs["sense"]
+    due = [n for n in range(ep.steps) if sense_due(n, ep.q[n], ep.extras["exit"][n - 1] if n else scene.goal, st)]
+    asked = [n for n, _ in pol.asked]
+    assert asked == due and 0 < len(asked) < ep.steps
+    assert all(f == st.online.T_f + 1 for _, f in pol.asked)     # a frame rollout of the query's own step
+    last = np.maximum.accumulate(np.where(np.isin(np.arange(ep.steps), asked), np.arange(ep.steps), 0))
+    np.testing.assert_allclose(ep.beta[: ep.steps], w0.beta * (1 + 0.01 * last), rtol=0, atol=0)
