@@ -15,10 +15,10 @@ declaring that they read the context, so that the loop computes the frame module
 The learned policy (``learned``): the adaptive loop driven by a navigator (``--checkpoint CKPT``, a ``train``
 folder or checkpoint file; default an untrained :class:`learners.navigator.Navigator` of the default settings,
 seed 0, whose forward pass costs the same), queried at the sensor refreshes (``online.policy_query = sense``, the
-default since 2026-12-25). Its baseline ``learned-step`` queries it every step (the rule before; a different
-episode, each checked against its own runner). ``learned-prev`` is ``learned-step`` with the navigator's encoder
-through its modules (the path before 2026-12-25; :meth:`~learners.navigator.SetEncoder._fast` off), which must
-give the same episode as ``learned-step``. The variants alternate, repeat by repeat, so that the machine's drift hits
+default since 2026-12-25) through its NumPy inference (:class:`learners.inference.NumpyNavigator`, the default).
+Its baselines: ``learned-torch``, the same through the torch module (float32; the same weights to round-off,
+so a nearby episode), and ``learned-step``, the torch module queried every step (the path before 2026-12-25; a
+different episode). Each is checked against its own runner. The variants alternate, repeat by repeat, so that the machine's drift hits
 them alike.
 
 Checks first (exit status 1 and a message naming the variant when one fails, before any timing is printed):
@@ -34,7 +34,7 @@ Checks first (exit status 1 and a message naming the variant when one fails, bef
 
 Printed: per variant the median, mean and 90th percentile CPU microseconds per step (:data:`CLOCK`) (pooled over the repeats of
 this run) and each phase's share of the total; ratios of per-step medians (adaptive / no-adapt, adaptive /
-plain), learned-step / learned and learned-prev / learned-step (medians and means), and the issue's targets
+plain), learned-torch / learned and learned-step / learned-torch (medians and means), and the issue's targets
 (fixed weights: median <= 200 us, mean <= 300 us; learned: mean <= 400 us, printed for ``learned`` and, for
 reference, ``learned-step``).
 
@@ -46,7 +46,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -80,12 +79,12 @@ def bench_scene(seed: int, n_obs: int = 20) -> Scene:
     return Scene(sc.workspace, sc.obstacles[keep], sc.start, sc.goal, sc.robot_kind, sc.robot_radius, sc.split, sc.seed)
 
 
-def run(scene: Scene, settings: Settings, net=None, prev: bool = False):
+def run(scene: Scene, settings: Settings, net=None, prev: bool = False, inference: str = "numpy"):
     """The navigator's episode, each ``step`` timed: ``dict(steps (s per step), env (s per step), phases,
     sensed, status, q (N+1, nq))``; with ``net`` (a navigator) the learned policy, else the fixed weights
     (:func:`policy_of`)."""
     model = robot_for(scene, settings)
-    nav = OnlineNavigator(model, scene.workspace, scene.goal, policy_of(net, model, settings, prev), settings,
+    nav = OnlineNavigator(model, scene.workspace, scene.goal, policy_of(net, model, settings, prev, inference), settings,
                           WindowSensor(scene.obstacles, settings.sim.window_half), timed=True)
     truth = PreparedObstacles.of(scene.obstacles)
     q, p = initial_state(scene, model)
@@ -114,14 +113,14 @@ class ReadingFixedWeights(FixedWeights):
     reads_context: ClassVar[bool] = True
 
 
-def policy_of(net, model, settings: Settings, prev: bool = False):
+def policy_of(net, model, settings: Settings, prev: bool = False, inference: str = "numpy"):
     """The fixed weights (``net`` None; ``prev``: :class:`ReadingFixedWeights`), or a fresh learned policy of
-    ``net`` for ``model`` (as the harness builds one per episode)."""
+    ``net`` for ``model`` with its ``inference`` engine (as the harness builds one per episode)."""
     if net is None:
         return (ReadingFixedWeights if prev else FixedWeights)(settings.weights)
     from learners.policy import LearnedPolicy
 
-    return LearnedPolicy(net, model, settings.barrier.dhat, settings.online)
+    return LearnedPolicy(net, model, settings.barrier.dhat, settings.online, inference)
 
 
 def navigator(checkpoint: str | None, settings: Settings):
@@ -136,20 +135,6 @@ def navigator(checkpoint: str | None, settings: Settings):
         return load_navigator(checkpoint)
     torch.manual_seed(0)
     return Navigator(settings.learner, prior_of(settings.weights))
-
-
-@contextmanager
-def modules_path(on: bool):
-    """With ``on``, the navigator's encoder through its modules (the learned step before 2026-12-25)."""
-    from learners.navigator import SetEncoder
-
-    fast = SetEncoder._fast
-    if on:
-        SetEncoder._fast = lambda self: False
-    try:
-        yield
-    finally:
-        SetEncoder._fast = fast
 
 
 def run_plain(scene: Scene, settings: Settings):
@@ -204,24 +189,22 @@ def main(argv=None) -> int:
     adaptive = replace(base, {"online.adapt": True})
     variants = {"adaptive": adaptive, "adaptive-prev": adaptive, "no-adapt": replace(base, {"online.adapt": False}),
                 "plain": base, "learned": adaptive}
-    step_rule = replace(adaptive, {"online.policy_query": "step"})
-    variants.update({"learned-step": step_rule, "learned-prev": step_rule})
+    variants.update({"learned-torch": adaptive, "learned-step": replace(adaptive, {"online.policy_query": "step"})})
     net = navigator(args.checkpoint, base)
     nets = {name: (net if name.startswith("learned") else None) for name in variants}
+    engine = {name: ("numpy" if name == "learned" else "torch") for name in variants}
     runs = {name: [] for name in variants}
     for _ in range(max(args.repeat, 1)):
         for name, st in variants.items():
-            with modules_path(name == "learned-prev"):
-                runs[name].append(run_plain(scene, st) if name == "plain" else
-                                  run(scene, st, nets[name], prev=name == "adaptive-prev"))
+            runs[name].append(run_plain(scene, st) if name == "plain" else
+                              run(scene, st, nets[name], prev=name == "adaptive-prev", inference=engine[name]))
 
     # checks: the timed loops are the package's runners, the repeats the same episode, the start the same
     errors = []
     for name, st in variants.items():
-        with modules_path(name == "learned-prev"):
-            ref = (simulate(scene, settings=st) if name == "plain" else
-                   navigate(scene, policy=policy_of(nets[name], robot_for(scene, st), st, name == "adaptive-prev"),
-                            settings=st))
+        ref = (simulate(scene, settings=st) if name == "plain" else
+               navigate(scene, policy=policy_of(nets[name], robot_for(scene, st), st, name == "adaptive-prev",
+                                                engine[name]), settings=st))
         first = runs[name][0]
         d = same_path(first["q"], ref.q)
         if first["status"] != ref.status or d > TRAJ_ATOL:
@@ -233,10 +216,9 @@ def main(argv=None) -> int:
             if r["status"] != first["status"] or d > TRAJ_ATOL:
                 errors.append(f"{name}: repeat {i} differs from the first episode ('{r['status']}' vs "
                               f"'{first['status']}', max |dq| = {d:.2e})")
-    for new, old in (("adaptive", "adaptive-prev"), ("learned-step", "learned-prev")):
-        d = same_path(runs[new][0]["q"], runs[old][0]["q"])
-        if d > TRAJ_ATOL:
-            errors.append(f"{old}'s episode differs from {new}'s: max |dq| = {d:.2e}")
+    d = same_path(runs["adaptive"][0]["q"], runs["adaptive-prev"][0]["q"])
+    if d > TRAJ_ATOL:
+        errors.append(f"adaptive-prev's episode differs from adaptive's: max |dq| = {d:.2e}")
     q0 = {name: rs[0]["q"][0] for name, rs in runs.items()}
     if any(np.any(v != q0["adaptive"]) for v in q0.values()):
         errors.append(f"the variants start from different states: {q0}")
@@ -271,9 +253,13 @@ def main(argv=None) -> int:
           + ", ".join(f"{name} {1e6 * np.median(r['env']):.1f}" for name, r in res.items()))
     med = {name: float(np.median(r["steps"])) for name, r in res.items()}
     mean = {name: float(np.mean(r["steps"])) for name, r in res.items()}
+    n_cmp = min(len(runs["learned"][0]["q"]), len(runs["learned-torch"][0]["q"]))
+    gap = float(np.abs(runs["learned"][0]["q"][:n_cmp] - runs["learned-torch"][0]["q"][:n_cmp]).max())
+    print(f"learned (NumPy inference) against learned-torch: {res['learned']['n']} against "
+          f"{res['learned-torch']['n']} steps, max |dq| over the common steps {gap:.1e} (the weights agree to float32 round-off; the closed loop amplifies that)")
     for old, new, what in (("adaptive-prev", "adaptive", "the same episode"),
-                           ("learned-step", "learned", "the policy every step / at the sensor refreshes"),
-                           ("learned-prev", "learned-step", "the same episode")):
+                           ("learned-torch", "learned", "torch / NumPy inference"),
+                           ("learned-step", "learned-torch", "the policy every step / at the sensor refreshes")):
         print(f"{old} / {new} ({what}): median {med[old] / med[new]:.2f}x, mean {mean[old] / mean[new]:.2f}x")
     print(f"targets: fixed weights (adaptive) median {1e6 * med['adaptive']:.0f} us <= 200 "
           f"({'met' if med['adaptive'] <= 200e-6 else 'NOT met'}), mean {1e6 * mean['adaptive']:.0f} us <= 300 "

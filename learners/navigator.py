@@ -35,12 +35,18 @@ def batch_tokens(tokens: list[np.ndarray], clr_cap: float, dtype=torch.float32) 
     X = np.zeros((len(tokens), n, TOKEN_FEATURES))
     pad = np.ones((len(tokens), n), bool)
     for b, t in enumerate(tokens):
-        t = np.array(t, float)
-        t[0, 5] = min(t[0, 5], clr_cap) if np.isfinite(t[0, 5]) else clr_cap
-        t[1:, 3] = np.minimum(t[1:, 3], clr_cap)
-        X[b, : len(t)] = t
+        X[b, : len(t)] = cap_tokens(t, clr_cap)
         pad[b, : len(t)] = False
     return torch.as_tensor(X, dtype=dtype), torch.as_tensor(pad)
+
+
+def cap_tokens(tokens: np.ndarray, clr_cap: float) -> np.ndarray:
+    """A copy of one context's tokens (1 + C, F) with the clearance features capped at ``clr_cap`` (m), a
+    non-finite one replaced by it (:func:`batch_tokens`)."""
+    t = np.array(tokens, float)
+    t[0, 5] = min(t[0, 5], clr_cap) if np.isfinite(t[0, 5]) else clr_cap
+    t[1:, 3] = np.minimum(t[1:, 3], clr_cap)
+    return t
 
 
 PRIOR_KEYS = ("beta", "lam", "alpha", "mu")
@@ -187,16 +193,23 @@ class Navigator(SetEncoder):
         return dict(alpha=alpha, beta=w[:, 0], lam=w[:, 1], mu=w[:, 2], u_f=self.settings.u_max * torch.tanh(g[:, 3:5]))
 
 
-def head_weight(g: torch.Tensor, floor, span) -> torch.Tensor:
+def head_weight(g, floor, span):
     """A head's weight ``floor + span softplus(g) / log 2`` (module doc): ``floor`` at g -> -inf, ``floor + span``
-    (the prior) at g = 0; ``floor`` and ``span`` numbers or tensors broadcasting against ``g``."""
-    return floor + span * nn.functional.softplus(g) / LOG2
+    (the prior) at g = 0; ``g`` a tensor or a NumPy array (:mod:`learners.inference`), ``floor`` and ``span``
+    numbers or arrays of its kind broadcasting against it."""
+    soft = nn.functional.softplus(g) if isinstance(g, torch.Tensor) else np.logaddexp(0.0, g)
+    return floor + span * soft / LOG2
 
 
-def obstacle_alpha(alpha_rows: torch.Tensor, active, n: int, rest: float) -> torch.Tensor:
+def obstacle_alpha(alpha_rows, active, n: int, rest: float):
     """Barrier weights (n,) of all ``n`` known obstacles: ``alpha_rows`` (one per token row, the obstacles
     ``active``) where the network gives them, ``rest`` (the prior alpha) for the others: their barrier is 0 at
-    the context's state and the network sees only the active ones."""
+    the context's state and the network sees only the active ones. A tensor (differentiable) for a tensor, a
+    float64 array for a NumPy array (:mod:`learners.inference`)."""
+    if isinstance(alpha_rows, np.ndarray):
+        alpha = np.full(n, float(rest))
+        alpha[np.asarray(active, int)] = alpha_rows[: len(active)]
+        return alpha
     alpha = torch.full((n,), rest, dtype=alpha_rows.dtype)
     if len(active):
         alpha = alpha.index_put((torch.as_tensor(np.asarray(active, int)),), alpha_rows[: len(active)])

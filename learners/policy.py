@@ -19,12 +19,18 @@ from ocp_snam.settings import LearnerSettings
 from ocp_snam.sim.policy import Context, Weights
 
 from .data import start_tokens
-from .navigator import Navigator, batch_tokens, log_gap, obstacle_alpha
+from .inference import NumpyNavigator
+from .navigator import Navigator, batch_tokens, cap_tokens, log_gap, obstacle_alpha
 from .train import CHECKPOINT
+
+INFERENCE = ("numpy", "torch")
 
 
 class LearnedPolicy:
-    """g_xi for one robot: ``__call__(Context) -> Weights`` (float32 network, no gradients).
+    """g_xi for one robot: ``__call__(Context) -> Weights`` (no gradients). ``inference``: ``"numpy"`` (the
+    default) evaluates the network's parameters in float64 NumPy (:class:`learners.inference.NumpyNavigator`,
+    several times cheaper inside the online loop), ``"torch"`` through the float32 module itself; the two agree
+    to float32 round-off.
 
     With ``head_adapt`` (``settings.online``), the paper's test-time adaptation: ``observe`` keeps the last
     ``head_buffer`` (context, committed weights) pairs of the episode, and every ``head_every`` observations one
@@ -37,9 +43,13 @@ class LearnedPolicy:
     adaptation's corrections are thus distilled into the heads for the rest of the episode; the encoder is never
     changed. Each episode starts from the checkpoint (the policy is built per episode)."""
 
-    def __init__(self, net: Navigator, robot, dhat: float, online=None):
+    def __init__(self, net: Navigator, robot, dhat: float, online=None, inference: str = "numpy"):
+        if inference not in INFERENCE:
+            raise InputError("inference", f"{inference!r}: one of {', '.join(INFERENCE)}")
         self.net, self.robot, self.dhat = net.eval(), robot, float(dhat)
         self.ls: LearnerSettings = net.settings
+        self.rest_alpha = net.rest_alpha
+        self.fast = NumpyNavigator(net) if inference == "numpy" else None
         self.online = online
         self.buffer: list[tuple] = []
         self.seen = 0
@@ -58,10 +68,14 @@ class LearnedPolicy:
 
     def __call__(self, ctx: Context) -> Weights:
         tokens, active, obs = self._inputs(ctx)
+        if self.fast is not None:
+            out = self.fast(cap_tokens(tokens, self.ls.clr_cap))
+            return Weights(out["beta"], out["lam"], obstacle_alpha(out["alpha"], active, len(obs), self.rest_alpha),
+                           out["mu"], out["u_f"])
         X, pad = batch_tokens([tokens], self.ls.clr_cap)
         with torch.no_grad():
             out = self.net(X, pad)
-        alpha = obstacle_alpha(out["alpha"][0].double(), active, len(obs), self.net.rest_alpha).numpy()
+        alpha = obstacle_alpha(out["alpha"][0].double(), active, len(obs), self.rest_alpha).numpy()
         return Weights(float(out["beta"][0]), float(out["lam"][0]), alpha, float(out["mu"][0]),
                        out["u_f"][0].double().numpy())
 
@@ -92,6 +106,8 @@ class LearnedPolicy:
             self.opt.zero_grad()
             loss.backward()
             self.opt.step()
+        if self.fast is not None:
+            self.fast.refresh_heads()
         self.updates += 1
         return float(loss.detach())
 

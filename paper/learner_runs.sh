@@ -131,7 +131,9 @@ done
 .venv/bin/python paper/learner_figures.py --checkpoint "$N" --out paper/results/learner/before_prior
 
 # ---- 2026-12-25: the query rule (online.policy_query), three training seeds under both rules
-# (paper/results/learner/policy_query/README.md; seed 0 is prior/w1, its step-rule rows regen_2026-12-25/nohead)
+# (paper/results/learner/policy_query/README.md; seed 0 is prior/w1, its step-rule rows regen_2026-12-25/nohead).
+# The sense rule runs the default NumPy inference (seedS_sense_numpy.md); the torch-inference tables seedS_sense.md
+# were made by this block at commit 6c16db8, before the NumPy inference existed.
 for sd in 0 1 2; do
   ck="$R/prior/w1"; [ $sd = 0 ] || ck="$R/prior/w1_seed$sd"
   [ $sd = 0 ] || .venv/bin/ocp-snam train --refs "$R/refs.h5" --out "$ck" --steps 400 --seed $sd $O
@@ -141,6 +143,7 @@ for sd in 0 1 2; do
           --set online.policy_query=$rule --workers 2 --out "$R/eval/query_${rule}_seed$sd/$sp"
     done
     .venv/bin/python paper/learner_table.py --learned "$R/eval/query_${rule}_seed$sd/test-id" \
-        "$R/eval/query_${rule}_seed$sd/test-ood" --out paper/results/learner/policy_query/seed${sd}_$rule.md
+        "$R/eval/query_${rule}_seed$sd/test-ood" \
+        --out paper/results/learner/policy_query/seed${sd}_$( [ $rule = sense ] && echo sense_numpy || echo step ).md
   done
 done

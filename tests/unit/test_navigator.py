@@ -180,3 +180,70 @@ def test_an_odd_number_of_heads_keeps_the_modules_path():
         assert not net._fast()
         out, _ = run(net, [context(np.random.default_rng(4), 2)])
     assert torch.isfinite(out["beta"]).all()
+
+
+def test_the_numpy_inference_equals_the_torch_forward_to_float32_round_off():
+    """learners.inference.NumpyNavigator (what the online loop's queries run) gives the torch module's outputs
+    for one context, 0 to 8 obstacles, to float32 round-off (the module runs float32, the copy float64); after an
+    in-place change of the heads (a test-time head update), ``refresh_heads`` follows it. A weight of the copy
+    that were wrong (a transposed matrix, a missed bias, the wrong scale) would be off by O(1)."""
+    from learners.inference import NumpyNavigator
+    from learners.navigator import cap_tokens
+
+    net = generic(3).eval()
+    fast = NumpyNavigator(net)
+    rng = np.random.default_rng(3)
+
+    def compare():
+        worst = 0.0
+        for c in range(9):
+            t = context(rng, c)
+            t[0, 5] = np.inf if c == 4 else t[0, 5]           # a capped shape clearance too
+            out, _ = run(net, [t])
+            got = fast(cap_tokens(t, S.clr_cap))
+            assert got["alpha"].shape == (c,) and got["u_f"].shape == (2,)
+            for k in ("beta", "lam", "mu"):
+                np.testing.assert_allclose(got[k], float(out[k][0]), rtol=1e-5, err_msg=k)
+            np.testing.assert_allclose(got["u_f"], out["u_f"][0].double().numpy(), rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(got["alpha"], out["alpha"][0].double().numpy(), rtol=1e-5)
+            h = net.encode(*(lambda X, p: (X[:, :1], X[:, 1:], p))(*batch_tokens([t], S.clr_cap)))
+            worst = max(worst, float(np.abs(fast.encode(cap_tokens(t, S.clr_cap)) - h[0].detach().double().numpy()).max()))
+        assert worst < 1e-5
+        return worst
+
+    with torch.no_grad():
+        compare()
+        for head in net.heads():
+            head.weight.add_(0.3)
+        stale = fast(cap_tokens(context(rng, 2), S.clr_cap))
+        fast.refresh_heads()
+        compare()
+    t = context(rng, 2)
+    out, _ = run(net, [t])
+    assert abs(stale["beta"] - float(out["beta"][0])) > 1e-3   # the stale copy differed: the refresh mattered
+
+
+def test_the_learned_policy_gives_the_same_weights_with_either_inference():
+    """LearnedPolicy's default NumPy inference and its torch one map a context to the same Weights (alpha for
+    every known obstacle: the network's for the active ones, the prior's for the rest) to float32 round-off;
+    an unknown engine is an input error."""
+    from learners.policy import LearnedPolicy
+    from ocp_snam.errors import InputError
+    from ocp_snam.sim.policy import Context
+
+    net = generic(4)
+    rng = np.random.default_rng(4)
+    pols = [LearnedPolicy(net, None, 0.3, inference=e) for e in ("numpy", "torch")]
+    for c in (0, 1, 3):
+        obs = np.column_stack([rng.normal(size=(6, 2)), rng.uniform(0.1, 0.4, 6), np.ones(6)])
+        active = rng.choice(6, c, replace=False)
+        ctx = Context(np.zeros(3), np.zeros(3), np.ones(2), obs, active=active, tokens=context(rng, c))
+        a, b = (p(ctx) for p in pols)
+        for k in ("beta", "lam", "mu"):
+            np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=1e-5)
+        np.testing.assert_allclose(a.alpha, b.alpha, rtol=1e-5)
+        np.testing.assert_allclose(a.u_f, b.u_f, rtol=1e-5, atol=1e-6)
+        rest = np.setdiff1d(np.arange(6), active)
+        assert (a.alpha[rest] == net.rest_alpha).all() and a.alpha.dtype == np.float64
+    with pytest.raises(InputError):
+        LearnedPolicy(net, None, 0.3, inference="onnx")
