@@ -18,8 +18,8 @@ seed 0, whose forward pass costs the same), queried at the sensor refreshes (``o
 default since 2026-12-25) through its NumPy inference (:class:`learners.inference.NumpyNavigator`, the default).
 Its baselines: ``learned-torch``, the same through the torch module (float32; the same weights to round-off,
 so a nearby episode), and ``learned-step``, the torch module queried every step (the path before 2026-12-25; a
-different episode). Each is checked against its own runner. The variants alternate, repeat by repeat, so that the machine's drift hits
-them alike.
+different episode). Each is checked against its own runner. The variants alternate, repeat by repeat, so that
+the machine's drift hits them alike.
 
 Checks first (exit status 1 and a message naming the variant when one fails, before any timing is printed):
 
@@ -81,10 +81,11 @@ def bench_scene(seed: int, n_obs: int = 20) -> Scene:
 
 def run(scene: Scene, settings: Settings, net=None, prev: bool = False, inference: str = "numpy"):
     """The navigator's episode, each ``step`` timed: ``dict(steps (s per step), env (s per step), phases,
-    sensed, status, q (N+1, nq))``; with ``net`` (a navigator) the learned policy, else the fixed weights
-    (:func:`policy_of`)."""
+    sensed, status, q (N+1, nq))``; with ``net`` (a navigator) the learned policy through its ``inference``
+    engine, else the fixed weights (:func:`policy_of`)."""
     model = robot_for(scene, settings)
-    nav = OnlineNavigator(model, scene.workspace, scene.goal, policy_of(net, model, settings, prev, inference), settings,
+    policy = policy_of(net, model, settings, prev, inference)
+    nav = OnlineNavigator(model, scene.workspace, scene.goal, policy, settings,
                           WindowSensor(scene.obstacles, settings.sim.window_half), timed=True)
     truth = PreparedObstacles.of(scene.obstacles)
     q, p = initial_state(scene, model)
@@ -256,7 +257,8 @@ def main(argv=None) -> int:
     n_cmp = min(len(runs["learned"][0]["q"]), len(runs["learned-torch"][0]["q"]))
     gap = float(np.abs(runs["learned"][0]["q"][:n_cmp] - runs["learned-torch"][0]["q"][:n_cmp]).max())
     print(f"learned (NumPy inference) against learned-torch: {res['learned']['n']} against "
-          f"{res['learned-torch']['n']} steps, max |dq| over the common steps {gap:.1e} (the weights agree to float32 round-off; the closed loop amplifies that)")
+          f"{res['learned-torch']['n']} steps, max |dq| over the common steps {gap:.1e} (the weights agree to "
+          "float32 round-off; the closed loop amplifies that)")
     for old, new, what in (("adaptive-prev", "adaptive", "the same episode"),
                            ("learned-torch", "learned", "torch / NumPy inference"),
                            ("learned-step", "learned-torch", "the policy every step / at the sensor refreshes")):

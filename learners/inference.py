@@ -36,7 +36,7 @@ class NumpyNavigator:
 
     def __init__(self, net: Navigator):
         self.net = net
-        self.heads = net.settings.heads
+        self.n_heads = net.settings.heads
         self.robot_in = (_array(net.robot_in.weight).T, _array(net.robot_in.bias))
         self.obstacle_in = (_array(net.obstacle_in.weight).T, _array(net.obstacle_in.bias))
         self.layers = []
@@ -66,10 +66,10 @@ class NumpyNavigator:
         h = np.concatenate([X[:1] @ self.robot_in[0] + self.robot_in[1],
                             X[1:] @ self.obstacle_in[0] + self.obstacle_in[1]])
         n, width = h.shape
-        d = width // self.heads
+        d = width // self.n_heads
         scale = 1.0 / math.sqrt(d)
         for L in self.layers:
-            qkv = (h @ L["w_in"] + L["b_in"]).reshape(n, 3, self.heads, d).transpose(1, 2, 0, 3)   # (3, H, n, d)
+            qkv = (h @ L["w_in"] + L["b_in"]).reshape(n, 3, self.n_heads, d).transpose(1, 2, 0, 3)   # (3, H, n, d)
             s = (qkv[0] * scale) @ qkv[1].transpose(0, 2, 1)                                    # (H, n, n)
             s = np.exp(s - s.max(axis=2, keepdims=True))
             s /= s.sum(axis=2, keepdims=True)

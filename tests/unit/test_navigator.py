@@ -206,8 +206,9 @@ def test_the_numpy_inference_equals_the_torch_forward_to_float32_round_off():
                 np.testing.assert_allclose(got[k], float(out[k][0]), rtol=1e-5, err_msg=k)
             np.testing.assert_allclose(got["u_f"], out["u_f"][0].double().numpy(), rtol=1e-5, atol=1e-6)
             np.testing.assert_allclose(got["alpha"], out["alpha"][0].double().numpy(), rtol=1e-5)
-            h = net.encode(*(lambda X, p: (X[:, :1], X[:, 1:], p))(*batch_tokens([t], S.clr_cap)))
-            worst = max(worst, float(np.abs(fast.encode(cap_tokens(t, S.clr_cap)) - h[0].detach().double().numpy()).max()))
+            X, pad = batch_tokens([t], S.clr_cap)
+            h = net.encode(X[:, :1], X[:, 1:], pad)[0].double().numpy()
+            worst = max(worst, float(np.abs(fast.encode(cap_tokens(t, S.clr_cap)) - h).max()))
         assert worst < 1e-5
         return worst
 

@@ -286,7 +286,8 @@ def test_policy_query_sense_asks_the_policy_at_the_sensor_refreshes_only(scene):
     """``online.policy_query = sense`` (the main text's Algorithm): a context-reading policy is asked at the first
     step and at every step that ran the sensor (``sense_due``), with the frame module's velocities and the tokens
     of that step, and the weights between two refreshes are the last proposal's (no adaptation here, so the
-    weights used are the proposal's). 'step' (the appendix's Algorithm) asks it at every step. 'sense' is the default."""
+    weights used are the proposal's). 'step' (the appendix's Algorithm) asks it at every step. 'sense' is the
+    default."""
     from ocp_snam.nav.stages import sense_due
     from ocp_snam.settings import replace
     from ocp_snam.sim.policy import Weights
