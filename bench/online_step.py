@@ -189,8 +189,8 @@ def main(argv=None) -> int:
     base = Settings()
     adaptive = replace(base, {"online.adapt": True})
     variants = {"adaptive": adaptive, "adaptive-prev": adaptive, "no-adapt": replace(base, {"online.adapt": False}),
-                "plain": base, "learned": adaptive}
-    variants.update({"learned-torch": adaptive, "learned-step": replace(adaptive, {"online.policy_query": "step"})})
+                "plain": base, "learned": adaptive, "learned-torch": adaptive,
+                "learned-step": replace(adaptive, {"online.policy_query": "step"})}
     net = navigator(args.checkpoint, base)
     nets = {name: (net if name.startswith("learned") else None) for name in variants}
     engine = {name: ("numpy" if name == "learned" else "torch") for name in variants}
